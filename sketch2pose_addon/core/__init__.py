@@ -1,0 +1,1 @@
+"""The pose core: image -> keypoints -> optimization -> SMPL-X parameters. Imports no bpy."""
