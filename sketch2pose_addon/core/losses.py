@@ -1,0 +1,112 @@
+"""The energy terms of the fits (paper Eq. 1 and Eq. 4), as short functions of tensors.
+
+All geometry is in the viewer frame (x right, y up, z toward the viewer, metres); drawn 2D
+keypoints are converted into that frame (y flipped, pixels times metres-per-pixel) by the
+caller, so every 2D term compares like with like. Bones are the 17 ``SKETCH_BONES``; a term
+only sees the bones (or joints) whose ``valid`` flag is set — undrawn joints drop out.
+Each function returns a (B,) tensor, one energy per batch item.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .joint_names import KEYPOINT_INDEX, SKETCH_BONES
+
+BONE_PARENTS = torch.tensor([KEYPOINT_INDEX[a] for a, _ in SKETCH_BONES])
+BONE_CHILDREN = torch.tensor([KEYPOINT_INDEX[b] for _, b in SKETCH_BONES])
+FOOT_BONES = tuple(i for i, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_toe"))
+REGULARITY_ANGLE = math.radians(17.0)      # Hess and Field 1999, as in the paper
+
+
+def bone_vectors(joints18: torch.Tensor) -> torch.Tensor:
+    """(B, 18, D) keypoint positions -> (B, 17, D) bone vectors (child - parent)."""
+    return joints18[:, BONE_CHILDREN] - joints18[:, BONE_PARENTS]
+
+
+def _masked_sum(values: torch.Tensor, mask) -> torch.Tensor:
+    m = torch.as_tensor(mask, dtype=values.dtype)
+    return (values * m).sum(-1)
+
+
+def reprojection_loss(pred2d, target2d, weights) -> torch.Tensor:
+    """E_2D = sum_j w_j |x^_j - x_j|^2 (Eq. 1). pred2d (B, 18, 2), target2d (18, 2), weights (18,)."""
+    d = ((pred2d - target2d) ** 2).sum(-1)
+    return _masked_sum(d, weights)
+
+
+def parallel_loss(pred_bones2d, drawn_bones2d, valid, eps: float = 1e-9) -> torch.Tensor:
+    """E_parallel = sum_i (b_i^2D / |b_i^2D| . n_i)^2, n_i the normal of the drawn bone i.
+
+    Only the line matters (as in the paper); the rough fit starts on the right side of it.
+    """
+    drawn = torch.as_tensor(drawn_bones2d, dtype=pred_bones2d.dtype)
+    n = torch.stack([-drawn[:, 1], drawn[:, 0]], -1)
+    n = n / (n.norm(dim=-1, keepdim=True) + eps)
+    b = pred_bones2d / torch.sqrt((pred_bones2d ** 2).sum(-1, keepdim=True) + eps)
+    return _masked_sum(((b * n).sum(-1)) ** 2, valid)
+
+
+def foreshortening_loss(pred_bones2d, lengths, phi, valid, eps: float = 1e-12) -> torch.Tensor:
+    """E_f = sum_i (|b_i^2D| - L_i phi_i)^2 with the rough fit's fixed bone lengths L_i."""
+    target = torch.as_tensor(np.asarray(lengths) * np.asarray(phi), dtype=pred_bones2d.dtype)
+    length2d = torch.sqrt((pred_bones2d ** 2).sum(-1) + eps)
+    return _masked_sum((length2d - target) ** 2, valid)
+
+
+def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_ANGLE):
+    """Which drawn bones the regularity term ties together (paper Sec. 5, "Regularity").
+
+    Returns (pairs (P, 2) long, signs (P,) +1 parallel / -1 anti-parallel, feet (F,) long):
+    pairs of drawn bones whose 2D lines are within ``angle`` of each other, and foot bones
+    (ankle -> toe) within ``angle`` of the horizontal (the floor). Bones shorter than
+    ``min_length`` (2D, same units as the input) have unreliable directions and are skipped.
+    """
+    d = np.asarray(drawn_bones2d, float)
+    length = np.linalg.norm(d, axis=-1)
+    ok = np.asarray(valid, bool) & (length > max(min_length, 1e-9))
+    u = d / np.maximum(length[:, None], 1e-9)
+    pairs, signs = [], []
+    cos_thr = math.cos(angle)
+    for i in range(len(d)):
+        for j in range(i + 1, len(d)):
+            if ok[i] and ok[j]:
+                c = float(u[i] @ u[j])
+                if abs(c) >= cos_thr:
+                    pairs.append((i, j))
+                    signs.append(1.0 if c > 0 else -1.0)
+    feet = [i for i in FOOT_BONES if ok[i] and abs(u[i, 1]) <= math.sin(angle)]
+    return (torch.tensor(pairs, dtype=torch.long).reshape(-1, 2),
+            torch.tensor(signs, dtype=torch.float32), torch.tensor(feet, dtype=torch.long))
+
+
+def regularity_loss(bones3d, pairs, signs, feet, eps: float = 1e-9) -> torch.Tensor:
+    """E_reg: squared differences of unit 3D bone directions from their targets.
+
+    A pair (i, j) of parallel drawn bones wants d_i = s d_j; a flat drawn foot wants its 3D
+    direction in the floor plane (the viewer's horizontal plane, y = 0 component).
+    """
+    d = bones3d / torch.sqrt((bones3d ** 2).sum(-1, keepdim=True) + eps)
+    e = torch.zeros(bones3d.shape[0], dtype=bones3d.dtype)
+    if len(pairs):
+        s = signs.to(bones3d.dtype)[None, :, None]
+        e = e + ((d[:, pairs[:, 0]] - s * d[:, pairs[:, 1]]) ** 2).sum((-1, -2))
+    if len(feet):
+        e = e + (d[:, feet, 1] ** 2).sum(-1)
+    return e
+
+
+def angle_prior(body_pose: torch.Tensor) -> torch.Tensor:
+    """A simple naturalness term for when no learned prior is available.
+
+    Small weight on all rotations, and a strong penalty on knees and elbows bending the
+    wrong way (SMPL-X: knees bend about +x, elbows about the y axis toward the body).
+    """
+    p = body_pose.reshape(body_pose.shape[0], -1, 3)
+    e = (p ** 2).sum((-1, -2)) * 0.01
+    # body_pose index = SMPL-X joint index - 1: knees 4, 5 -> 3, 4; elbows 18, 19 -> 17, 18
+    e = e + torch.relu(-p[:, 3, 0]) ** 2 * 10 + torch.relu(-p[:, 4, 0]) ** 2 * 10
+    e = e + torch.relu(p[:, 17, 1]) ** 2 * 10 + torch.relu(-p[:, 18, 1]) ** 2 * 10
+    return e
