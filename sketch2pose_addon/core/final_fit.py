@@ -31,6 +31,7 @@ class FinalTerms:
     lambda_f: float = 10.0
     lambda_reg: float = 1.0
     prior_weight: float = 1.0
+    regularity_scope: str = "related"     # "related" (losses.RELATED_PAIRS) or "all"
 
 
 def drawn_bones_viewer(keypoints: np.ndarray) -> np.ndarray:
@@ -81,7 +82,7 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     lengths = np.linalg.norm(rough_bones, axis=-1)
     phi = target_foreshortening(rough_bones, valid)
     pairs, signs, feet = regularity_targets(drawn * rough.scale, valid,
-                                            min_length=0.02)  # 2 cm drawn: direction unreliable
+                                            min_length=0.02, scope=terms.regularity_scope)  # < 2 cm: unreliable
     use_contacts = terms.contacts and contacts is not None and not contacts.empty
 
     pose_model = rough.pose_model

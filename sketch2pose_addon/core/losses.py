@@ -56,13 +56,34 @@ def foreshortening_loss(pred_bones2d, lengths, phi, valid, eps: float = 1e-12) -
     return _masked_sum((length2d - target) ** 2, valid)
 
 
-def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_ANGLE):
+def _related_pairs():
+    """Bone pairs that regularity may tie: the two sides' counterparts (left/right forearm …)
+    and consecutive bones of one chain (a straight drawn limb or spine stays straight)."""
+    from .joint_names import mirror_name
+    names = [f"{a}>{b}" for a, b in SKETCH_BONES]
+    out = set()
+    for i, (a, b) in enumerate(SKETCH_BONES):
+        m = f"{mirror_name(a)}>{mirror_name(b)}"
+        if m != names[i] and m in names:
+            out.add(tuple(sorted((i, names.index(m)))))
+        for j, (c, d) in enumerate(SKETCH_BONES):
+            if c == b and not (a == "pelvis" and "hip" in b):
+                out.add(tuple(sorted((i, j))))
+    return out
+
+
+RELATED_PAIRS = _related_pairs()
+
+
+def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_ANGLE,
+                       scope: str = "related"):
     """Which drawn bones the regularity term ties together (paper Sec. 5, "Regularity").
 
     Returns (pairs (P, 2) long, signs (P,) +1 parallel / -1 anti-parallel, feet (F,) long):
     pairs of drawn bones whose 2D lines are within ``angle`` of each other, and foot bones
     (ankle -> toe) within ``angle`` of the horizontal (the floor). Bones shorter than
     ``min_length`` (2D, same units as the input) have unreliable directions and are skipped.
+    ``scope``: "all" pairs of bones, or only "related" ones (``RELATED_PAIRS``).
     """
     d = np.asarray(drawn_bones2d, float)
     length = np.linalg.norm(d, axis=-1)
@@ -72,7 +93,7 @@ def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_AN
     cos_thr = math.cos(angle)
     for i in range(len(d)):
         for j in range(i + 1, len(d)):
-            if ok[i] and ok[j]:
+            if ok[i] and ok[j] and (scope == "all" or (i, j) in RELATED_PAIRS):
                 c = float(u[i] @ u[j])
                 if abs(c) >= cos_thr:
                     pairs.append((i, j))

@@ -208,7 +208,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     pose_model = pose_model.select(best)
     with torch.no_grad():
         go, bp = pose_model()
-    s = float(torch.exp(log_s[best]))
+    s = float(torch.exp(log_s.detach()[best]))
     t = txy.detach()[best].numpy()
     return finish_rough_fit(body, go.detach(), bp.detach(), s, center, t, float(e[best]),
                             pose_model, compute_vertices, extras={"e2d": float(e2d[best])})

@@ -1,0 +1,229 @@
+"""The pipeline: image -> keypoints (+ self-contacts) -> rough fit -> final fit -> PoseResult.
+
+``pose_from_image`` runs the sketch networks; ``pose_from_keypoints`` starts from given joints.
+Both accept ``progress(stage, fraction)`` and a ``cancel`` event (``.is_set()``, checked
+between iterations; raises ``errors.Cancelled``). Bad input raises ``errors.InputError``.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .errors import Cancelled, InputError
+from .final_fit import FinalTerms, final_fit, final_params
+from .joint_names import KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
+from .result import PoseResult
+from .rough_fit import rough_fit
+
+MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
+
+# Iteration counts and contact mesh per quality level. "paper": the paper's counts (EFT 150,
+# final 60) with the full mesh in the contact terms; "fast": the same counts on the
+# decimated contact mesh (see tests/bench/README.md for the measured cost of both).
+QUALITY = {
+    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True},
+    "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False},
+}
+
+
+@dataclass
+class FitOptions:
+    mode: str = "sketch2pose"             # "sketch2pose" (Eq. 4) | "reprojection" (Eq. 1 only)
+    lambda_f: float = 10.0
+    use_contacts: bool = True
+    quality: str = "fast"                 # "fast" | "paper"
+    body_path: str | None = None          # None: the free body; or a user's SMPLX_NEUTRAL.npz
+    use_parallel: bool = True
+    use_foreshortening: bool = True
+    use_regularity: bool = True
+    use_naturalness: bool = True
+    use_lifter: bool = True               # EFT with the learned lifter when it is installed
+    rough_iterations: int | None = None   # None: from ``quality``
+    final_iterations: int | None = None
+    extras: dict = field(default_factory=dict)
+
+    def check(self) -> "FitOptions":
+        if self.mode not in ("sketch2pose", "reprojection"):
+            raise InputError(f"unknown mode {self.mode!r} (use 'sketch2pose' or 'reprojection')")
+        if self.quality not in QUALITY:
+            raise InputError(f"unknown quality {self.quality!r} (use 'fast' or 'paper')")
+        if not np.isfinite(self.lambda_f) or self.lambda_f < 0:
+            raise InputError(f"lambda_f must be a non-negative number, not {self.lambda_f}")
+        return self
+
+    def iterations(self) -> tuple[int, int]:
+        q = QUALITY[self.quality]
+        r = q["rough_iterations"] if self.rough_iterations is None else self.rough_iterations
+        f = q["final_iterations"] if self.final_iterations is None else self.final_iterations
+        return int(r), int(f)
+
+
+@functools.lru_cache(maxsize=4)
+def get_body(path=None):
+    from .body_model import load_body
+    return load_body(path)
+
+
+@functools.lru_cache(maxsize=1)
+def get_lifter():
+    """The learned 2D->3D lifter, or None when its weights are not installed."""
+    try:
+        from .prior import load_lifter
+        return load_lifter()
+    except (ImportError, FileNotFoundError):
+        return None
+
+
+@functools.lru_cache(maxsize=1)
+def get_prior():
+    try:
+        from .prior import load_prior
+        return load_prior()
+    except (ImportError, FileNotFoundError):
+        return None
+
+
+def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
+    """Validate (18, 3) joints (x, y pixels, confidence); raises InputError with the reason."""
+    try:
+        kp = np.asarray(keypoints, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name}: joints are not numbers") from None
+    if kp.shape != (len(KEYPOINT_NAMES), 3):
+        raise InputError(f"{name}: expected {len(KEYPOINT_NAMES)} joints with x, y, confidence, "
+                         f"got an array of shape {kp.shape}")
+    if not np.all(np.isfinite(kp)):
+        bad = [KEYPOINT_NAMES[i] for i in np.nonzero(~np.all(np.isfinite(kp), axis=1))[0]]
+        raise InputError(f"{name}: joint coordinates are not finite numbers ({', '.join(bad)})")
+    kp = kp.copy()
+    kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
+    n = int((kp[:, 2] > 0).sum())
+    if n < MIN_JOINTS:
+        raise InputError(f"{name}: only {n} of {len(KEYPOINT_NAMES)} joints are drawn; "
+                         f"at least {MIN_JOINTS} are needed")
+    vis = kp[:, 2] > 0
+    if not any(vis[a] and vis[b] for a, b in SKETCH_BONE_INDICES):
+        raise InputError(f"{name}: no bone has both of its joints drawn")
+    pts = kp[vis, :2]
+    if np.linalg.norm(pts.max(0) - pts.min(0)) < 4.0:
+        raise InputError(f"{name}: all drawn joints lie within a few pixels of each other")
+    return kp
+
+
+def _contact_terms(heatmap, kp, body, rough, options: FitOptions):
+    """The contact terms for the final fit, or None (switched off, no heatmap, or no regions)."""
+    if not options.use_contacts or options.mode != "sketch2pose" or heatmap is None:
+        return None
+    from .contacts import build_contact_terms
+    terms = build_contact_terms(np.asarray(heatmap, np.float32), kp, body, rough)
+    return terms
+
+
+def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None,
+                        contacts_heatmap=None, progress=None, cancel=None,
+                        image_path: str = "", timings: dict | None = None) -> PoseResult:
+    """Fit an SMPL-X pose to 18 drawn joints (pixels + confidence; 0 = not drawn)."""
+    options = (options or FitOptions()).check()
+    t_start = time.perf_counter()
+    timings = dict(timings or {})
+    kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
+    if image_size is None:
+        vis = kp[:, 2] > 0
+        image_size = tuple(int(np.ceil(v)) + 1 for v in kp[vis, :2].max(0))
+    body = get_body(options.body_path)
+    lifter = get_lifter() if options.use_lifter else None
+    prior = get_prior() if options.use_naturalness else None
+    n_rough, n_final = options.iterations()
+    fast_mesh = QUALITY[options.quality]["fast_mesh"]
+    report = progress or (lambda stage, fraction: None)
+
+    def stage(name, lo, hi):
+        return lambda s, f: report(name, lo + (hi - lo) * f)
+
+    reproj = options.mode == "reprojection"
+    t0 = time.perf_counter()
+    rough = rough_fit(kp, body, image_size, lifter=lifter, prior=prior,
+                      iterations=n_rough + (n_final if reproj else 0),
+                      progress=stage("rough fit", 0.0, 0.6), cancel=cancel,
+                      compute_vertices=False)
+    t_rough = time.perf_counter() - t0
+    info = {"rough_e2d": rough.extras.get("e2d")}
+    contact_terms, regions = None, []
+    t0 = time.perf_counter()
+    if not reproj:
+        if contacts_heatmap is not None and options.use_contacts:
+            report("contacts", 0.6)
+            with torch.no_grad():
+                v, _ = body.forward(rough.params["global_orient"], rough.params["body_pose"],
+                                    transl=rough.params["transl"])
+            rough.vertices = v[0].numpy()
+        contact_terms = _contact_terms(contacts_heatmap, kp, body, rough, options)
+        if contact_terms is not None:
+            regions = list(contact_terms.regions)
+    t_contacts = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if reproj:
+        go, bp = rough.params["global_orient"], rough.params["body_pose"]
+    else:
+        terms = FinalTerms(parallel=options.use_parallel,
+                           foreshortening=options.use_foreshortening,
+                           regularity=options.use_regularity,
+                           naturalness=options.use_naturalness,
+                           contacts=options.use_contacts, lambda_f=options.lambda_f)
+        go, bp, fit_info = final_fit(kp, body, rough, terms, prior=prior,
+                                     contacts=contact_terms, iterations=n_final,
+                                     fast=fast_mesh, progress=stage("final fit", 0.65, 1.0),
+                                     cancel=cancel)
+        info.update(fit_info)
+    params = final_params(body, go, bp, kp, rough)
+    with torch.no_grad():
+        _, joints = body.forward(params["global_orient"], params["body_pose"],
+                                 transl=params["transl"], return_verts=False)
+    t_final = time.perf_counter() - t0
+    report("done", 1.0)
+    timings.update({"contacts": timings.get("contacts", 0.0) + t_contacts,
+                    "fit": t_rough + t_final})
+    timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t_start
+    smplx = {k: v.detach().numpy().reshape(-1).astype(np.float32) for k, v in params.items()}
+    extras = {"mode": options.mode, "quality": options.quality,
+              "camera": {"metres_per_pixel": rough.scale,
+                         "origin_px": [float(rough.center[0]), float(rough.center[1])]},
+              "naturalness": "lifter (EFT)" if lifter is not None else (
+                  "pose prior" if prior is not None else "angle prior"),
+              "energies": {k: v for k, v in info.items() if v is not None}}
+    return PoseResult(image_path=str(image_path), image_size=tuple(int(v) for v in image_size),
+                      keypoints=kp, smplx=smplx, joints_3d=joints[0].numpy().astype(float),
+                      contacts=regions, timings_s=timings, extras=extras)
+
+
+def pose_from_image(image_path, options: FitOptions | None = None, progress=None,
+                    cancel=None) -> PoseResult:
+    """Detect the joints and self-contacts of the drawn figure, then fit the pose."""
+    from .image_io import load_image
+    from .keypoints import SketchNetworks, require_figure
+    options = (options or FitOptions()).check()
+    t_start = time.perf_counter()
+    report = progress or (lambda stage, fraction: None)
+    report("load", 0.0)
+    image = load_image(image_path)
+    t_load = time.perf_counter() - t_start
+    if cancel is not None and cancel.is_set():
+        raise Cancelled()
+    report("keypoints", 0.02)
+    t0 = time.perf_counter()
+    det = require_figure(SketchNetworks.shared().detect(image), Path(image_path).name)
+    t_kp = time.perf_counter() - t0
+    h, w = image.shape[:2]
+    heatmap = det.contact_heatmap if options.use_contacts else None
+    result = pose_from_keypoints(
+        det.keypoints, (w, h), options, contacts_heatmap=heatmap,
+        progress=lambda s, f: report(s, 0.1 + 0.9 * f), cancel=cancel,
+        image_path=str(image_path), timings={"load": t_load, "keypoints": t_kp})
+    result.timings_s["total"] = time.perf_counter() - t_start
+    result.extras["figure_confidence"] = float(det.figure_confidence)
+    return result

@@ -1,0 +1,132 @@
+"""Preview picture of a fit: the fitted skeleton over the sketch, and the posed body from the
+front (the viewer's view) and from the side, software-rendered with OpenCV (no GPU, no bpy).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .joint_names import KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
+
+PANEL = 360
+INPUT_COLOUR = (40, 40, 230)      # BGR: drawn joints (red)
+FIT_COLOUR = (200, 120, 20)       # fitted skeleton (blue)
+LEFT_COLOUR = (40, 160, 40)       # character's left side bones drawn greener
+
+
+def _cv2():
+    import cv2
+    return cv2
+
+
+def rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def render_mesh(vertices: np.ndarray, faces: np.ndarray, size: int = PANEL, view=np.eye(3),
+                colour=(180, 170, 150), bbox=None) -> np.ndarray:
+    """Flat-shaded orthographic render (painter's algorithm) of a mesh, viewer frame in
+    (x right, y up, z toward the viewer) after rotating by ``view``. Returns BGR uint8."""
+    cv2 = _cv2()
+    v = np.asarray(vertices, float) @ np.asarray(view).T
+    img = np.full((size, size, 3), 255, np.uint8)
+    lo, hi = (v[:, :2].min(0), v[:, :2].max(0)) if bbox is None else bbox
+    scale = 0.9 * size / max(float((hi - lo).max()), 1e-6)
+    mid = (lo + hi) / 2
+    px = np.stack([size / 2 + (v[:, 0] - mid[0]) * scale,
+                   size / 2 - (v[:, 1] - mid[1]) * scale], -1)
+    tri = v[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+    light = np.array([0.3, 0.4, 0.87])
+    shade = np.clip(np.abs(n @ light), 0.0, 1.0) * 0.75 + 0.25
+    front = n[:, 2] > -0.2                      # cull most back faces (closed mesh)
+    order = np.argsort(tri[:, :, 2].mean(1))
+    pts = np.round(px[faces] * 4).astype(np.int32)     # 2 bits of sub-pixel precision
+    base = np.array(colour, float)
+    for f in order:
+        if front[f]:
+            c = tuple(int(x) for x in base * shade[f])
+            cv2.fillConvexPoly(img, pts[f], c, lineType=cv2.LINE_AA, shift=2)
+    return img
+
+
+def _fit_to_panel(image: np.ndarray | None, image_size, size: int = PANEL):
+    """The sketch (or a blank page) scaled into a square panel; returns panel and pixel map."""
+    cv2 = _cv2()
+    w, h = int(image_size[0]), int(image_size[1])
+    k = size / max(w, h, 1)
+    panel = np.full((size, size, 3), 255, np.uint8)
+    ox, oy = (size - w * k) / 2, (size - h * k) / 2
+    if image is not None:
+        small = cv2.resize(image, (max(1, round(w * k)), max(1, round(h * k))),
+                           interpolation=cv2.INTER_AREA)
+        small = (255 - (255 - small.astype(np.float32)) * 0.45).astype(np.uint8)  # fade
+        y0, x0 = int(round(oy)), int(round(ox))
+        panel[y0:y0 + small.shape[0], x0:x0 + small.shape[1]] = small[:size - y0, :size - x0]
+    return panel, (lambda p: np.stack([ox + p[..., 0] * k, oy + p[..., 1] * k], -1))
+
+
+def draw_skeleton(panel, joints_px, colour, valid=None, thickness=2, radius=3):
+    cv2 = _cv2()
+    valid = np.ones(len(joints_px), bool) if valid is None else valid
+    for a, b in SKETCH_BONE_INDICES:
+        if valid[a] and valid[b]:
+            cv2.line(panel, tuple(np.round(joints_px[a]).astype(int)),
+                     tuple(np.round(joints_px[b]).astype(int)), colour, thickness, cv2.LINE_AA)
+    for i in np.nonzero(valid)[0]:
+        cv2.circle(panel, tuple(np.round(joints_px[i]).astype(int)), radius, colour, -1,
+                   cv2.LINE_AA)
+    return panel
+
+
+def preview_image(result, body=None, image: np.ndarray | None = None,
+                  reference_joints_px: np.ndarray | None = None) -> np.ndarray:
+    """Three panels side by side: sketch + input joints (red) + fitted skeleton (blue);
+    posed body from the front; posed body from the character's left side.
+
+    result: a ``PoseResult`` (its ``extras["camera"]`` maps the viewer frame to pixels).
+    reference_joints_px: optional (18, 2) extra skeleton drawn in green (e.g. a ground truth).
+    """
+    cv2 = _cv2()
+    if body is None:
+        from .pipeline import get_body
+        body = get_body()
+    cam = result.extras.get("camera", {})
+    s = float(cam.get("metres_per_pixel", 1.0))
+    cx, cy = cam.get("origin_px", (result.image_size[0] / 2, result.image_size[1] / 2))
+    panel, to_panel = _fit_to_panel(image, result.image_size)
+    kp = np.asarray(result.keypoints, float)
+    j = np.asarray(result.joints_3d)[list(KEYPOINT_SMPLX_INDICES)]
+    fit_px = np.stack([cx + j[:, 0] / s, cy - j[:, 1] / s], -1)
+    if reference_joints_px is not None:
+        draw_skeleton(panel, to_panel(np.asarray(reference_joints_px, float)), LEFT_COLOUR,
+                      thickness=1, radius=2)
+    draw_skeleton(panel, to_panel(kp[:, :2]), INPUT_COLOUR, kp[:, 2] > 0, thickness=1)
+    draw_skeleton(panel, to_panel(fit_px), FIT_COLOUR, thickness=2, radius=2)
+
+    p = {k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1)
+         for k, v in result.smplx.items()}
+    with torch.no_grad():
+        verts, _ = body.forward(p["global_orient"], p["body_pose"], p["left_hand_pose"],
+                                p["right_hand_pose"], p["jaw_pose"], p["leye_pose"],
+                                p["reye_pose"], transl=p["transl"])
+    v = verts[0].numpy()
+    faces = body.faces.numpy()
+    if len(faces) > 15000 and getattr(body, "contact_vertices", None) is not None:
+        v = v[body.contact_vertices.numpy()]            # the decimated mesh renders faster
+        faces = body.contact_faces.numpy()
+    front = render_mesh(v, faces)
+    side = render_mesh(v, faces, view=rotation_y(-np.pi / 2))
+    out = np.concatenate([panel, front, side], 1)
+    for i, label in enumerate(("sketch + fit", "front", "side")):
+        cv2.putText(out, label, (i * PANEL + 8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (60, 60, 60), 1, cv2.LINE_AA)
+    return out
+
+
+def write_preview(result, path, body=None, image=None, reference_joints_px=None):
+    cv2 = _cv2()
+    cv2.imwrite(str(path), preview_image(result, body, image, reference_joints_px))
+    return path
