@@ -388,9 +388,12 @@ def build(out_path, n_shape_samples=160, contact_target=6000, seed=0):
     rng = np.random.default_rng(seed)
     samples = []
     for _ in range(n_shape_samples):
-        samples.append(dict(gender=rng.uniform(0, 1), age=rng.uniform(0.6, 1.0),
-                            muscle=rng.uniform(0.15, 0.85), weight=rng.uniform(0.15, 0.85),
-                            height=rng.uniform(0.1, 0.9), proportions=rng.uniform(0.15, 0.85)))
+        # adults: the height phenotype is steep (0.1 ~ 11 cm), so it is drawn narrowly
+        # (about 8 cm standard deviation of stature together with the gender spread)
+        samples.append(dict(gender=rng.uniform(0, 1), age=rng.uniform(0.7, 1.0),
+                            muscle=rng.uniform(0.2, 0.8), weight=rng.uniform(0.2, 0.8),
+                            height=float(np.clip(rng.normal(height_param, 0.065), 0.2, 0.6)),
+                            proportions=rng.uniform(0.2, 0.8)))
     Vs, Js = [], []
     for i in range(0, n_shape_samples, 16):
         v, j = src.tposed(samples[i:i + 16])
@@ -405,7 +408,10 @@ def build(out_path, n_shape_samples=160, contact_target=6000, seed=0):
     shapedirs = dirs[:3 * nV].reshape(nV, 3, N_BETAS)
     joint_shapedirs = dirs[3 * nV:].reshape(55, 3, N_BETAS)
     expl = (S[:N_BETAS] ** 2).sum() / (S ** 2).sum()
-    print(f"shape PCA over {len(X)} bodies: {N_BETAS} components explain {expl:.4f} of variance")
+    hs = Vs[:, :, 1].max(1) - Vs[:, :, 1].min(1)
+    print(f"shape PCA over {len(X)} bodies (stature {hs.mean():.3f} +- {hs.std():.3f} m, "
+          f"{hs.min():.2f}..{hs.max():.2f}): {N_BETAS} components explain {expl:.4f} of "
+          f"the variance; per-component std {np.round(std[:N_BETAS], 3).tolist()}")
 
     # contact mesh on the skin piece
     skin_faces, n_pieces = body_component_faces(src.faces, nV)
