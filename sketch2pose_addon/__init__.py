@@ -1,0 +1,71 @@
+"""Sketch2Pose for Blender: pose a 3D character from a bitmap sketch.
+
+The Blender layer (operators, properties, ui, scene, preferences, batch) imports ``bpy`` and is
+loaded only by ``register()``; ``sketch2pose_addon.core`` is pure Python and imports without
+Blender.
+
+Loaded two ways:
+- as a Blender 4.2+ extension (``blender_manifest.toml``; the zip from ``build.py package``
+  bundles the wheels, the networks and the body), or
+- as a legacy add-on (``bl_info`` below) from a checkout, e.g. with Debian's Blender 3.4:
+  link or copy this folder into Blender's ``scripts/addons``. When the folder sits in a
+  checkout whose ``.venv/`` matches Blender's Python version, that venv's site-packages is
+  appended to ``sys.path`` so torch, onnxruntime and OpenCV come from there.
+"""
+import sys
+from pathlib import Path
+
+bl_info = {
+    "name": "Sketch2Pose",
+    "author": "Sketch2Pose for Blender contributors",
+    "version": (0, 1, 0),
+    "blender": (3, 4, 0),
+    "location": "3D View > Sidebar > Sketch2Pose",
+    "description": "Estimate a 3D character pose from a bitmap sketch (Brodt & Bessmeltsev 2022)",
+    "doc_url": "",
+    "category": "Animation",
+}
+
+_registered = []
+
+
+def _add_checkout_venv():
+    """Make a checkout's .venv packages importable (legacy add-on in a system Blender)."""
+    here = Path(__file__).resolve().parent
+    v = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    site = here.parent / ".venv" / "lib" / v / "site-packages"
+    if site.is_dir() and str(site) not in sys.path:
+        sys.path.append(str(site))       # appended: Blender's own numpy etc. keep priority
+
+
+def _retarget_ui():
+    try:
+        from . import retarget as rt      # bundled inside the extension
+    except ImportError:
+        try:
+            import retarget as rt         # a checkout: the repo's retarget/
+        except ImportError:
+            return None
+    try:
+        from importlib import import_module
+        ui = import_module(rt.__name__ + ".blender_ui")
+    except ImportError:
+        return None
+    return ui if hasattr(ui, "register") else None
+
+
+def register():
+    _add_checkout_venv()
+    from . import operators, preferences, properties, ui
+    modules = [preferences, properties, operators, ui]
+    rt = _retarget_ui()
+    if rt is not None:
+        modules.append(rt)
+    for m in modules:
+        m.register()
+        _registered.append(m)
+
+
+def unregister():
+    while _registered:
+        _registered.pop().unregister()

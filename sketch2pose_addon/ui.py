@@ -1,0 +1,170 @@
+"""The 3D View sidebar tab "Sketch2Pose" and the status-bar progress."""
+import bpy
+
+from . import operators
+
+
+def _retarget_box():
+    """The retarget package's panel box, when it is installed beside the add-on."""
+    try:
+        from . import retarget as rt               # bundled inside the extension
+    except ImportError:
+        try:
+            import retarget as rt                  # a checkout: the repo's retarget/
+        except ImportError:
+            return None
+    try:
+        from importlib import import_module
+        return getattr(import_module(rt.__name__ + ".blender_ui"), "draw_retarget_box", None)
+    except ImportError:
+        return None
+
+
+def draw_progress(layout, status, text=None):
+    text = text or f"{status.stage} {status.progress * 100:.0f}%"
+    if hasattr(layout, "progress"):           # Blender 4.0+
+        layout.progress(factor=status.progress, type="BAR", text=text)
+    else:
+        layout.label(text=text, icon="TIME")
+
+
+class SKETCH2POSE_PT_main(bpy.types.Panel):
+    bl_label = "Sketch2Pose"
+    bl_idname = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.sketch2pose
+        status = context.window_manager.sketch2pose_job
+
+        col = layout.column(align=True)
+        col.row(align=True).prop(settings, "image_source", expand=True)
+        if settings.image_source == "FILE":
+            col.prop(settings, "image_path", text="")
+        else:
+            col.template_ID(settings, "image", open="image.open")
+        col.prop(settings, "keypoints_path", text="Joints")
+
+        row = layout.row(align=True)
+        row.scale_y = 1.5
+        if operators.current_job() is not None:
+            draw_progress(row, status)
+            row.operator("sketch2pose.cancel", text="", icon="CANCEL")
+        else:
+            row.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
+        if status.message and operators.current_job() is None:
+            box = layout.box()
+            box.label(text=status.message, icon="ERROR" if status.message_is_error else "INFO")
+
+
+class SKETCH2POSE_PT_options(bpy.types.Panel):
+    bl_label = "Options"
+    bl_parent_id = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        settings = context.scene.sketch2pose
+        layout.prop(settings, "mode")
+        col = layout.column()
+        col.active = settings.mode == "SKETCH2POSE"
+        col.prop(settings, "lambda_f")
+        col.prop(settings, "use_contacts")
+        layout.prop(settings, "quality")
+        from . import preferences
+        prefs = preferences.get(context)
+        body = "Free body" if prefs is None or prefs.body == "FREE" else "SMPL-X model file"
+        layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
+
+
+class SKETCH2POSE_PT_adjust(bpy.types.Panel):
+    bl_label = "Hands and Head"
+    bl_parent_id = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+
+    @classmethod
+    def poll(cls, context):
+        return operators._result_armature(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        settings = context.scene.sketch2pose
+        for side in ("left", "right"):
+            row = layout.row(align=True)
+            row.prop(settings, f"{side}_hand_preset")
+            sub = row.row(align=True)
+            sub.active = getattr(settings, f"{side}_hand_preset") not in ("FITTED", "FLAT")
+            sub.prop(settings, f"{side}_hand_curl", text="")
+        layout.prop(settings, "head_turn", slider=True)
+        layout.operator("sketch2pose.keyframe_pose", icon="KEY_HLT")
+
+
+class SKETCH2POSE_PT_export(bpy.types.Panel):
+    bl_label = "Export"
+    bl_parent_id = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return operators._result_armature(context) is not None
+
+    def draw(self, context):
+        col = self.layout.column(align=True)
+        col.operator("sketch2pose.export_smplx", text="SMPL-X (.json + .npz)", icon="EXPORT")
+        col.operator("sketch2pose.export_bvh", text="BVH", icon="EXPORT")
+        col.operator("sketch2pose.export_fbx", text="FBX", icon="EXPORT")
+
+
+class SKETCH2POSE_PT_retarget(bpy.types.Panel):
+    bl_label = "Retarget"
+    bl_parent_id = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    @classmethod
+    def poll(cls, context):
+        return _retarget_box() is not None
+
+    def draw(self, context):
+        _retarget_box()(self.layout, context)
+
+
+def draw_status_bar(self, context):
+    """Progress of the running job in the status bar."""
+    if operators.current_job() is None:
+        return
+    status = context.window_manager.sketch2pose_job
+    row = self.layout.row(align=True)
+    draw_progress(row, status, f"Sketch2Pose: {status.stage} {status.progress * 100:.0f}%")
+    row.operator("sketch2pose.cancel", text="", icon="CANCEL")
+
+
+CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
+           SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
+
+
+def unregister():
+    bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
