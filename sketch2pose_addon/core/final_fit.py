@@ -14,9 +14,10 @@ import torch
 
 from . import lbs
 from .errors import Cancelled
-from .foreshortening import sketch_bone_vectors, target_foreshortening
+from .foreshortening import target_foreshortening
 from .losses import (angle_prior, bone_vectors, foreshortening_loss, parallel_loss,
-                     regularity_loss, regularity_targets, BONE_CHILDREN, BONE_PARENTS)
+                     regularity_loss, regularity_targets, drawn_bones, BONE_CHILDREN,
+                     BONE_PARENTS)
 from .rough_fit import KP_IDX, RoughFit, body_joints, smplx_params
 
 
@@ -34,15 +35,11 @@ class FinalTerms:
     regularity_scope: str = "related"     # "related" (losses.RELATED_PAIRS) or "all"
 
 
-def drawn_bones_viewer(keypoints: np.ndarray) -> np.ndarray:
+def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
     """Drawn 2D bones (17, 2) in viewer orientation (y up), pixels."""
-    b = sketch_bone_vectors(np.asarray(keypoints, float)[:, :2])
-    return b * np.array([1.0, -1.0])
-
-
-def bone_valid(keypoints: np.ndarray) -> np.ndarray:
-    v = np.asarray(keypoints)[:, 2] > 0
-    return v[BONE_PARENTS.numpy()] & v[BONE_CHILDREN.numpy()]
+    kp = np.asarray(keypoints, float)[:, :2]
+    pa = BONE_PARENTS.numpy() if parents is None else np.asarray(parents)
+    return (kp[BONE_CHILDREN.numpy()] - kp[pa]) * np.array([1.0, -1.0])
 
 
 def posed_mesh(body, go, bp, transl, fast: bool):
@@ -75,10 +72,10 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     """
     terms = terms or FinalTerms()
     kp = np.asarray(keypoints, float)
-    valid = bone_valid(kp)
-    drawn = drawn_bones_viewer(kp)
+    parents, valid = drawn_bones(kp[:, 2] > 0)
+    drawn = drawn_bones_viewer(kp, parents)
     rough_j = rough.joints_viewer[list(KP_IDX)]
-    rough_bones = sketch_bone_vectors(rough_j)
+    rough_bones = rough_j[BONE_CHILDREN.numpy()] - rough_j[parents]
     lengths = np.linalg.norm(rough_bones, axis=-1)
     phi = target_foreshortening(rough_bones, valid)
     pairs, signs, feet = regularity_targets(drawn * rough.scale, valid,
@@ -100,7 +97,7 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             j = j55[:, :22]
         else:
             j = body_joints(body, go, bp, transl)
-        b3 = bone_vectors(j[:, KP_IDX])
+        b3 = bone_vectors(j[:, KP_IDX], parents)
         b2 = b3[..., :2]
         parts = {}
         if terms.parallel:
@@ -136,21 +133,27 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     return go.detach(), bp.detach(), info
 
 
-def align_translation(body, go, bp, keypoints, rough: RoughFit) -> torch.Tensor:
-    """transl (1, 3) that puts the posed figure's visible keypoints on the drawn ones (least
-    squares, the rough fit's camera) with pelvis depth 0."""
+def align_camera(body, go, bp, keypoints, rough: RoughFit):
+    """Re-fit the orthographic camera to the final pose: the scale and 2D translation that
+    put the posed figure's drawn joints on the drawing (least squares), pelvis depth 0.
+
+    The final terms see only bone directions and projected lengths, so the figure can come
+    out bigger or shifted against the rough fit. Returns (transl (1, 3), scale, center)."""
     kp = np.asarray(keypoints, float)
     vis = kp[:, 2] > 0
     with torch.no_grad():
         j = body_joints(body, go, bp)[0].numpy()
-    drawn = rough.to_viewer(kp[:, :2])
-    jk = j[list(KP_IDX)]
-    if vis.any():
-        txy = (drawn[vis] - jk[vis, :2]).mean(0)
-    else:
-        txy = rough.params["transl"][0, :2].numpy()
-    return torch.tensor([[txy[0], txy[1], -j[0, 2]]], dtype=torch.float32)
+    jk = j[list(KP_IDX)][vis, :2]
+    drawn = rough.to_viewer(kp[vis, :2]) / rough.scale     # pixels about the origin, y up
+    jm, dm = jk.mean(0), drawn.mean(0)
+    denom = float(((drawn - dm) ** 2).sum())
+    k = float(((jk - jm) * (drawn - dm)).sum()) / denom if denom > 0 else rough.scale
+    s = k if k > 0 else rough.scale                        # metres per pixel
+    txy = dm * s - jm
+    return torch.tensor([[txy[0], txy[1], -j[0, 2]]], dtype=torch.float32), s, rough.center
 
 
-def final_params(body, go, bp, keypoints, rough: RoughFit) -> dict:
-    return smplx_params(go, bp, align_translation(body, go, bp, keypoints, rough))
+def final_params(body, go, bp, keypoints, rough: RoughFit):
+    """SMPL-X parameters of the final pose and its camera (scale, center)."""
+    transl, s, center = align_camera(body, go, bp, keypoints, rough)
+    return smplx_params(go, bp, transl), s, center

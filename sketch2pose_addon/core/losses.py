@@ -21,9 +21,31 @@ FOOT_BONES = tuple(i for i, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_to
 REGULARITY_ANGLE = math.radians(17.0)      # Hess and Field 1999, as in the paper
 
 
-def bone_vectors(joints18: torch.Tensor) -> torch.Tensor:
-    """(B, 18, D) keypoint positions -> (B, 17, D) bone vectors (child - parent)."""
-    return joints18[:, BONE_CHILDREN] - joints18[:, BONE_PARENTS]
+def bone_vectors(joints18: torch.Tensor, parents=None) -> torch.Tensor:
+    """(B, 18, D) keypoint positions -> (B, 17, D) bone vectors (child - parent).
+
+    ``parents`` (17,) optionally replaces each bone's parent joint (see ``drawn_bones``)."""
+    pa = BONE_PARENTS if parents is None else torch.as_tensor(parents, dtype=torch.long)
+    return joints18[:, BONE_CHILDREN] - joints18[:, pa]
+
+
+def drawn_bones(visible) -> tuple[np.ndarray, np.ndarray]:
+    """The bones the 2D terms can use when some joints are not drawn.
+
+    A bone whose parent joint is missing is measured from the nearest drawn ancestor instead
+    (no spine drawn: the pelvis -> neck line stands for the torso). Returns (parents (17,)
+    keypoint indices, valid (17,) bool: child drawn and some ancestor drawn)."""
+    vis = np.asarray(visible, bool)
+    parent_of = {KEYPOINT_INDEX[b]: KEYPOINT_INDEX[a] for a, b in SKETCH_BONES}
+    parents = BONE_PARENTS.numpy().copy()
+    valid = np.zeros(len(SKETCH_BONES), bool)
+    for i, (a, b) in enumerate(SKETCH_BONES):
+        p = KEYPOINT_INDEX[a]
+        while not vis[p] and p in parent_of:
+            p = parent_of[p]
+        parents[i] = p
+        valid[i] = bool(vis[KEYPOINT_INDEX[b]] and vis[p])
+    return parents, valid
 
 
 def _masked_sum(values: torch.Tensor, mask) -> torch.Tensor:

@@ -180,7 +180,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                                      fast=fast_mesh, progress=stage("final fit", 0.65, 1.0),
                                      cancel=cancel)
         info.update(fit_info)
-    params = final_params(body, go, bp, kp, rough)
+    params, scale, center = final_params(body, go, bp, kp, rough)
     with torch.no_grad():
         _, joints = body.forward(params["global_orient"], params["body_pose"],
                                  transl=params["transl"], return_verts=False)
@@ -191,8 +191,8 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t_start
     smplx = {k: v.detach().numpy().reshape(-1).astype(np.float32) for k, v in params.items()}
     extras = {"mode": options.mode, "quality": options.quality,
-              "camera": {"metres_per_pixel": rough.scale,
-                         "origin_px": [float(rough.center[0]), float(rough.center[1])]},
+              "camera": {"metres_per_pixel": float(scale),
+                         "origin_px": [float(center[0]), float(center[1])]},
               "naturalness": "lifter (EFT)" if lifter is not None else (
                   "pose prior" if prior is not None else "angle prior"),
               "energies": {k: v for k, v in info.items() if v is not None}}
