@@ -138,6 +138,29 @@ def main(argv=None):
     hb = ([-0.13, head[1] - 0.08], [0.13, head[1] + 0.18])
     chd = label(render(V[cvid], cf, view="front", box=hb, face_colors=fc), "contact mesh head")
     cv2.imwrite(str(out / "contact_mesh.png"), np.concatenate([cfr, chd], 1))
+    # shape space: betas 0 and 1 at -2 / +2 standard deviations, front view, same scale
+    imgs = []
+    if body.num_betas:
+        box = ([-1.0, -1.15], [1.0, 1.1])
+        for k in (0, 1, 2):
+            for s in (-2.0, 2.0):
+                b = torch.zeros(1, body.num_betas)
+                b[0, k] = s
+                vb, jb = body(**{**body.zero_pose(), "betas": b})
+                im = render(vb[0].numpy(), F, jb[0].numpy(), par, "front", size=400, box=box)
+                imgs.append(label(im, f"beta{k} {s:+.0f}"))
+        cv2.imwrite(str(out / "shape_space.png"),
+                    np.concatenate([np.concatenate(imgs[:3], 1), np.concatenate(imgs[3:], 1)]))
+
+    # shoulder and armpit close-up (front and back) of the baked T-pose
+    sh = J[SMPLX_INDEX["left_shoulder"]]
+    boxs = ([sh[0] - 0.2, sh[1] - 0.2], [sh[0] + 0.2, sh[1] + 0.15])
+    back = np.array([[-1.0, 0, 0], [0, 1.0, 0], [0, 0, -1.0]])
+    fr = label(render(V, F, J, par, "front", box=boxs), "left shoulder, front")
+    bk = label(render(V @ back.T, F, J @ back.T, par, "front",
+                      box=([-sh[0] - 0.2, sh[1] - 0.2], [-sh[0] + 0.2, sh[1] + 0.15])),
+               "left shoulder, back")
+    cv2.imwrite(str(out / "shoulder.png"), np.concatenate([fr, bk], 1))
     print("wrote", sorted(str(p) for p in out.glob("*.png")))
 
 

@@ -203,7 +203,8 @@ class BodyModel:
                                   jaw_pose, leye_pose, reye_pose, betas, transl)
         v = self.contact_template.to(R.dtype).unsqueeze(0)
         if betas is not None and self.contact_shapedirs is not None:
-            betas = torch.as_tensor(betas).to(R.dtype).reshape(-1, betas.shape[-1])
+            betas = torch.as_tensor(betas).to(R.dtype)
+            betas = betas.reshape(-1, betas.shape[-1])
             k = min(betas.shape[1], self.num_betas)
             v = v + torch.einsum("vck,bk->bvc", self.contact_shapedirs[..., :k].to(R.dtype),
                                  betas[:, :k])

@@ -34,6 +34,26 @@ def _parent_list(parents):
     return [int(p) for p in parents]
 
 
+_LEVELS = {}
+
+
+def _levels(par):
+    """Joints grouped by depth in the tree: [(joint indices, their parents)], cached."""
+    key = tuple(par)
+    if key not in _LEVELS:
+        depth = [0] * len(par)
+        for j in range(1, len(par)):
+            if not 0 <= par[j] < j:
+                raise ValueError("parents must list every parent before its children")
+            depth[j] = depth[par[j]] + 1
+        levels = []
+        for d in range(1, max(depth) + 1):
+            js = [j for j in range(len(par)) if depth[j] == d]
+            levels.append((torch.tensor(js), torch.tensor([par[j] for j in js])))
+        _LEVELS[key] = levels
+    return _LEVELS[key]
+
+
 def forward_kinematics(rot_mats: torch.Tensor, joints_rest: torch.Tensor, parents):
     """Pose a skeleton.
 
@@ -47,22 +67,19 @@ def forward_kinematics(rot_mats: torch.Tensor, joints_rest: torch.Tensor, parent
     B, J = rot_mats.shape[:2]
     if joints_rest.dim() == 2:
         joints_rest = joints_rest.unsqueeze(0).expand(B, -1, -1)
-    rel = joints_rest.clone()
-    idx = torch.tensor(par[1:], device=joints_rest.device)
-    rel[:, 1:] = joints_rest[:, 1:] - joints_rest[:, idx]
-    rots = [rot_mats[:, 0]]
-    locs = [rel[:, 0]]
-    for j in range(1, J):
-        p = par[j]
-        rots.append(rots[p] @ rot_mats[:, j])
-        locs.append(locs[p] + (rots[p] @ rel[:, j, :, None])[..., 0])
-    R = torch.stack(rots, dim=1)
-    t = torch.stack(locs, dim=1)
-    T = torch.zeros(B, J, 4, 4, dtype=R.dtype, device=R.device)
-    T[..., :3, :3] = R
-    T[..., :3, 3] = t
-    T[..., 3, 3] = 1.0
-    return t, T
+    rel = torch.cat([joints_rest[:, :1],
+                     joints_rest[:, 1:] - joints_rest[:, torch.tensor(par[1:])]], dim=1)
+    # one batched step per tree level (11 for SMPL-X) instead of one per joint
+    Rw = rot_mats
+    tw = rel
+    for js, ps in _levels(par):
+        Rp = Rw[:, ps]
+        Rw = Rw.index_copy(1, js, Rp @ rot_mats[:, js])
+        tw = tw.index_copy(1, js, tw[:, ps] + (Rp @ rel[:, js, :, None])[..., 0])
+    T = torch.cat([torch.cat([Rw, tw[..., None]], dim=-1),
+                   torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=Rw.dtype,
+                                device=Rw.device).expand(B, J, 1, 4)], dim=-2)
+    return tw, T
 
 
 def skinning_transforms(world: torch.Tensor, joints_rest: torch.Tensor) -> torch.Tensor:
