@@ -73,6 +73,17 @@ def test_fk_and_lbs_match_numpy(body):
     np.testing.assert_allclose(joints2[0].numpy(), ref_j, atol=1e-10)
 
 
+def test_fk_on_body_subtree(body):
+    """The first 22 joints (body without hands/face) are a valid tree on their own."""
+    rng = np.random.default_rng(5)
+    rv = rng.normal(size=(22, 3)) * 0.5
+    J = body.joints_rest.double().numpy()[:22]
+    joints, _ = lbs.forward_kinematics(lbs.batch_rodrigues(torch.tensor(rv)[None]),
+                                       torch.tensor(J), body.parents[:22])
+    G = np_fk(rv, J, SMPLX_PARENTS[:22])
+    np.testing.assert_allclose(joints[0].numpy(), G[:, :3, 3], atol=1e-10)
+
+
 def test_body_forward_parameters_match_numpy(body):
     rng = np.random.default_rng(2)
     rv = rng.normal(size=(2, 55, 3)) * 0.3
@@ -89,13 +100,15 @@ def test_body_forward_parameters_match_numpy(body):
                               transl[b])
         np.testing.assert_allclose(v[b].numpy(), ref_v, atol=2e-5)
         np.testing.assert_allclose(j[b].numpy(), ref_j, atol=2e-5)
+    betas = t(rng.normal(size=(2, 10)))
     cv, cj = body.contact_forward(global_orient=t(rv[:, 0]),
-                                  body_pose=t(rv[:, 1:22].reshape(2, -1)), transl=t(transl))
+                                  body_pose=t(rv[:, 1:22].reshape(2, -1)), transl=t(transl),
+                                  betas=betas)
     v2, j2 = body(global_orient=t(rv[:, 0]), body_pose=t(rv[:, 1:22].reshape(2, -1)),
-                  transl=t(transl))
+                  transl=t(transl), betas=betas)
     np.testing.assert_allclose(cv.numpy(), v2[:, body.contact_vertices].numpy(), atol=1e-5)
     _, j3 = body(global_orient=t(rv[:, 0]), body_pose=t(rv[:, 1:22].reshape(2, -1)),
-                 transl=t(transl), return_verts=False)
+                 transl=t(transl), betas=betas, return_verts=False)
     np.testing.assert_allclose(j3.numpy(), j2.numpy(), atol=1e-6)
 
 
