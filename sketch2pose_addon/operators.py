@@ -12,7 +12,6 @@ get no events, so there the operator runs the job to the end before it returns; 
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import queue
 import sys
@@ -28,7 +27,6 @@ from bpy_extras.io_utils import ExportHelper
 
 from . import preferences, scene
 from .core.errors import Cancelled, InputError
-from .core.joint_names import KEYPOINT_NAMES
 
 PUMP_INTERVAL_S = 0.05      # timer period while a job runs
 APPLY_BUDGET_S = 0.02       # main-thread time per timer tick when putting the result in
@@ -50,35 +48,6 @@ def import_core():
 
 
 # ---------------------------------------------------------------------------------- request
-def read_keypoints_file(path) -> np.ndarray:
-    """(18,3) joints from a JSON object with a ``keypoints`` member (interfaces.md):
-    ``{name: [x, y] or [x, y, confidence]}``; joints it omits are not drawn."""
-    try:
-        data = json.loads(open(path, encoding="utf-8").read())
-        kp = data["keypoints"]
-        if not isinstance(kp, dict):
-            raise TypeError
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such joints file") from None
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError):
-        raise InputError(f"{path}: not a joints file (a JSON object with a 'keypoints' "
-                         "member mapping joint names to [x, y])") from None
-    unknown = sorted(set(kp) - set(KEYPOINT_NAMES))
-    if unknown and not set(kp) & set(KEYPOINT_NAMES):
-        raise InputError(f"{path}: joints file names none of the 18 sketch joints "
-                         f"(found {', '.join(unknown[:4])}...)")
-    out = np.zeros((18, 3))
-    for i, name in enumerate(KEYPOINT_NAMES):
-        if name in kp:
-            v = np.asarray(kp[name], float).ravel()
-            if v.size not in (2, 3) or not np.all(np.isfinite(v)):
-                raise InputError(f"{path}: joint {name!r} is not [x, y] or [x, y, confidence]")
-            out[i, :v.size] = v
-            if v.size == 2:
-                out[i, 2] = 1.0
-    return out
-
-
 def _image_to_file(image) -> str:
     """A file path for a Blender image: its own file, or a temporary PNG of its pixels."""
     path = bpy.path.abspath(image.filepath, library=image.library) if image.filepath else ""
@@ -127,7 +96,8 @@ def make_request(context) -> PoseRequest:
     img = image_io.load_image(path)           # refuses missing/corrupt/empty/huge images
     keypoints = None
     if settings.keypoints_path:
-        keypoints = read_keypoints_file(bpy.path.abspath(settings.keypoints_path))
+        from .cli import load_keypoints_file
+        keypoints, _ = load_keypoints_file(bpy.path.abspath(settings.keypoints_path))
     body_path = preferences.body_path(context)
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
@@ -181,8 +151,7 @@ class PoseJob:
             if req.keypoints is not None:
                 result = pipeline.pose_from_keypoints(
                     req.keypoints, req.image_size, options=req.options,
-                    progress=progress, cancel=self.cancel_event)
-                result.image_path = req.image_path
+                    progress=progress, cancel=self.cancel_event, image_path=req.image_path)
             else:
                 result = pipeline.pose_from_image(req.image_path, options=req.options,
                                                   progress=progress, cancel=self.cancel_event)
