@@ -36,6 +36,7 @@ from sketch2pose_addon.core.joint_names import SMPLX_JOINT_NAMES, SMPLX_PARENTS 
 TARGET_HEIGHT = 1.72
 GEODESIC_FAR_M = 0.30
 N_BETAS = 10
+THUMB_SPREAD = np.radians(45.0)
 
 LICENCE = ("Derived from anny (https://github.com/naver/anny): code Apache-2.0 by NAVER Corp.; "
            "the MakeHuman/MPFB2 mesh, rig and shape targets it uses are CC0 1.0.")
@@ -186,6 +187,10 @@ def tpose_rotations(J, tips):
                 # below it), keeping its spread
                 flat = d - np.array([0, d[1], 0])
                 flat /= np.linalg.norm(flat)
+                # and at most 45 deg away from the hand's axis in that plane
+                spread = np.arctan2(flat[2], sx * flat[0])
+                spread = np.clip(spread, -THUMB_SPREAD, THUMB_SPREAD)
+                flat = np.array([sx * np.cos(spread), 0, np.sin(spread)])
                 target = np.cos(0.35) * flat + np.sin(0.35) * np.array([0, -1.0, 0])
                 target = target * np.linalg.norm(d)
                 G[j1] = rot_between(d, target) @ G[wr]
