@@ -378,9 +378,14 @@ def update_live_pose(arm_obj, settings, part: str) -> None:
 def image_similarity(result: PoseResult):
     """(scale, bx, by): pixels (u right, v down) -> viewer x = s*u + bx, y = -s*v + by.
 
-    Least squares between the drawn keypoints and the fitted joints' x, y (the fit is
-    orthographic, so this is the camera that relates the sketch to the result).
+    The fit's own orthographic camera when the result carries it (``extras["camera"]``),
+    else least squares between the drawn keypoints and the fitted joints' x, y.
     """
+    cam = (result.extras or {}).get("camera") or {}
+    if cam.get("metres_per_pixel") and cam.get("origin_px") is not None:
+        s = float(cam["metres_per_pixel"])
+        cx, cy = (float(c) for c in cam["origin_px"])
+        return s, -s * cx, s * cy
     kp = np.asarray(result.keypoints, float)
     j = np.asarray(result.joints_3d, float)[list(KEYPOINT_SMPLX_INDICES)]
     ok = kp[:, 2] > 0

@@ -1,0 +1,324 @@
+"""The Blender add-on, driven through the bpy module (background mode).
+
+In background mode timers never fire, so the threaded job is exercised by pumping it here the
+way the timer would (``operators.pump_job``); the plain operator call runs the job to the end.
+"""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)
+
+import sketch2pose_addon as addon  # noqa: E402
+from sketch2pose_addon.core import hands  # noqa: E402
+from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SMPLX_INDEX,  # noqa: E402
+                                                SMPLX_JOINT_NAMES, SMPLX_PARENTS)
+
+ROOT = Path(__file__).resolve().parent.parent
+SKETCH = ROOT / "examples" / "char1.png"
+
+
+def networks_installed():
+    return any((ROOT / "models").glob("*.onnx"))
+
+
+@pytest.fixture(scope="module")
+def joints_file(tmp_path_factory):
+    """char1's hand-made joints as an 18-name joints file (the annotation's AnimatedDrawings
+    names map one to one; it has no chest and no toes, which count as not drawn)."""
+    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
+          if n in ann and not n.endswith("_toe")}
+    path = tmp_path_factory.mktemp("joints") / "char1_joints.json"
+    path.write_text(json.dumps({"keypoints": kp}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def registered():
+    bpy.ops.wm.read_homefile(use_empty=True)
+    addon.register()
+    yield
+    addon.unregister()
+
+
+def _use_sketch(joints_file, path=SKETCH):
+    s = bpy.context.scene.sketch2pose
+    s.image_source = "FILE"
+    s.image_path = str(path)
+    # the networks' path once they are installed, else the hand-made joints
+    s.keypoints_path = "" if networks_installed() else str(joints_file)
+    return s
+
+
+@pytest.fixture(scope="module")
+def posed(registered, joints_file):
+    s = _use_sketch(joints_file)
+    assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    return s
+
+
+def _scene_snapshot():
+    """Objects, data-blocks and every pose bone's matrix: what a no-op must leave alone."""
+    bpy.context.view_layer.update()
+    poses = {(o.name, pb.name): np.array(pb.matrix).round(7).tobytes()
+             for o in bpy.data.objects if o.type == "ARMATURE" for pb in o.pose.bones}
+    return (sorted(o.name for o in bpy.data.objects), len(bpy.data.meshes),
+            len(bpy.data.armatures), len(bpy.data.images), len(bpy.data.curves), poses)
+
+
+def _pose_matrices(arm):
+    bpy.context.view_layer.update()
+    return {pb.name: np.array(pb.matrix) for pb in arm.pose.bones}
+
+
+def _descendants(name):
+    out, frontier = {name}, [SMPLX_INDEX[name]]
+    while frontier:
+        p = frontier.pop()
+        for i, q in enumerate(SMPLX_PARENTS):
+            if q == p:
+                out.add(SMPLX_JOINT_NAMES[i])
+                frontier.append(i)
+    return out
+
+
+# ------------------------------------------------------------------------------ registration
+def test_register_unregister_twice():
+    for _ in range(2):
+        addon.register()
+        assert hasattr(bpy.types.Scene, "sketch2pose")
+        assert bpy.ops.sketch2pose.pose_from_sketch.get_rna_type().name == "Pose from Sketch"
+        assert "SKETCH2POSE_PT_main" in dir(bpy.types)
+        addon.unregister()
+        assert not hasattr(bpy.types.Scene, "sketch2pose")
+        assert "SKETCH2POSE_PT_main" not in dir(bpy.types)
+
+
+def test_core_imports_without_bpy():
+    import subprocess
+    import sys
+    code = ("import sys; sys.modules['bpy'] = None; import sketch2pose_addon.core.result, "
+            "sketch2pose_addon.core.hands, sketch2pose_addon; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert out.stdout.strip() == "ok", out.stderr
+
+
+# ------------------------------------------------------------------------------ the result
+def test_operator_builds_smplx_armature_matching_core(posed):
+    from sketch2pose_addon import scene
+    from sketch2pose_addon.core.body_model import load_body
+    arm = posed.armature
+    assert arm is not None and arm.type == "ARMATURE"
+    assert len(arm.data.bones) == 55
+    assert sorted(b.name for b in arm.data.bones) == sorted(SMPLX_JOINT_NAMES)
+    for name, p in zip(SMPLX_JOINT_NAMES, SMPLX_PARENTS):
+        b = arm.data.bones[name]
+        assert (b.parent.name if b.parent else None) == (SMPLX_JOINT_NAMES[p] if p >= 0 else None)
+    result = scene.result_from_prop(arm)
+    joints_b = scene.joints_world(arm)
+    # the core's joints_3d, viewer frame -> Blender: (x, y, z) -> (x, -z, y)
+    expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+    assert np.abs(joints_b - expected).max() < 1e-3
+    # and the same joints recomputed from the SMPL-X parameters with the body model
+    body = load_body()
+    params = {k: torch.as_tensor(v)[None] for k, v in result.smplx.items()}
+    verts, joints = body.forward(**params)
+    assert np.abs(joints_b - scene.to_blender(joints[0].numpy())).max() < 1e-3
+    # the body mesh is skinned by the armature exactly like the core's LBS
+    body_obj = posed.body
+    assert body_obj.parent == arm and body_obj.modifiers[0].object == arm
+    assert {g.name for g in body_obj.vertex_groups} == set(SMPLX_JOINT_NAMES)
+    mesh = body_obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+    co = np.empty(len(mesh.vertices) * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    assert np.abs(co.reshape(-1, 3) - scene.to_blender(verts[0].numpy())).max() < 1e-3
+    # upright figure: head above pelvis in Blender's Z-up frame
+    assert joints_b[SMPLX_INDEX["head"], 2] > joints_b[SMPLX_INDEX["pelvis"], 2] + 0.3
+
+
+def test_reference_image_and_2d_joints_align_with_result(posed):
+    from sketch2pose_addon import scene
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
+    ref, j2d, arm = posed.reference, posed.joints_2d, posed.armature
+    assert ref.empty_display_type == "IMAGE" and tuple(ref.data.size) == (508, 602)
+    result = scene.result_from_prop(arm)
+    bpy.context.view_layer.update()
+    w, h = result.image_size
+    side = max(w, h)
+    # where each drawn joint's pixel lies in the world on the image Empty (local XY plane,
+    # display size = the larger side, offset -0.5 centres it)
+    kp = result.keypoints
+    drawn = kp[:, 2] > 0
+    local = np.stack([(kp[:, 0] - w / 2) / side, (h / 2 - kp[:, 1]) / side,
+                      np.zeros(18), np.full(18, 1 / ref.empty_display_size)], 1)
+    world = (np.array(ref.matrix_world) @ (local * ref.empty_display_size).T).T[:, :3]
+    fitted = scene.joints_world(arm)[list(KEYPOINT_SMPLX_INDICES)]
+    # the Empty shows the sketch through the fit's orthographic camera ...
+    sc, bx, by = scene.image_similarity(result)
+    assert np.allclose(world[:, 0], sc * kp[:, 0] + bx, atol=1e-4)
+    assert np.allclose(world[:, 2], -sc * kp[:, 1] + by, atol=1e-4)
+    camera = result.extras.get("camera")
+    if camera:
+        assert np.isclose(sc, camera["metres_per_pixel"])
+    # ... so in Blender's Front view (x right, z up) the drawn joints lie on the pose: centred
+    # on it, off by a few cm each (a drawing is not exactly a projection of a human body)
+    offset = (world - fitted)[drawn][:, [0, 2]]
+    assert np.linalg.norm(offset.mean(0)) < 0.01
+    assert np.linalg.norm(offset, axis=1).mean() < 0.15
+    assert (world[:, 1] > scene.joints_world(arm)[:, 1].max()).all()     # behind the body
+    assert j2d.type == "CURVE" and len(j2d.data.splines) >= 10
+    pts = np.array([p.co[:3] for sp in j2d.data.splines for p in sp.points])
+    assert np.allclose(pts[:, 1], pts[0, 1])                           # in one plane
+
+
+def test_rerun_replaces_the_pose(posed, joints_file):
+    names = sorted(o.name for o in bpy.data.objects)
+    arm = posed.armature
+    posed.mode = "REPROJECTION"
+    try:
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    finally:
+        posed.mode = "SKETCH2POSE"
+    assert sorted(o.name for o in bpy.data.objects) == names
+    assert posed.armature == arm and len(bpy.data.armatures) == 1
+
+
+# ------------------------------------------------------------------------------ live sliders
+@pytest.mark.parametrize("prop, value, bones", [
+    ("left_hand_preset", "FIST", "left_hand"),
+    ("right_hand_preset", "PALMAR_FLEXION", "right_hand"),
+    ("head_turn", np.radians(40), "head"),
+])
+def test_sliders_move_only_their_bones(posed, prop, value, bones):
+    from sketch2pose_addon import scene
+    arm = posed.armature
+    before = _pose_matrices(arm)
+    setattr(posed, prop, value)
+    try:
+        after = _pose_matrices(arm)
+        moved = {n for n in SMPLX_JOINT_NAMES
+                 if not np.allclose(before[n], after[n], atol=1e-6)}
+        if bones == "head":
+            expected = _descendants("neck")
+            # the turn is about the neck's axis: the head joint stays put
+            assert np.allclose(before["head"][:3, 3], after["head"][:3, 3], atol=1e-5)
+        else:
+            expected = set(scene.HAND_JOINTS[bones.split("_")[0]])
+        assert moved == expected
+    finally:
+        setattr(posed, prop, "FITTED" if prop.endswith("preset") else 0.0)
+    restored = _pose_matrices(arm)
+    assert all(np.allclose(before[n], restored[n], atol=1e-6) for n in SMPLX_JOINT_NAMES)
+
+
+def test_fist_curls_fingers_towards_the_palm():
+    from sketch2pose_addon.core.body_model import load_body
+    body = load_body()
+    zeros = torch.zeros(1, 63)
+    go = torch.zeros(1, 3)
+    _, flat = body.forward(go, zeros, return_verts=False)
+    for side in ("left", "right"):
+        pose = torch.as_tensor(hands.hand_pose("fist", 1.0, side))[None]
+        _, fist = body.forward(go, zeros, **{f"{side}_hand_pose": pose}, return_verts=False)
+        tip = SMPLX_INDEX[f"{side}_middle3"]
+        # T-pose, palms down: curling the fingers brings the tips down (-Y) and inwards
+        assert fist[0, tip, 1] < flat[0, tip, 1] - 0.03
+        assert abs(fist[0, tip, 0]) < abs(flat[0, tip, 0]) - 0.03
+    assert np.allclose(hands.hand_pose("flat", 1.0, "left"), 0)
+    assert np.allclose(hands.hand_pose("fist", 0.0, "right"), 0)
+    half = hands.hand_pose("relaxed", 0.5, "left")
+    assert np.allclose(half * 2, hands.hand_pose("relaxed", 1.0, "left"), atol=1e-6)
+    left, right = hands.hand_pose("fist", 1, "left"), hands.hand_pose("fist", 1, "right")
+    assert np.allclose(right.reshape(15, 3), left.reshape(15, 3) * [1, -1, -1])
+    with pytest.raises(ValueError):
+        hands.hand_pose("claw")
+
+
+def test_turn_head_keeps_neck_direction():
+    neck_pose = np.array([0.2, -0.1, 0.3])
+    axis = np.array([0.0, 1.0, 0.05])
+    turned = hands.turn_head(neck_pose, 30, axis)
+    R = hands._rotmat
+    a = axis / np.linalg.norm(axis)
+    assert np.allclose(R(turned) @ a, R(neck_pose) @ a, atol=1e-6)
+    angle = np.degrees(np.arccos((np.trace(R(neck_pose).T @ R(turned)) - 1) / 2))
+    assert abs(angle - 30) < 1e-4
+    assert np.allclose(hands.turn_head(neck_pose, 0, axis), neck_pose, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------ the job
+def test_cancel_mid_run_leaves_the_scene_as_it_was(posed):
+    from sketch2pose_addon import operators
+    before = _scene_snapshot()
+    assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
+    job = operators.current_job()
+    assert job is not None and not bpy.ops.sketch2pose.pose_from_sketch.poll()
+    status = bpy.context.window_manager.sketch2pose_job
+    # pump as the timer would until the fit reports progress, then cancel
+    while job.thread.is_alive() and status.progress <= 0.0:
+        assert operators.pump_job() is not None
+        job.thread.join(0.02)
+    assert bpy.ops.sketch2pose.cancel() == {"FINISHED"}
+    while operators.pump_job() is not None:
+        job.thread.join(0.02)
+    assert job.outcome == "cancelled", job.message
+    assert operators.current_job() is None and not status.running
+    assert _scene_snapshot() == before
+
+
+def test_threaded_job_applies_result_in_slices(posed):
+    from sketch2pose_addon import operators, scene
+    posed.mode = "REPROJECTION"
+    try:
+        assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
+        job = operators.current_job()
+        while operators.pump_job() is not None:
+            job.thread.join(0.01)
+    finally:
+        posed.mode = "SKETCH2POSE"
+    assert job.outcome == "finished", job.message
+    result = scene.result_from_prop(posed.armature)
+    assert result.extras.get("mode") == "reprojection"
+    expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+    assert np.abs(scene.joints_world(posed.armature) - expected).max() < 1e-3
+
+
+def test_corrupt_image_is_reported_and_changes_nothing(posed, joints_file, tmp_path):
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(SKETCH.read_bytes()[:2000])
+    before = _scene_snapshot()
+    _use_sketch(joints_file, bad)
+    try:
+        with pytest.raises(RuntimeError, match="broken.png"):
+            bpy.ops.sketch2pose.pose_from_sketch()
+        status = bpy.context.window_manager.sketch2pose_job
+        assert status.message_is_error and "broken.png" in status.message
+    finally:
+        _use_sketch(joints_file)
+    assert _scene_snapshot() == before
+
+
+# ------------------------------------------------------------------------------ exports
+def test_exports(posed, tmp_path):
+    from sketch2pose_addon.core.result import read_result
+    posed.left_hand_preset = "FIST"
+    try:
+        assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
+            "FINISHED"}
+    finally:
+        posed.left_hand_preset = "FITTED"
+    res = read_result(tmp_path / "pose.json")
+    assert np.allclose(res.smplx["left_hand_pose"], hands.hand_pose("fist", 1, "left"))
+    npz = np.load(tmp_path / "pose.npz")
+    assert npz["body_pose"].shape == (1, 63) and str(npz["gender"]) == "neutral"
+    assert bpy.ops.sketch2pose.export_bvh(filepath=str(tmp_path / "pose.bvh")) == {"FINISHED"}
+    text = (tmp_path / "pose.bvh").read_text()
+    assert "ROOT pelvis" in text and "JOINT left_index1" in text
+    assert bpy.ops.sketch2pose.export_fbx(filepath=str(tmp_path / "pose.fbx")) == {"FINISHED"}
+    assert (tmp_path / "pose.fbx").stat().st_size > 100_000
