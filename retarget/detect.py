@@ -219,19 +219,30 @@ def structural_map(obj, exclude=()) -> tuple:
     hips = common[-1]
     leg_chains = [pa[len(common):], pb[len(common):]]
 
-    # Facing: the toes point forward. Character's left = up x forward.
-    fwd = [(tail[c[-1]] - head[c[-1]]) for c in leg_chains]
-    fy = sum(v.y for v in fwd)
-    forward_sign = 1.0 if fy > 0 else -1.0          # Blender characters usually face -Y
+    # Facing: the toes lie in front of the hips (heads only: imported bones' tails are
+    # arbitrary). Blender characters usually face -Y. Character's left = up x forward.
+    fy = sum(head[c[-1]].y - head[c[0]].y for c in leg_chains)
+    forward_sign = 1.0 if fy > 0.03 * height else -1.0
     left_sign = -forward_sign                       # up x (0, s, 0) = (-s, 0, 0)
 
+    # The hips: the lowest common bone of both legs whose subtree also holds the upper body.
+    def subtree(n):
+        out, stack = set(), [n]
+        while stack:
+            m = stack.pop()
+            out.add(m)
+            stack.extend(children[m])
+        return out
+
+    def has_upper(n):
+        return any(m not in set(leg_chains[0]) | set(leg_chains[1]) and not children[m]
+                   and head[m].z > floor + 0.6 * height for m in subtree(n))
+    while not has_upper(hips) and parent[hips] is not None:
+        leg_chains = [[hips] + c for c in leg_chains]
+        hips = parent[hips]
+
     below = set(n for c in leg_chains for n in c)
-    hip_sub = set()
-    stack = [hips]
-    while stack:
-        n = stack.pop()
-        hip_sub.add(n)
-        stack.extend(children[n])
+    hip_sub = subtree(hips)
     upper_leaves = [n for n in leaves if n in hip_sub and n not in below
                     and head[n].z > floor + 0.4 * height]
     if not upper_leaves:
@@ -254,23 +265,40 @@ def structural_map(obj, exclude=()) -> tuple:
         spine = common_arm[common_arm.index(hips) + 1:]
     if spine:
         mapping["spine3"] = spine[-1]
-        if len(spine) >= 2:
-            mapping["spine1"] = spine[0]
-        if len(spine) >= 3:
-            mapping["spine2"] = spine[len(spine) // 2]
+        lower = spine[:-1]
+        rise = head[spine[-1]].z - head[hips].z
+        if lower and rise > 0:
+            def frac(n):
+                return (head[n].z - head[hips].z) / rise
+            s1 = min(lower, key=lambda n: abs(frac(n) - 0.37))
+            mapping["spine1"] = s1
+            upper = [n for n in lower[lower.index(s1) + 1:]]
+            if upper:
+                mapping["spine2"] = min(upper, key=lambda n: abs(frac(n) - 0.8))
     arm_sets = set(ph[len(common_arm):]) | set(pr[len(common_arm):])
     head_leaves = [n for n in upper_leaves if n not in arm_sets and chest in path_to_root(n)
                    and n != chest]
     if head_leaves:
-        top_leaf = max(head_leaves, key=lambda n: max(head[n].z, tail[n].z))
+        top_leaf = max(head_leaves, key=lambda n: head[n].z)
         pt = path_to_root(top_leaf)
         neck_chain = pt[pt.index(chest) + 1:]
-        top_z = max(head[top_leaf].z, tail[top_leaf].z)
-        cands = [n for n in neck_chain if head[n].z < top_z - 0.04 * height]
-        if cands:
-            mapping["head"] = cands[-1]
-            if len(cands) >= 2:
-                mapping["neck"] = cands[0]
+        branching = [n for n in neck_chain[:-1] if len(children[n]) >= 2]
+        if branching:                          # eyes, jaw, hair, face hang from the head
+            head_bone = branching[-1]
+        else:                                  # by proportion: the skull's base
+            leg = max(head[hips].z - floor, 1e-6)
+            base = head[chest].z
+            head_bone = min(neck_chain, key=lambda n: abs(head[n].z - base - 0.38 * leg))
+        mapping["head"] = head_bone
+        before = neck_chain[:neck_chain.index(head_bone)]
+        if before:
+            mapping["neck"] = before[0]
+
+    def deepest_at(chain, i):
+        """Of bones starting where chain[i] starts (helper parents), the last one."""
+        while i + 1 < len(chain) and (head[chain[i + 1]] - head[chain[i]]).length < 1e-3 * height:
+            i += 1
+        return i
 
     def chain_points(chain):
         pts = [head[n] for n in chain] + [tail[chain[-1]]]
@@ -283,7 +311,7 @@ def structural_map(obj, exclude=()) -> tuple:
         thigh = None
         for i in range(len(chain)):
             seg = pts[i + 1] - pts[i]
-            if seg.length > 0.05 * height and seg.normalized().z < -0.6:
+            if seg.length > 0.05 * height and seg.normalized().z < -0.85:
                 thigh = i
                 break
         if thigh is None:
@@ -296,6 +324,7 @@ def structural_map(obj, exclude=()) -> tuple:
             continue
         mid = (head[chain[thigh]].z + head[chain[ankle]].z) / 2
         knee = min(range(thigh + 1, ankle), key=lambda i: abs(head[chain[i]].z - mid))
+        thigh = deepest_at(chain, thigh)
         mapping[f"{side}_hip"] = chain[thigh]
         mapping[f"{side}_knee"] = chain[knee]
         mapping[f"{side}_ankle"] = chain[ankle]
@@ -306,7 +335,9 @@ def structural_map(obj, exclude=()) -> tuple:
     for hand_leaf, path in ((hand_l, ph), (hand_r, pr)):
         side = "left" if hand_leaf == hand_l else "right"
         chain = path[len(common_arm):]
-        branching = [i for i, n in enumerate(chain) if len(children[n]) >= 2]
+        # the hand: where two or more finger chains (two bones or more) branch off
+        branching = [i for i, n in enumerate(chain)
+                     if sum(1 for c in children[n] if children[c]) >= 2]
         wrist = branching[-1] if branching else len(chain) - 1
         if wrist < 2:
             notes.append(f"{side} arm: too few bones between chest and hand")
@@ -321,6 +352,10 @@ def structural_map(obj, exclude=()) -> tuple:
             start = min(range(1, wrist - 1), key=lambda i: abs(arc[i] - 0.22 * total))
         shoulder_arc = arc[start]
         mid = (shoulder_arc + total) / 2
+        if wrist - start < 2:
+            notes.append(f"{side} arm: could not find the elbow")
+            continue
+        start = deepest_at(chain, start)
         if wrist - start < 2:
             notes.append(f"{side} arm: could not find the elbow")
             continue

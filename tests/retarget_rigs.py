@@ -350,7 +350,7 @@ def _rest_joints(rest_pose):
         for side, sign in (("left", 1), ("right", -1)):
             arm = [j for j in J if j.startswith(side) and any(
                 k in j for k in ("shoulder", "elbow", "wrist") + FINGERS)]
-            down = Matrix.Rotation(-sign * math.radians(45), 3, "Y")
+            down = Matrix.Rotation(sign * math.radians(45), 3, "Y")
             pivot = J[f"{side}_shoulder"].copy()
             for j in arm:
                 J[j] = pivot + down @ (J[j] - pivot)
