@@ -1,0 +1,349 @@
+"""Depicted self-contacts (paper Sec. 4.3, Fig. 8) and the contact terms of Eq. 4.
+
+contact heatmap (H, W, original image pixels)
+  -> threshold 0.5 -> connected components (OpenCV) = contact regions
+  -> convex hull of each region (OpenCV)
+  -> intersection of each hull with the drawn 2D skeleton (``SKETCH_BONES``; bones with an
+     undrawn end are skipped): per bone an arc-length interval [t0, t1]
+  -> the same interval on the rough fit's 3D skeleton (sketch keypoint -> SMPL-X joint)
+  -> contact vertices: contact-mesh vertices skinned to that bone (LBS weights) whose
+     projection onto the 3D bone falls in [t0, t1].
+
+Choices (documented, all keyword arguments of ``build_contact_terms``):
+- The hull is grown by a margin before it is cut with the skeleton, 5 % of the drawn figure's
+  size (about half a limb's drawn width): a contact is drawn on the outline, the skeleton runs
+  inside the limb. The released code of the paper does the same (a 12 px buffer at 224 px).
+- A vertex belongs to the sketch bone whose SMPL-X joints carry its skinning weight (a bone
+  owns the joints on the kinematic path from its parent keypoint to its child keypoint; joints
+  past an end keypoint — hand, skull, toes — belong to the bone ending there). When a joint is
+  shared (the pelvis starts three bones) the nearest 3D segment decides. Hand, head and toe
+  vertices count for their bone when the 2D interval reaches its end (t1 = 1).
+- Regions in which no two vertices are geodesically far apart (> 30 cm: a contact of one body
+  part, or of parts adjacent in the kinematic tree, e.g. a blob over the elbow only) are dropped:
+  L_C~ pulls each region vertex toward the nearest geodesically-far vertex *of the same region*
+  (Müller et al.'s mimicked-contact loss, as in the paper's released code), which is undefined
+  for such a region, and a limb cannot be in self-contact with itself. They are kept in
+  ``ContactTerms.dropped`` for diagnostics.
+- E_cont2D (points = heatmap maximum along each bone inside the region, all pairs within a
+  region, ``sum |c - c^|^2``) is measured in pixels of the frame the paper's networks see: the
+  image scaled so that its larger side is 224 px; with it lambda_2D = 1e-3 has the paper's
+  meaning whatever the input resolution.
+"""
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import torch
+
+from .joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES,
+                          SKETCH_BONES, SMPLX_PARENTS)
+from .result import ContactRegion
+from .self_contact import SelfContactLoss, body_parts
+
+THRESHOLD = 0.5
+PAPER_FRAME_PX = 224.0          # the paper's EFT/SPIN input resolution
+LAMBDA_3D = 0.06
+LAMBDA_2D = 1e-3
+MIN_REGION_PX = 4               # components smaller than this are noise
+
+
+# ----------------------------------------------------------------------------- bone ownership
+
+def _path(a: int, b: int, parents) -> list:
+    """SMPL-X joints on the kinematic-tree path from a to b (both included)."""
+    def up(j):
+        out = [j]
+        while parents[j] >= 0:
+            j = parents[j]
+            out.append(j)
+        return out
+    ua, ub = up(a), up(b)
+    common = next(j for j in ua if j in ub)
+    return ua[:ua.index(common) + 1] + ub[:ub.index(common)][::-1]
+
+
+def bone_joint_owners(parents=SMPLX_PARENTS) -> np.ndarray:
+    """(17, 55) bool: which SMPL-X joints' skinning weights count for each sketch bone."""
+    parents = [int(p) for p in parents]
+    nj = len(parents)
+    own = np.zeros((len(SKETCH_BONES), nj), bool)
+    kp_joint = list(KEYPOINT_SMPLX_INDICES)
+    for k, (a, b) in enumerate(SKETCH_BONE_INDICES):
+        path = _path(kp_joint[a], kp_joint[b], parents)
+        own[k, path[:-1]] = True
+    # joints on no path: owned by the bone ending at their nearest keypoint ancestor (or self)
+    end_bone = {kp_joint[b]: k for k, (a, b) in enumerate(SKETCH_BONE_INDICES)}
+    for j in range(nj):
+        if own[:, j].any():
+            continue
+        a = j
+        while a >= 0 and a not in end_bone:
+            a = parents[a]
+        if a >= 0:
+            own[end_bone[a], j] = True
+    return own
+
+
+TERMINAL_BONES = frozenset(
+    k for k, (a, b) in enumerate(SKETCH_BONE_INDICES)
+    if not any(p == b for p, _ in SKETCH_BONE_INDICES))         # head, wrists, toes
+
+
+def _segment_params(points, a, b):
+    ab = b - a
+    L2 = max(float(ab @ ab), 1e-12)
+    t = (points - a) @ ab / L2
+    closest = a + np.clip(t, 0, 1)[:, None] * ab
+    return t, np.linalg.norm(points - closest, axis=1)
+
+
+def assign_vertices(vertices: np.ndarray, weights: np.ndarray, joints: np.ndarray,
+                    parents=SMPLX_PARENTS):
+    """Sketch bone (Vc,) and bone parameter t (Vc,) of each vertex of a posed mesh.
+
+    vertices (Vc, 3) posed, weights (Vc, 55) LBS weights, joints (55, 3) posed joints.
+    """
+    own = bone_joint_owners(parents).astype(np.float64)       # (17, 55)
+    w = np.asarray(weights, np.float64) @ own.T               # (Vc, 17)
+    kj = np.asarray(KEYPOINT_SMPLX_INDICES)
+    ts, ds = [], []
+    for a, b in SKETCH_BONE_INDICES:
+        t, d = _segment_params(vertices, joints[kj[a]], joints[kj[b]])
+        ts.append(t)
+        ds.append(d)
+    ts, ds = np.stack(ts, 1), np.stack(ds, 1)
+    cand = w >= 0.5 * w.max(1, keepdims=True)
+    score = np.where(cand, ds, np.inf)
+    bone = score.argmin(1)
+    return bone, ts[np.arange(len(bone)), bone]
+
+
+# ----------------------------------------------------------------------------- 2D regions
+
+@dataclass
+class BoneSegment:
+    bone: int            # index into SKETCH_BONES
+    t0: float
+    t1: float
+    t_peak: float        # heatmap maximum along the bone within [t0, t1]
+
+
+def contact_regions(heatmap: np.ndarray, threshold: float = THRESHOLD,
+                    min_area: int = MIN_REGION_PX) -> list:
+    """Connected components of ``heatmap > threshold`` as convex hulls (K, 2) float pixels."""
+    hm = np.asarray(heatmap, np.float32)
+    if hm.ndim != 2:
+        raise ValueError(f"contact heatmap must be (H, W), got shape {hm.shape}")
+    mask = (np.nan_to_num(hm, nan=0.0) > threshold).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    hulls = []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < min_area:
+            continue
+        ys, xs = np.nonzero(labels == i)
+        pts = np.stack([xs, ys], 1).astype(np.float32)
+        hulls.append(cv2.convexHull(pts).reshape(-1, 2).astype(np.float64))
+    return hulls
+
+
+def _sample_bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    mx = pts[:, 0].astype(np.float32).reshape(1, -1)
+    my = pts[:, 1].astype(np.float32).reshape(1, -1)
+    return cv2.remap(img.astype(np.float32), mx, my, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0).reshape(-1)
+
+
+def hull_bone_segments(hull: np.ndarray, keypoints: np.ndarray, heatmap: np.ndarray | None,
+                       margin: float) -> list:
+    """Arc-length intervals of the drawn bones inside the hull grown by ``margin`` pixels."""
+    kp = np.asarray(keypoints, float)
+    drawn = kp[:, 2] > 0
+    contour = hull.reshape(-1, 1, 2).astype(np.float32)
+    segs = []
+    for k, (a, b) in enumerate(SKETCH_BONE_INDICES):
+        if not (drawn[a] and drawn[b]):
+            continue
+        pa, pb = kp[a, :2], kp[b, :2]
+        n = int(np.ceil(np.linalg.norm(pb - pa))) + 2
+        t = np.linspace(0.0, 1.0, n)
+        pts = pa + t[:, None] * (pb - pa)
+        if len(hull) >= 3:
+            sd = np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True)
+                           for x, y in pts])
+        else:                                   # a degenerate (1-2 px wide) region
+            sd = -np.min(np.linalg.norm(pts[:, None] - hull[None], axis=-1), axis=1)
+        inside = sd >= -margin
+        if not inside.any():
+            continue
+        tin = t[inside]
+        if heatmap is not None:
+            vals = _sample_bilinear(heatmap, pts[inside])
+            t_peak = float(tin[int(np.argmax(vals))])
+        else:
+            t_peak = float(0.5 * (tin.min() + tin.max()))
+        segs.append(BoneSegment(k, float(tin.min()), float(tin.max()), t_peak))
+    return segs
+
+
+# ----------------------------------------------------------------------------- the terms
+
+@dataclass
+class ContactTerms:
+    """Contact terms of Eq. 4 for one sketch. ``loss_3d`` and ``loss_2d`` are unweighted
+    (E_cont3D, E_cont2D); ``loss`` applies the paper's lambda_3D = 0.06, lambda_2D = 1e-3."""
+    regions: list = field(default_factory=list)          # result.ContactRegion (kept ones)
+    segments: list = field(default_factory=list)         # per region: list[BoneSegment]
+    vertex_sets: list = field(default_factory=list)      # per region: contact-mesh indices
+    dropped: list = field(default_factory=list)          # (ContactRegion, reason)
+    image_size: tuple = (0, 0)                            # (W, H)
+    contact_vertices: torch.Tensor | None = None          # (Vc,) full-mesh indices
+    self_contact: SelfContactLoss | None = None
+    pairs_2d: list = field(default_factory=list)         # (bone1, t1, bone2, t2, target (2,))
+    lambda_3d: float = LAMBDA_3D
+    lambda_2d: float = LAMBDA_2D
+
+    @property
+    def empty(self) -> bool:
+        return not self.regions
+
+    @property
+    def frame_scale(self) -> float:
+        """Pixels of the original image -> pixels of the paper's 224-px frame."""
+        return PAPER_FRAME_PX / max(max(self.image_size), 1)
+
+    def contact_mesh_vertices(self, vertices: torch.Tensor) -> torch.Tensor:
+        """(B, V, 3) full mesh (or (B, Vc, 3) contact mesh already) -> (B, Vc, 3)."""
+        if vertices.dim() == 2:
+            vertices = vertices[None]
+        if self.contact_vertices is not None and vertices.shape[1] != len(self.contact_vertices):
+            vertices = vertices[:, self.contact_vertices]
+        return vertices
+
+    def loss_3d_terms(self, vertices: torch.Tensor) -> dict:
+        if self.empty or self.self_contact is None:
+            z = vertices.sum() * 0.0
+            return {"contact_set": z, "pull": z, "push": z, "align": z, "total": z}
+        return self.self_contact.loss(self.contact_mesh_vertices(vertices))
+
+    def loss_3d(self, vertices: torch.Tensor) -> torch.Tensor:
+        """E_cont3D (Appendix A) of the posed mesh, summed over the batch."""
+        return self.loss_3d_terms(vertices)["total"]
+
+    def loss_2d(self, joints_viewer: torch.Tensor, to_pixels) -> torch.Tensor:
+        """E_cont2D: sum over point pairs of |c - c^|^2, 224-px frame units.
+
+        joints_viewer (B, 55, 3); to_pixels: callable viewer points (..., 3) -> original-image
+        pixels (..., 2) (``RoughFit.to_pixels``), or (scale, (cx, cy)) meaning metres per pixel
+        and the pixel of the viewer origin.
+        """
+        if joints_viewer.dim() == 2:
+            joints_viewer = joints_viewer[None]
+        if self.empty or not self.pairs_2d:
+            return joints_viewer.sum() * 0.0
+        kj = list(KEYPOINT_SMPLX_INDICES)
+        if callable(to_pixels):
+            px = to_pixels(joints_viewer[:, kj])
+        else:
+            s, (cx, cy) = to_pixels
+            j = joints_viewer[:, kj]
+            px = torch.stack([cx + j[..., 0] / s, cy - j[..., 1] / s], -1)
+        px = px * self.frame_scale
+        total = joints_viewer.sum() * 0.0
+        for b1, t1, b2, t2, target in self.pairs_2d:
+            p1 = torch.lerp(px[:, SKETCH_BONE_INDICES[b1][0]], px[:, SKETCH_BONE_INDICES[b1][1]], t1)
+            p2 = torch.lerp(px[:, SKETCH_BONE_INDICES[b2][0]], px[:, SKETCH_BONE_INDICES[b2][1]], t2)
+            c = p2 - p1
+            total = total + ((c - target.to(c.dtype)) ** 2).sum()
+        return total
+
+    def loss(self, vertices, joints_viewer, to_pixels) -> torch.Tensor:
+        """lambda_3D E_cont3D + lambda_2D E_cont2D (the paper's E_contacts)."""
+        return (self.lambda_3d * self.loss_3d(vertices)
+                + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels))
+
+
+def _np(x):
+    if isinstance(x, torch.Tensor):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
+                        threshold: float = THRESHOLD, margin_frac: float = 0.05,
+                        end_pad_m: float = 0.02, refresh_every: int = 10,
+                        inside: str = "rays", general: bool = True) -> ContactTerms:
+    """Contact regions of a sketch mapped onto the rough fit's body (paper Fig. 8).
+
+    contact_heatmap: (H, W) float in original image pixels, or None (no contacts).
+    keypoints_px: (18, 3) pixels + confidence (0 = not drawn).
+    body: ``BodyModel`` (lbs_weights, contact_vertices / faces / mask, contact_geodesic_far).
+    rough: ``RoughFit`` (joints_viewer (55, 3), vertices (V, 3) viewer frame).
+    """
+    kp = np.asarray(keypoints_px, float).reshape(len(KEYPOINT_NAMES), 3)
+    if contact_heatmap is None:
+        return ContactTerms()
+    hm = np.asarray(contact_heatmap, np.float32)
+    if hm.ndim != 2:
+        raise ValueError(f"contact heatmap must be (H, W), got shape {hm.shape}")
+    terms = ContactTerms(image_size=(hm.shape[1], hm.shape[0]))
+    drawn = kp[:, 2] > 0
+    if drawn.sum() < 2 or not np.isfinite(hm).any() or np.nanmax(hm) <= threshold:
+        return terms
+    hulls = contact_regions(hm, threshold)
+    if not hulls:
+        return terms
+    extent = kp[drawn, :2].max(0) - kp[drawn, :2].min(0)
+    margin = margin_frac * float(max(extent.max(), 1.0))
+
+    cv_idx = _np(body.contact_vertices).astype(np.int64)
+    mask = _np(body.contact_mask).astype(bool)
+    far = _np(body.contact_geodesic_far).astype(bool)
+    joints = _np(rough.joints_viewer).astype(np.float64).reshape(-1, 3)
+    if rough.vertices is None:
+        raise ValueError("the rough fit has no vertices; contacts need the posed mesh")
+    verts = _np(rough.vertices).astype(np.float64)[cv_idx]
+    weights = _np(body.lbs_weights)[cv_idx]
+    bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
+    kj = np.asarray(KEYPOINT_SMPLX_INDICES)
+    bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
+                         for a, b in SKETCH_BONE_INDICES])
+
+    for hull in hulls:
+        segs = hull_bone_segments(hull, kp, hm, margin)
+        region = ContactRegion(bones=[KEYPOINT_NAMES[SKETCH_BONE_INDICES[s.bone][1]]
+                                      for s in segs], points=hull.astype(np.float64))
+        if not segs:
+            terms.dropped.append((region, "touches no drawn bone"))
+            continue
+        sel = np.zeros(len(cv_idx), bool)
+        for s in segs:
+            pad = end_pad_m / max(bone_len[s.bone], 1e-6)
+            lo = s.t0 - pad
+            hi = np.inf if (s.t1 >= 1.0 and s.bone in TERMINAL_BONES) else s.t1 + pad
+            sel |= (bone_of == s.bone) & (t_of >= lo) & (t_of <= hi)
+        sel &= mask
+        idx = np.flatnonzero(sel)
+        if len(idx) < 2 or not far[np.ix_(idx, idx)].any():
+            terms.dropped.append((region, "no geodesically far vertex pair (one body part)"))
+            continue
+        terms.regions.append(region)
+        terms.segments.append(segs)
+        terms.vertex_sets.append(idx)
+        fs = PAPER_FRAME_PX / max(hm.shape)
+        for s1, s2 in itertools.combinations(segs, 2):
+            p = []
+            for s in (s1, s2):
+                a, b = SKETCH_BONE_INDICES[s.bone]
+                p.append(kp[a, :2] + s.t_peak * (kp[b, :2] - kp[a, :2]))
+            terms.pairs_2d.append((s1.bone, s1.t_peak, s2.bone, s2.t_peak,
+                                   torch.tensor((p[1] - p[0]) * fs, dtype=torch.float32)))
+    if terms.regions:
+        terms.contact_vertices = torch.as_tensor(cv_idx)
+        terms.self_contact = SelfContactLoss(_np(body.contact_faces), far, mask,
+                                             terms.vertex_sets, parts=body_parts(weights),
+                                             refresh_every=refresh_every, inside=inside,
+                                             general=general)
+    return terms

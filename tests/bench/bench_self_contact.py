@@ -1,0 +1,166 @@
+"""Self-contact terms: inside-test agreement and speed, per-iteration cost of E_cont3D.
+
+    .venv/bin/python tests/bench/bench_self_contact.py [--out /tmp/self_contact_bench]
+
+On the free body's contact mesh, posed with a hand pushed into the torso (and one with the
+hand resting on the belly): compares the three inside tests of ``self_contact.inside_mask``
+against brute-force generalized winding numbers (agreement, ms), then times the contact terms
+over a 60-iteration loop (forward + backward, refresh every k iterations). Writes a PNG of the
+posed body with contact / inside / region vertices coloured. One thread (as the fit runs).
+"""
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+REPO = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(REPO))
+
+from sketch2pose_addon.core.body_model import load_body  # noqa: E402
+from sketch2pose_addon.core.joint_names import SMPLX_INDEX  # noqa: E402
+from sketch2pose_addon.core.self_contact import (  # noqa: E402
+    INSIDE_OFFSET, SelfContactLoss, inside_mask, vertex_normals)
+
+# body_pose entries (axis-angle) of the test poses, SMPL-X joint names
+POSES = {
+    "hand_in_torso": {"left_shoulder": [0.5, -0.684, -1.262], "left_elbow": [0.531, -1.894, -0.495],
+                      "right_hip": [-1.2, 0.0, 0.0], "right_knee": [1.6, 0.0, 0.0]},
+    "hand_on_belly": {"left_shoulder": [0.292, -0.729, -0.952],
+                      "left_elbow": [0.446, -1.878, -0.433],
+                      "right_hip": [-1.2, 0.0, 0.0], "right_knee": [1.6, 0.0, 0.0]},
+}
+
+
+def body_pose(entries: dict) -> torch.Tensor:
+    bp = torch.zeros(1, 63)
+    for name, v in entries.items():
+        i = SMPLX_INDEX[name] - 1
+        bp[0, 3 * i:3 * i + 3] = torch.tensor(v)
+    return bp
+
+
+def posed_contact_mesh(body, entries):
+    v, j = body.contact_forward(torch.zeros(1, 3), body_pose(entries))
+    return v[0], j[0]
+
+
+def render(verts, faces, vcolors, view=np.eye(3), size=600):
+    """Orthographic painter's-algorithm raster (OpenCV), per-vertex colours averaged per face."""
+    p = verts @ view.T
+    lo, hi = p[:, :2].min(0), p[:, :2].max(0)
+    s = 0.92 * size / (hi - lo).max()
+    c = (lo + hi) / 2
+    P = np.stack([(p[:, 0] - c[0]) * s + size / 2, size / 2 - (p[:, 1] - c[1]) * s], 1)
+    tri = p[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+    light = np.clip(0.3 + 0.7 * n @ np.array([0.3, 0.4, 0.87]), 0.15, 1.0)
+    img = np.full((size, size, 3), 255, np.uint8)
+    fcol = vcolors[faces].mean(1)
+    for f in np.argsort(tri[:, :, 2].mean(1)):
+        if n[f, 2] <= 0:
+            continue
+        col = tuple(int(x) for x in (fcol[f] * light[f])[::-1])
+        cv2.fillConvexPoly(img, np.round(P[faces[f]] * 4).astype(np.int32), col,
+                           cv2.LINE_AA, shift=2)
+    return img
+
+
+SIDE = np.array([[0, 0, 1.0], [0, 1.0, 0], [-1.0, 0, 0]])   # camera on the character's right
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="/tmp/self_contact_bench")
+    ap.add_argument("--iterations", type=int, default=60)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    body = load_body()
+    faces = body.contact_faces.numpy()
+    far = body.contact_geodesic_far.numpy()
+    valid = body.contact_mask.numpy()
+    print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces")
+
+    for name, entries in POSES.items():
+        v, _ = posed_contact_mesh(body, entries)
+        vn = v.numpy().astype(np.float64)
+        normals = vertex_normals(v[None], body.contact_faces)[0].numpy()
+        pts = vn + INSIDE_OFFSET * normals
+        loss = SelfContactLoss(faces, far, valid)
+        st = loss._refresh(v)
+        cand = st["cand"].numpy()
+        print(f"\n[{name}] candidates (far vertex within {loss.radius * 100:.0f} cm): {len(cand)}")
+        t = time.perf_counter()
+        ref_all = inside_mask(vn, faces, pts, "winding")
+        t_wn_all = time.perf_counter() - t
+        print(f"  winding numbers, all {len(vn)} vertices: {t_wn_all * 1e3:.0f} ms, "
+              f"{int(ref_all.sum())} inside")
+        ref = ref_all[cand]
+        for method in ("winding", "rays", "normal"):
+            partner = None
+            if method == "normal":
+                ii, jj, inv = st["ii"].numpy(), st["jj"].numpy(), st["inv"].numpy()
+                d = np.linalg.norm(vn[ii] - vn[jj], axis=1)
+                order = np.lexsort((d, inv))
+                first = np.r_[True, inv[order][1:] != inv[order][:-1]]
+                partner = jj[order][first]
+            reps = 1 if method == "winding" else 5
+            t = time.perf_counter()
+            for _ in range(reps):
+                got = inside_mask(vn, faces, pts[cand], method, partner, normals)
+            ms = (time.perf_counter() - t) / reps * 1e3
+            agree = (got == ref).mean() * 100
+            fp, fn = int((got & ~ref).sum()), int((~got & ref).sum())
+            print(f"  {method:8s} on candidates: {ms:7.1f} ms, agreement {agree:6.2f} % "
+                  f"({int(got.sum())} inside, {fp} false +, {fn} false -)")
+        t = time.perf_counter()
+        rays_all = inside_mask(vn, faces, pts, "rays")
+        print(f"  rays on all vertices: {(time.perf_counter() - t) * 1e3:.1f} ms, agreement "
+              f"{(rays_all == ref_all).mean() * 100:.2f} %")
+
+        # per-iteration cost: forward + backward of the terms (contact set = the hand + belly)
+        wr = body.joints_rest[SMPLX_INDEX["left_wrist"]]
+        hand = np.flatnonzero(body.contact_weights[:, [SMPLX_INDEX["left_wrist"]] + list(
+            range(25, 40))].sum(1).numpy() > 0.5)
+        belly = np.flatnonzero((np.abs(body.contact_template[:, 1].numpy() - 0.25) < 0.08)
+                               & (body.contact_template[:, 2].numpy() > 0.05)
+                               & (np.abs(body.contact_template[:, 0].numpy()) < 0.12))
+        region = np.concatenate([hand, belly])
+        del wr
+        for k in (1, 5, 10):
+            loss = SelfContactLoss(faces, far, valid, [region], refresh_every=k)
+            x = v.clone().requires_grad_(True)
+            t = time.perf_counter()
+            for _ in range(args.iterations):
+                terms = loss(x[None])
+                terms["total"].backward()
+            ms = (time.perf_counter() - t) / args.iterations * 1e3
+            print(f"  E_cont3D forward+backward, refresh every {k:2d}: {ms:6.1f} ms/iteration "
+                  f"(terms: " + ", ".join(f"{n} {float(val):.3f}" for n, val in terms.items())
+                  + ")")
+        t = time.perf_counter()
+        for _ in range(args.iterations):
+            vv, _ = body.contact_forward(torch.zeros(1, 3), body_pose(entries).requires_grad_())
+        ms_lbs = (time.perf_counter() - t) / args.iterations * 1e3
+        print(f"  (contact-mesh LBS forward alone: {ms_lbs:.1f} ms)")
+
+        state = loss.contact_state(v)
+        col = np.tile([200.0, 185.0, 165.0], (len(vn), 1))
+        col[region] = [90, 140, 230]
+        col[state["in_contact"]] = [60, 190, 60]
+        col[state["inside"]] = [220, 40, 40]
+        img = np.concatenate([render(vn, faces, col), render(vn, faces, col, SIDE)], 1)
+        cv2.putText(img, f"{name}: blue region, green in contact, red inside", (10, 25),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.imwrite(str(out / f"{name}.png"), img)
+    print(f"\npictures in {out}")
+
+
+if __name__ == "__main__":
+    main()
