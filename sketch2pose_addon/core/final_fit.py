@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from . import lbs
 from .errors import Cancelled
 from .foreshortening import target_foreshortening
 from .losses import (angle_prior, bone_vectors, foreshortening_loss, parallel_loss,
@@ -43,23 +42,14 @@ def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
 
 
 def posed_mesh(body, go, bp, transl, fast: bool):
-    """Posed mesh (B, V, 3) and all 55 joints (B, 55, 3), viewer frame, for the contact terms.
+    """Posed mesh and all 55 joints (B, 55, 3), viewer frame, for the contact terms.
 
-    fast: only the contact-mesh vertices are skinned (the rest of the array stays zero), which
-    is all the contact terms read; otherwise the body's own forward pass (full mesh).
+    fast: only the decimated contact mesh is skinned ((B, Vc, 3), all the contact terms
+    read); otherwise the body's full mesh ((B, V, 3), the paper's setting).
     """
-    if not fast:
-        return body.forward(go, bp, transl=transl)
-    B = go.shape[0]
-    pose = torch.cat([go, bp, go.new_zeros(B, 99)], 1).reshape(B, 55, 3)
-    R = lbs.batch_rodrigues(pose)
-    joints, world = lbs.forward_kinematics(R, body.joints_rest, body.parents)
-    A = lbs.skinning_transforms(world, body.joints_rest)
-    idx = body.contact_vertices
-    sub = lbs.skin_points(body.v_template[idx][None].expand(B, -1, -1), A,
-                          weights=body.lbs_weights[idx])
-    out = go.new_zeros(B, body.v_template.shape[0], 3).index_copy(1, idx, sub)
-    return out + transl[:, None], joints + transl[:, None]
+    if fast:
+        return body.contact_forward(go, bp, transl=transl)
+    return body.forward(go, bp, transl=transl)
 
 
 def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None, prior=None,
@@ -110,9 +100,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             ep = prior.neg_log_prob(bp) if prior is not None else angle_prior(bp)
             parts["naturalness"] = terms.prior_weight * 1e-3 * ep
         if use_contacts:
-            parts["contacts"] = (contacts.loss_3d(verts)
-                                 + contacts.loss_2d(j55, rough.to_pixels))
-        total = sum(parts.values())
+            parts["contacts"] = contacts.loss(verts, j55, rough.to_pixels)
+        total = sum(parts.values()) if parts else None
         return total, parts
 
     for it in range(iterations):
@@ -120,6 +109,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             raise Cancelled()
         opt.zero_grad()
         e, _ = energy()
+        if e is None:                  # every term switched off: the rough fit stands
+            break
         e.sum().backward()
         opt.step()
         if progress is not None and it % 10 == 0:

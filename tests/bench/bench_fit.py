@@ -1,0 +1,207 @@
+#!/usr/bin/env python3
+"""Pose-core benchmark: held-out CMU poses, projected orthographically from random views.
+
+    .venv/bin/python tests/bench/bench_fit.py                 # 200 poses, 2 threads
+    .venv/bin/python tests/bench/bench_fit.py --n 40 --speed 0 # quick look
+
+Two variants of the 2D input: "exact" (orthographic projection of the 18 keypoints) and
+"drawn" (each sketch bone's length scaled by a log-normal factor, sigma 0.15, the head bone
+enlarged 1.5x, then projected: the bone directions are those of the pose, the proportions are
+not — the paper's "drawn foreshortening is unreliable" case). Each is fitted by the full method
+(Eq. 4) and by --mode reprojection (Eq. 1 only); reported: mean bone-direction angle error
+(degrees, 17 sketch bones, viewer frame) and PA-MPJPE (mm, the 18 keypoint joints, similarity
+Procrustes) against the ground-truth pose, and seconds per fit. Also times the "paper"
+quality (full-mesh contacts) beside "fast" on a pose with a synthetic self-contact, and
+writes preview pictures (input joints red, ground truth green, fit blue) for a few cases.
+
+Needs models/work/cmu_smplx.npz (``models/prepare_mocap.py``; held-out split by clip).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from sketch2pose_addon.core import pipeline  # noqa: E402
+from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, SKETCH_BONES  # noqa: E402
+from sketch2pose_addon.core.lbs import batch_rodrigues  # noqa: E402
+from sketch2pose_addon.core.rough_fit import KP_IDX, body_joints  # noqa: E402
+
+IMAGE = (512, 512)
+PX_PER_M = 230.0       # a 1.7 m figure spans ~390 px
+
+
+def rotation_to_axis_angle(R: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def random_view(rng) -> np.ndarray:
+    """A viewer rotation: any heading, elevation within +-25 deg, roll within +-8 deg."""
+    from scipy.spatial.transform import Rotation
+    yaw = rng.uniform(-np.pi, np.pi)
+    pitch = np.radians(rng.uniform(-25, 25))
+    roll = np.radians(rng.uniform(-8, 8))
+    return Rotation.from_euler("zxy", [roll, pitch, yaw]).as_matrix()
+
+
+def draw_skeleton(joints18: np.ndarray, rng, sigma=0.15, head=1.5) -> np.ndarray:
+    """Rebuild the 18 keypoints with each sketch bone's length scaled (directions kept)."""
+    out = joints18.copy()
+    for a, b in SKETCH_BONES:          # parents come before children in SKETCH_BONES
+        ia, ib = KEYPOINT_INDEX[a], KEYPOINT_INDEX[b]
+        k = np.exp(rng.normal(0.0, sigma)) * (head if b == "head" else 1.0)
+        out[ib] = out[ia] + k * (joints18[ib] - joints18[ia])
+    return out
+
+
+def project(joints_viewer: np.ndarray) -> np.ndarray:
+    c = np.array(IMAGE) / 2.0
+    kp = np.ones((len(joints_viewer), 3))
+    kp[:, 0] = c[0] + joints_viewer[:, 0] * PX_PER_M
+    kp[:, 1] = c[1] - joints_viewer[:, 1] * PX_PER_M
+    return kp
+
+
+def bone_angle_error(pred18: np.ndarray, gt18: np.ndarray) -> float:
+    pa = [KEYPOINT_INDEX[a] for a, _ in SKETCH_BONES]
+    ch = [KEYPOINT_INDEX[b] for _, b in SKETCH_BONES]
+    a, b = pred18[ch] - pred18[pa], gt18[ch] - gt18[pa]
+    c = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))).mean())
+
+
+def pa_mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
+    """Mean joint error (same units as gt) after the best similarity transform of pred."""
+    mp, mg = pred.mean(0), gt.mean(0)
+    p, g = pred - mp, gt - mg
+    U, S, Vt = np.linalg.svd(p.T @ g)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.diag([1, 1, d])
+    R = U @ D @ Vt
+    scale = (S * np.diag(D)).sum() / (p ** 2).sum()
+    aligned = scale * p @ R + mg
+    return float(np.linalg.norm(aligned - gt, axis=-1).mean())
+
+
+def load_poses(path: Path, n: int, seed: int):
+    d = np.load(path)
+    sel = np.nonzero(d["heldout"] & (d["kind"] == "cmu"))[0]
+    if len(sel) < n:
+        print(f"note: only {len(sel)} held-out CMU poses in {path}", file=sys.stderr)
+    rng = np.random.default_rng(seed)
+    sel = rng.choice(sel, size=min(n, len(sel)), replace=False)
+    return d["global_orient"][sel], d["body_pose"][sel], sel
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(ROOT / "models" / "work" / "cmu_smplx.npz"))
+    ap.add_argument("--n", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--pictures", type=int, default=4)
+    ap.add_argument("--speed", type=int, default=10, help="fits for the fast/paper timing")
+    ap.add_argument("--out", default=str(ROOT / "out" / "bench_fit"))
+    ap.add_argument("--variants", default="exact,drawn")
+    ap.add_argument("--no-lifter", action="store_true")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    body = pipeline.get_body()
+    go_all, bp_all, ids = load_poses(Path(args.data), args.n, args.seed)
+    rng = np.random.default_rng(args.seed + 1)
+    cases = []
+    for go, bp in zip(go_all, bp_all):
+        R = random_view(rng) @ batch_rodrigues(torch.tensor(go)[None].float())[0].numpy()
+        gov = rotation_to_axis_angle(R)
+        with torch.no_grad():
+            j = body_joints(body, torch.tensor(gov)[None].float(),
+                            torch.tensor(bp)[None].float())[0, KP_IDX].numpy()
+        j = j - j[KEYPOINT_INDEX["pelvis"]]
+        cases.append({"gt": j, "exact": project(j), "drawn": project(draw_skeleton(j, rng))})
+
+    methods = {
+        "full": pipeline.FitOptions(use_lifter=not args.no_lifter),
+        "reprojection": pipeline.FitOptions(mode="reprojection", use_lifter=not args.no_lifter),
+    }
+    variants = args.variants.split(",")
+    stats = {(v, m): {"angle": [], "pampjpe": [], "time": []} for v in variants for m in methods}
+    pipeline.pose_from_keypoints(cases[0]["exact"], IMAGE, methods["full"])   # warm up
+    t_all = time.perf_counter()
+    from sketch2pose_addon.core.preview import write_preview
+    for i, case in enumerate(cases):
+        for v in variants:
+            for m, opt in methods.items():
+                t0 = time.perf_counter()
+                r = pipeline.pose_from_keypoints(case[v], IMAGE, opt)
+                dt = time.perf_counter() - t0
+                pred = r.joints_3d[list(KP_IDX)]
+                st = stats[(v, m)]
+                st["angle"].append(bone_angle_error(pred, case["gt"]))
+                st["pampjpe"].append(1000 * pa_mpjpe(pred, case["gt"]))
+                st["time"].append(dt)
+                if i < args.pictures:
+                    write_preview(r, out / f"case{i:02d}_{v}_{m}.png", body=body,
+                                  reference_joints_px=project(case["gt"])[:, :2])
+        if (i + 1) % 20 == 0:
+            print(f"  {i + 1}/{len(cases)} poses, {time.perf_counter() - t_all:.0f} s",
+                  flush=True)
+
+    print(f"\n{len(cases)} held-out CMU poses ({args.data}), random views, "
+          f"{args.threads} threads, naturalness: {r.extras['naturalness']}")
+    print(f"{'variant':8s} {'method':13s} {'bone angle (deg)':>17s} {'median':>7s} "
+          f"{'PA-MPJPE (mm)':>14s} {'s/fit':>6s}")
+    for (v, m), st in stats.items():
+        a = np.array(st["angle"])
+        print(f"{v:8s} {m:13s} {a.mean():17.1f} {np.median(a):7.1f} "
+              f"{np.mean(st['pampjpe']):14.1f} {np.mean(st['time']):6.2f}")
+    for v in variants:
+        a = np.array(stats[(v, 'full')]["angle"])
+        b = np.array(stats[(v, 'reprojection')]["angle"])
+        print(f"{v}: full better than reprojection on {np.mean(a < b) * 100:.0f}% of poses")
+
+    if args.speed:
+        speed(body, cases[:args.speed], args)
+
+
+def synthetic_contact_heatmap(kp: np.ndarray) -> np.ndarray:
+    """A heatmap blob where the drawn right wrist meets the pelvis region (for timing)."""
+    h = np.zeros(IMAGE[::-1], np.float32)
+    yy, xx = np.mgrid[:IMAGE[1], :IMAGE[0]]
+    for name in ("right_wrist", "left_hip"):
+        x, y = kp[KEYPOINT_INDEX[name], :2]
+        h = np.maximum(h, np.exp(-((xx - x) ** 2 + (yy - y) ** 2) / (2 * 12.0 ** 2)))
+    return h
+
+
+def speed(body, cases, args):
+    try:
+        from sketch2pose_addon.core import contacts  # noqa: F401
+    except ImportError:
+        print("speed: contacts module not installed; timing without contact terms")
+    print(f"\nspeed, {len(cases)} fits each, with a synthetic self-contact heatmap:")
+    for q in ("fast", "paper"):
+        opt = pipeline.FitOptions(quality=q, use_lifter=not args.no_lifter)
+        ts = []
+        for case in cases:
+            kp = case["drawn"]
+            t0 = time.perf_counter()
+            r = pipeline.pose_from_keypoints(kp, IMAGE, opt,
+                                             contacts_heatmap=synthetic_contact_heatmap(kp))
+            ts.append(time.perf_counter() - t0)
+        print(f"  quality={q:5s}: {np.mean(ts):.2f} s/fit (max {np.max(ts):.2f}), "
+              f"contact regions {len(r.contacts)}, timings {r.timings_s}")
+
+
+if __name__ == "__main__":
+    main()

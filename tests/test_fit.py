@@ -1,0 +1,257 @@
+"""Pose core: foreshortening, the energy terms, and fits that recover known poses."""
+import math
+import threading
+
+import numpy as np
+import pytest
+import torch
+
+from sketch2pose_addon.core import losses, pipeline
+from sketch2pose_addon.core.errors import Cancelled, InputError
+from sketch2pose_addon.core.foreshortening import (LOWER_MASK, UPPER_MASK, bone_screen_angles,
+                                                   target_foreshortening, transform_angle)
+from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, SKETCH_BONES
+from sketch2pose_addon.core.rough_fit import KP_IDX, body_joints
+
+torch.set_num_threads(1)
+IMAGE = (512, 512)
+PX_PER_M = 230.0
+
+
+# ----------------------------------------------------------------------------- foreshortening
+def test_foreshortening_function_values():
+    beta = np.linspace(0, np.pi / 2, 200)
+    f = transform_angle(beta)
+    assert transform_angle(0.0) == 0.0
+    assert np.all(np.diff(f) > 0), "f must be monotone"
+    assert np.all(f >= 0) and np.all(f <= beta + 1e-12), "0 <= f(beta) <= beta"
+    # f(beta) = (pi/2) g(2 beta / pi), g(x) = 1.2121 x^3 - 1.1055 x^2 + 0.7879 x
+    assert transform_angle(np.pi / 2) == pytest.approx(np.pi / 2 * 0.8945, abs=1e-6)
+    assert transform_angle(np.pi / 4) == pytest.approx(np.pi / 2 * 0.2690875, abs=1e-6)
+    # the paper's printed coefficients a, b, c are these divided by pi/2 (in beta^n units)
+    b = 0.7
+    printed = 0.312 * b ** 3 - 0.448 * b ** 2 + 0.503 * b
+    assert transform_angle(b) / (np.pi / 2) == pytest.approx(printed, abs=2e-3)
+
+
+def test_target_foreshortening_subtracts_the_minimum_per_half():
+    # every bone leans 20 deg into the screen, one upper-body bone 50 deg
+    bones = np.zeros((len(SKETCH_BONES), 3))
+    lean = np.radians(20)
+    bones[:] = [np.cos(lean), 0.0, np.sin(lean)]
+    i = SKETCH_BONES.index(("left_elbow", "left_wrist"))
+    bones[i] = [np.cos(np.radians(50)), 0.0, np.sin(np.radians(50))]
+    assert bone_screen_angles(bones)[i] == pytest.approx(np.radians(50))
+    phi = target_foreshortening(bones)
+    others = np.ones(len(bones), bool)
+    others[i] = False
+    assert np.allclose(phi[others], 1.0), "the common lean is taken out in both halves"
+    assert phi[i] == pytest.approx(np.cos(transform_angle(np.radians(30))))
+    assert UPPER_MASK.sum() + LOWER_MASK.sum() == len(SKETCH_BONES)
+    # undrawn bones do not set the minimum
+    valid = np.ones(len(bones), bool)
+    j = SKETCH_BONES.index(("spine", "neck"))
+    bones[j] = [1.0, 0.0, 0.0]                    # parallel to the screen, but not drawn
+    valid[j] = False
+    phi2 = target_foreshortening(bones, valid)
+    assert np.allclose(phi2[others & valid], 1.0) and phi2[j] == 1.0
+
+
+# ----------------------------------------------------------------------------- losses
+def _bones(seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(1, len(SKETCH_BONES), 3, generator=g)
+
+
+def test_reprojection_loss_zero_at_ideal_and_drops_missing_joints():
+    target = torch.rand(18, 2) * 100
+    w = torch.ones(18)
+    assert losses.reprojection_loss(target[None], target, w).item() == 0.0
+    moved = target.clone()
+    moved[3] += 5.0
+    assert losses.reprojection_loss(moved[None], target, w).item() == pytest.approx(50.0)
+    w[3] = 0.0                                     # that joint is not drawn
+    assert losses.reprojection_loss(moved[None], target, w).item() == 0.0
+
+
+def test_parallel_loss_zero_for_parallel_bones_any_length():
+    b3 = _bones()
+    drawn = b3[0, :, :2].numpy() * 3.7             # same directions, other lengths
+    valid = np.ones(len(SKETCH_BONES), bool)
+    assert losses.parallel_loss(b3[..., :2], drawn, valid).item() == pytest.approx(0, abs=1e-9)
+    rot = torch.tensor([[math.cos(0.3), -math.sin(0.3)], [math.sin(0.3), math.cos(0.3)]])
+    turned = b3[..., :2] @ rot.T
+    e = losses.parallel_loss(turned, drawn, valid).item()
+    assert e == pytest.approx(len(SKETCH_BONES) * math.sin(0.3) ** 2, rel=1e-4)
+    valid[:] = False
+    assert losses.parallel_loss(turned, drawn, valid).item() == 0.0
+
+
+def test_foreshortening_loss_zero_at_target_length():
+    b2 = _bones()[..., :2]
+    n = len(SKETCH_BONES)
+    lengths = np.full(n, 0.3)
+    phi = b2[0].norm(dim=-1).numpy() / 0.3
+    valid = np.ones(n, bool)
+    assert losses.foreshortening_loss(b2, lengths, phi, valid).item() == pytest.approx(0, abs=1e-8)
+    assert losses.foreshortening_loss(b2 * 1.2, lengths, phi, valid).item() > 1e-3
+
+
+def test_regularity_zero_when_parallel_and_positive_otherwise():
+    n = len(SKETCH_BONES)
+    la = SKETCH_BONES.index(("left_elbow", "left_wrist"))
+    ra = SKETCH_BONES.index(("right_elbow", "right_wrist"))
+    foot = SKETCH_BONES.index(("left_ankle", "left_toe"))
+    drawn = np.tile([[0.0, 1.0]], (n, 1)) + np.arange(n)[:, None] * [0.5, 0.0]   # all distinct
+    drawn[la] = [1.0, 0.1]
+    drawn[ra] = [-1.0, -0.12]                     # anti-parallel forearms: within 17 deg
+    drawn[foot] = [1.0, 0.05]                      # a flat foot
+    pairs, signs, feet = losses.regularity_targets(drawn, np.ones(n, bool), scope="all")
+    assert (la, ra) in [tuple(p) for p in pairs.tolist()]
+    assert foot in feet.tolist()
+    assert signs[[tuple(p) for p in pairs.tolist()].index((la, ra))] == -1
+    b3 = torch.zeros(1, n, 3)
+    b3[..., 0] = 1.0
+    b3[0, la] = torch.tensor([0.3, 0.0, 0.9])
+    b3[0, ra] = -b3[0, la] * 2.0                    # parallel (opposite), other length
+    one = lambda p, s, f: losses.regularity_loss(b3, p, s, f).item()
+    sel = [[tuple(p) for p in pairs.tolist()].index((la, ra))]
+    assert one(pairs[sel], signs[sel], feet) == pytest.approx(0, abs=1e-9)
+    b3[0, ra] = torch.tensor([-0.3, 0.5, -0.9])
+    assert one(pairs[sel], signs[sel], feet) > 0.05
+    b3[0, foot] = torch.tensor([0.8, 0.6, 0.0])     # foot tilted off the floor
+    assert one(pairs[:0], signs[:0], feet) == pytest.approx(0.36, rel=1e-4)
+
+
+def test_missing_spine_is_bridged_to_the_nearest_drawn_joint():
+    vis = np.ones(18, bool)
+    vis[KEYPOINT_INDEX["spine"]] = False
+    parents, valid = losses.drawn_bones(vis)
+    i = SKETCH_BONES.index(("spine", "neck"))
+    assert valid[i] and parents[i] == KEYPOINT_INDEX["pelvis"]
+    assert not valid[SKETCH_BONES.index(("pelvis", "spine"))]
+
+
+# ----------------------------------------------------------------------------- fits
+def _test_pose():
+    """A hand-written pose (not from CMU): a lunge with the left arm raised forward, the
+    right forearm bent across, the torso turned, seen from 30 deg right and a little above."""
+    bp = torch.zeros(1, 63)
+    j = lambda name: (pipeline_joint_index(name) - 1) * 3
+    bp[0, j("left_hip"):j("left_hip") + 3] = torch.tensor([-0.9, 0.0, 0.1])
+    bp[0, j("left_knee")] = 1.1
+    bp[0, j("right_hip"):j("right_hip") + 3] = torch.tensor([0.35, 0.0, -0.1])
+    bp[0, j("right_knee")] = 0.4
+    bp[0, j("spine2") + 1] = 0.35
+    bp[0, j("left_shoulder"):j("left_shoulder") + 3] = torch.tensor([0.0, -0.9, 0.9])
+    bp[0, j("right_shoulder"):j("right_shoulder") + 3] = torch.tensor([0.0, 0.3, 1.1])
+    bp[0, j("right_elbow") + 1] = 1.6
+    go = torch.tensor([[0.25, 0.55, 0.0]])
+    return go, bp
+
+
+def pipeline_joint_index(name):
+    from sketch2pose_addon.core.joint_names import SMPLX_INDEX
+    return SMPLX_INDEX[name]
+
+
+def _project(j):
+    kp = np.ones((18, 3))
+    kp[:, 0] = IMAGE[0] / 2 + j[:, 0] * PX_PER_M
+    kp[:, 1] = IMAGE[1] / 2 - j[:, 1] * PX_PER_M
+    return kp
+
+
+def _bone_error_deg(pred, gt):
+    pa = [KEYPOINT_INDEX[a] for a, _ in SKETCH_BONES]
+    ch = [KEYPOINT_INDEX[b] for _, b in SKETCH_BONES]
+    a, b = pred[ch] - pred[pa], gt[ch] - gt[pa]
+    c = (a * b).sum(-1) / np.linalg.norm(a, axis=-1) / np.linalg.norm(b, axis=-1)
+    return float(np.degrees(np.arccos(np.clip(c, -1, 1))).mean())
+
+
+@pytest.fixture(scope="module")
+def known_pose():
+    body = pipeline.get_body()
+    go, bp = _test_pose()
+    with torch.no_grad():
+        gt = body_joints(body, go, bp)[0, KP_IDX].numpy()
+    return gt - gt[KEYPOINT_INDEX["pelvis"]], _project(gt - gt[KEYPOINT_INDEX["pelvis"]])
+
+
+# Measured (free body, 1 thread): reprojection ~12 deg, full ~13 deg mean bone-direction error
+# on this pose; the thresholds leave margin. A fit from a T-pose start scores ~60 deg.
+@pytest.mark.parametrize("mode,limit", [("reprojection", 30.0), ("sketch2pose", 30.0)])
+def test_fit_recovers_a_known_pose(known_pose, mode, limit):
+    gt, kp = known_pose
+    r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(mode=mode))
+    pred = r.joints_3d[list(KP_IDX)]
+    err = _bone_error_deg(pred, gt)
+    assert err < limit, f"{mode}: mean bone-direction error {err:.1f} deg"
+    # the fitted skeleton lands on the drawing through the reported camera
+    cam = r.extras["camera"]
+    s, (cx, cy) = cam["metres_per_pixel"], cam["origin_px"]
+    px = np.stack([cx + pred[:, 0] / s, cy - pred[:, 1] / s], -1)
+    assert np.median(np.linalg.norm(px - kp[:, :2], axis=1)) < 0.06 * PX_PER_M * 1.7
+    assert np.allclose(r.smplx["betas"], 0) and r.smplx["body_pose"].shape == (63,)
+    # joints_3d is the body's forward pass of the returned parameters
+    body = pipeline.get_body()
+    p = {k: torch.tensor(v)[None] for k, v in r.smplx.items()}
+    with torch.no_grad():
+        _, j = body.forward(p["global_orient"], p["body_pose"], transl=p["transl"],
+                            return_verts=False)
+    assert np.allclose(j[0].numpy(), r.joints_3d, atol=1e-4)
+
+
+def test_missing_joints_are_dropped(known_pose):
+    gt, kp = known_pose
+    kp = kp.copy()
+    for name in ("spine", "left_toe", "right_toe"):
+        kp[KEYPOINT_INDEX[name]] = [0.0, 0.0, 0.0]        # not drawn (and a bogus position)
+    r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(final_iterations=30))
+    pred = r.joints_3d[list(KP_IDX)]
+    assert _bone_error_deg(pred, gt) < 30.0
+    assert np.isfinite(r.joints_3d).all()
+
+
+def test_every_term_can_be_switched_off(known_pose):
+    _, kp = known_pose
+    opt = pipeline.FitOptions(use_parallel=False, use_foreshortening=False,
+                              use_regularity=False, use_naturalness=False, use_contacts=False,
+                              rough_iterations=20, final_iterations=5)
+    r = pipeline.pose_from_keypoints(kp, IMAGE, opt)
+    assert set(r.extras["energies"]) <= {"rough_e2d", "regularity_pairs", "flat_feet"}
+    r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(
+        use_regularity=False, rough_iterations=20, final_iterations=5))
+    assert {"parallel", "foreshortening"} <= set(r.extras["energies"])
+    assert "regularity" not in r.extras["energies"]
+
+
+def test_progress_and_cancel(known_pose):
+    _, kp = known_pose
+    seen = []
+    pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(rough_iterations=20,
+                                                                final_iterations=10),
+                                 progress=lambda s, f: seen.append((s, f)))
+    fr = [f for _, f in seen]
+    assert fr == sorted(fr) and fr[-1] == 1.0 and {"rough fit", "final fit"} <= {s for s, _ in seen}
+    cancel = threading.Event()
+    cancel.set()
+    with pytest.raises(Cancelled):
+        pipeline.pose_from_keypoints(kp, IMAGE, cancel=cancel)
+
+
+def test_bad_keypoints_raise_input_error():
+    kp = np.ones((18, 3)) * 10
+    with pytest.raises(InputError, match="shape"):
+        pipeline.pose_from_keypoints(kp[:17], IMAGE)
+    bad = np.random.default_rng(0).uniform(0, 300, (18, 3))
+    bad[2, 0] = np.nan
+    with pytest.raises(InputError, match="not finite.*spine"):
+        pipeline.pose_from_keypoints(bad, IMAGE)
+    few = np.random.default_rng(0).uniform(0, 300, (18, 3))
+    few[3:, 2] = 0
+    with pytest.raises(InputError, match="only 3 of 18"):
+        pipeline.pose_from_keypoints(few, IMAGE)
+    with pytest.raises(InputError, match="mode"):
+        pipeline.pose_from_keypoints(np.ones((18, 3)), IMAGE, pipeline.FitOptions(mode="x"))
