@@ -30,12 +30,16 @@ _registered = []
 
 
 def _add_checkout_venv():
-    """Make a checkout's .venv packages importable (legacy add-on in a system Blender)."""
-    here = Path(__file__).resolve().parent
+    """In a checkout (legacy add-on in a system Blender): make the repository's retarget/
+    package and its .venv packages importable. Appended, so Blender's own modules (numpy)
+    keep priority."""
+    checkout = Path(__file__).resolve().parent.parent
     v = f"python{sys.version_info.major}.{sys.version_info.minor}"
-    site = here.parent / ".venv" / "lib" / v / "site-packages"
+    site = checkout / ".venv" / "lib" / v / "site-packages"
     if site.is_dir() and str(site) not in sys.path:
-        sys.path.append(str(site))       # appended: Blender's own numpy etc. keep priority
+        sys.path.append(str(site))
+    if (checkout / "retarget" / "__init__.py").is_file() and str(checkout) not in sys.path:
+        sys.path.append(str(checkout))
 
 
 def _retarget_ui():

@@ -99,13 +99,17 @@ def _load_rig(path, name):
 
 
 def _retarget(source, target):
-    """Pose ``target`` from the SMPL-X armature with the retarget package."""
+    """Pose ``target`` from the SMPL-X armature with the retarget package (detected map)."""
     try:
-        from . import retarget as rt
+        from . import retarget as rt           # bundled inside the extension
     except ImportError:
-        import retarget as rt
-    fn = getattr(rt, "retarget", None) or getattr(rt, "retarget_pose")
-    return fn(source, target)
+        import retarget as rt                  # a checkout: the repo's retarget/
+    try:
+        report = rt.retarget_pose(source, target)
+    except rt.RetargetError as e:
+        raise InputError(f"retarget onto {target.name!r}: {e}") from None
+    print(f"  {report.summary()}", flush=True)
+    return report
 
 
 # ---------------------------------------------------------------------------------- preview

@@ -43,6 +43,14 @@ def import_core():
     (always, in the GUI): keep triton out before torch is first imported.
     """
     sys.modules.setdefault("triton", None)
+    preferences.add_site_packages()
+    try:
+        import torch  # noqa: F401
+    except ImportError:
+        raise InputError(
+            "PyTorch is not available to Blender's Python: install the extension built with "
+            "torch, or set Extra Python Packages in the add-on preferences to a folder "
+            "with torch") from None
     from .core import body_model, image_io, pipeline  # noqa: F401
     return pipeline
 
@@ -356,9 +364,13 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
         status = _status()
         try:
             request = make_request(context)
-        except (InputError, ValueError, OSError) as e:
-            status.message, status.message_is_error = str(e), True
-            self.report({"ERROR"}, str(e))
+        except (InputError, ValueError, OSError, ImportError) as e:
+            message = str(e)
+            if isinstance(e, ImportError):
+                message = (f"missing Python package {e.name or ''}: reinstall the extension "
+                           "or see the add-on preferences")
+            status.message, status.message_is_error = message, True
+            self.report({"ERROR"}, message)
             return {"CANCELLED"}
         job = PoseJob(request, context.scene.name)
         status.running, status.stage, status.progress = True, "Starting", 0.0

@@ -1,5 +1,6 @@
 """Add-on preferences: which body the poses are fitted to."""
 import os
+import sys
 
 import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
@@ -21,6 +22,11 @@ class Sketch2PosePreferences(bpy.types.AddonPreferences):
     smplx_path: StringProperty(
         name="SMPL-X Model File", subtype="FILE_PATH",
         description="Path of an SMPL-X model file in the standard .npz layout")
+    site_packages: StringProperty(
+        name="Extra Python Packages", subtype="DIR_PATH",
+        description="A folder with PyTorch 2.x (CPU) for Blender's Python 3.11, e.g. a "
+                    "virtual environment's site-packages, when the extension was built "
+                    "without torch")
     threads: IntProperty(
         name="Threads", description="CPU threads for the networks and the fit (0 = automatic)",
         default=0, min=0, max=64)
@@ -32,6 +38,7 @@ class Sketch2PosePreferences(bpy.types.AddonPreferences):
             layout.prop(self, "smplx_path")
             if self.smplx_path and not os.path.isfile(bpy.path.abspath(self.smplx_path)):
                 layout.label(text="File not found", icon="ERROR")
+        layout.prop(self, "site_packages")
         layout.prop(self, "threads")
 
 
@@ -48,6 +55,16 @@ def body_path(context=None):
     if prefs is None or prefs.body != "SMPLX" or not prefs.smplx_path:
         return os.environ.get("SKETCH2POSE_BODY") or None
     return bpy.path.abspath(prefs.smplx_path)
+
+
+def add_site_packages(context=None) -> None:
+    """Append the user's extra package folder (preferences, or $SKETCH2POSE_SITE_PACKAGES)."""
+    prefs = get(context)
+    folder = (prefs.site_packages if prefs is not None else "") or os.environ.get(
+        "SKETCH2POSE_SITE_PACKAGES", "")
+    folder = bpy.path.abspath(folder) if folder else ""
+    if folder and os.path.isdir(folder) and folder not in sys.path:
+        sys.path.append(folder)
 
 
 def threads(context=None) -> int:
