@@ -369,13 +369,14 @@ def _rest_joints(rest_pose):
 
 
 def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, prefix="",
-              unit_scale=1.0, name=None, seed=1, drop=()):
+              unit_scale=1.0, name=None, seed=1, drop=(), y_up=False):
     """A target rig of ``family`` (key of FAMILIES).
 
     axes: "chain" (bones point at their child, random rolls) or "imported" (each bone points
     along a random local axis). scale: size of the character relative to the source.
     unit_scale: bones stored in other units with the object scaled back (0.01 = centimetres).
-    drop: SMPL-X joints left out (with their bones)."""
+    drop: SMPL-X joints left out (with their bones).
+    y_up: bones stored Y up with the object turned 90 degrees about X (an FBX import)."""
     rng = random.Random(seed)
     fam = FAMILIES[family]
     J = {j: v * scale for j, v in _rest_joints(rest_pose).items()}
@@ -452,8 +453,14 @@ def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, pref
         spec["name"] = prefix + spec["name"]
         if spec["parent"]:
             spec["parent"] = prefix + spec["parent"]
-    obj = _new_armature(name or f"{family}_{rest_pose}", order, scale=unit_scale)
-    obj.rotation_mode = "XYZ"
+    world = Matrix.Identity(4)
+    if y_up:
+        world = Matrix.Rotation(math.pi / 2, 4, "X")
+        to_local = world.inverted()
+        for spec in order:
+            spec["head"] = to_local @ spec["head"]
+            spec["tail"] = to_local @ spec["tail"]
+    obj = _new_armature(name or f"{family}_{rest_pose}", order, world, scale=unit_scale)
     if family == "rigify_generated":
         for b in ("upper_arm_parent.L", "upper_arm_parent.R", "thigh_parent.L", "thigh_parent.R"):
             if prefix + b in obj.pose.bones:
