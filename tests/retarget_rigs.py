@@ -409,7 +409,9 @@ def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, pref
                     continue
                 if not fingers and any(f in str(pt) for f in FINGERS):
                     continue
-                specs[nm] = dict(name=nm, parent=par, head=h, joint=None)
+                along = point(("lerp", pt[1], pt[2], 1.0)) if isinstance(pt, tuple) and \
+                    pt[0] == "lerp" else None
+                specs[nm] = dict(name=nm, parent=par, head=h, joint=None, along=along)
     for j, par in fam["parents"].items():
         if j in concept and par is not None and par in specs:
             specs[concept[j]]["parent"] = par
@@ -440,7 +442,10 @@ def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, pref
                 par = PARENT_OF[j]
                 tail = _leaf_tail(j, spec["head"], J[par] if par else spec["head"] - Vector((0, 0, 1)))
         if tail is None:
-            if axes == "chain":
+            if axes == "chain" and spec.get("along") is not None and \
+                    (spec["along"] - spec["head"]).length > 1e-4:
+                tail = spec["along"]                     # twist/helper bones lie along the limb
+            elif axes == "chain":
                 tail = spec["head"] + Vector((0, 0.1 * scale, 0))   # controls point back
             else:
                 d = Vector((rng.gauss(0, 1), rng.gauss(0, 1), rng.gauss(0, 1))).normalized()
