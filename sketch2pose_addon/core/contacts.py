@@ -299,8 +299,8 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     margin = margin_frac * float(max(extent.max(), 1.0))
 
     cv_idx = _np(body.contact_vertices).astype(np.int64)
-    mask = _np(body.contact_mask).astype(bool)
-    far = _np(body.contact_geodesic_far).astype(bool)
+    mask = np.asarray(_np(body.contact_mask), dtype=bool)
+    far = np.asarray(_np(body.contact_geodesic_far), dtype=bool)
     joints = _np(rough.joints_viewer).astype(np.float64).reshape(-1, 3)
     if rough.vertices is None:
         raise ValueError("the rough fit has no vertices; contacts need the posed mesh")

@@ -11,7 +11,8 @@ All of it works on the body's decimated, watertight *contact mesh* (``BodyModel.
   touch each other, e.g. a wrist the knee it is drawn on).
 - L_C = a1 * sum tanh^2(f_g / a2) over vertices in contact or inside (outside ones: pulled),
   L_P = b1 * sum tanh^2(f_g / b2) over vertices inside the mesh (pushed out),
-  L_A = sum (1 + <N_i, N_j>) over vertex pairs in contact (normals opposed).
+  L_A = sum (1 + <N_i, N_j>) over vertex pairs in close contact (< 5 mm, as Müller's code;
+  normals opposed).
   a1 = a2 = 0.005, b1 = 1, b2 = 0.04 (Müller's defaults; the paper's total weight 0.06 is applied
   by the caller).
 
@@ -38,6 +39,7 @@ from scipy.spatial import cKDTree
 
 T_EUCL = 0.02           # m, Euclidean contact threshold
 T_GEO = 0.30            # m, geodesic threshold (baked into the body asset's far mask)
+T_ALIGN = 0.005         # m, normals are aligned for pairs this close (Müller: 5 mm)
 ALPHA1 = 0.005
 ALPHA2 = 0.005
 BETA1 = 1.0
@@ -178,8 +180,11 @@ class SelfContactLoss:
             parts = np.asarray(parts).reshape(self.nv)
             labels = np.unique(parts[self._ok])
             self.parts = [self._ok[parts[self._ok] == p] for p in labels]
-            self.part_pairs = [(a, b) for a in range(len(labels)) for b in range(a + 1, len(labels))
-                               if self.far[np.ix_(self.parts[a], self.parts[b])].any()]
+            self.part_pairs = []
+            for a in range(len(labels)):
+                far_a = self.far[self.parts[a]].any(0)
+                self.part_pairs += [(a, b) for b in range(a + 1, len(labels))
+                                    if far_a[self.parts[b]].any()]
         self.step = 0
         self._state = None
 
@@ -294,10 +299,11 @@ class SelfContactLoss:
             outside_c = contact & ~inside
             terms["pull"] = terms["pull"] + ALPHA1 * (torch.tanh(fg[outside_c] / ALPHA2) ** 2).sum()
             terms["push"] = terms["push"] + BETA1 * (torch.tanh(fg[inside] / BETA2) ** 2).sum()
-            if contact.any():
+            close = fg.detach() < T_ALIGN
+            if close.any():
                 n = vertex_normals(v[None], st["faces"])[0]
                 terms["align"] = terms["align"] + (
-                    1 + (n[cand[contact]] * n[partner[contact]]).sum(-1)).sum()
+                    1 + (n[cand[close]] * n[partner[close]]).sum(-1)).sum()
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
 

@@ -1,0 +1,307 @@
+"""Contact regions -> contact vertices (paper Fig. 8) and the self-contact terms (Appendix A)."""
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from sketch2pose_addon.core.body_model import load_body
+from sketch2pose_addon.core.contacts import (SKETCH_BONES, assign_vertices, bone_joint_owners,
+                                             build_contact_terms, contact_regions)
+from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
+                                                SMPLX_INDEX)
+from sketch2pose_addon.core.rough_fit import RoughFit
+from sketch2pose_addon.core.self_contact import (INSIDE_OFFSET, SelfContactLoss, body_parts,
+                                                 inside_mask, vertex_normals)
+
+torch.set_num_threads(1)
+
+# left hand resting on the raised right knee (found by fitting the wrist onto the knee)
+HAND_ON_KNEE = {"left_shoulder": [0.0, -0.461, -0.655], "left_elbow": [0.0, -0.23, -0.327],
+                "right_hip": [-1.3, 0.0, 0.0], "right_knee": [1.5, 0.0, 0.0],
+                "spine1": [-0.026, -0.591, -0.141], "spine2": [0.078, -0.574, -0.375]}
+# left hand pushed through the belly
+HAND_IN_TORSO = {"left_shoulder": [0.5, -0.684, -1.262], "left_elbow": [0.531, -1.894, -0.495],
+                 "right_hip": [-1.2, 0.0, 0.0], "right_knee": [1.6, 0.0, 0.0]}
+W = H = 512
+
+
+def body_pose(entries):
+    bp = torch.zeros(1, 63)
+    for name, v in entries.items():
+        i = SMPLX_INDEX[name] - 1
+        bp[0, 3 * i:3 * i + 3] = torch.tensor(v)
+    return bp
+
+
+@pytest.fixture(scope="module")
+def body():
+    return load_body()
+
+
+def make_rough(body, entries):
+    with torch.no_grad():
+        v, j = body.forward(torch.zeros(1, 3), body_pose(entries))
+    return RoughFit(params={}, joints_viewer=j[0].numpy(), vertices=v[0].numpy(), scale=0.005,
+                    center=(256.0, 240.0))
+
+
+def keypoints_of(rough):
+    px = rough.to_pixels(rough.joints_viewer[list(KEYPOINT_SMPLX_INDICES)])
+    return np.concatenate([px, np.ones((18, 1))], 1)
+
+
+def blob(center, sigma=10.0):
+    yy, xx = np.mgrid[0:H, 0:W]
+    return np.exp(-((xx - center[0]) ** 2 + (yy - center[1]) ** 2) / (2 * sigma ** 2)).astype(
+        np.float32)
+
+
+@pytest.fixture(scope="module")
+def knee_case(body):
+    rough = make_rough(body, HAND_ON_KNEE)
+    kp = keypoints_of(rough)
+    c = 0.5 * (kp[KEYPOINT_INDEX["left_wrist"], :2] + kp[KEYPOINT_INDEX["right_knee"], :2])
+    far_blob = blob(kp[KEYPOINT_INDEX["head"], :2] + [60, -20], 6.0)    # off the figure
+    hm = np.maximum(blob(c), far_blob)
+    return rough, kp, hm, build_contact_terms(hm, kp, body, rough)
+
+
+# ----------------------------------------------------------------------------- mapping
+
+def test_bone_ownership_covers_every_joint():
+    own = bone_joint_owners()
+    assert own.any(0).all()                               # every SMPL-X joint has a bone
+    names = {b[1]: k for k, b in enumerate(SKETCH_BONES)}
+    assert own[names["left_wrist"], SMPLX_INDEX["left_elbow"]]        # forearm
+    assert own[names["left_wrist"], SMPLX_INDEX["left_index3"]]       # the hand beyond it
+    assert own[names["right_knee"], SMPLX_INDEX["right_hip"]]         # thigh
+    assert own[names["head"], SMPLX_INDEX["jaw"]]
+    assert not own[names["left_wrist"], SMPLX_INDEX["left_shoulder"]]
+
+
+def test_regions_from_heatmap():
+    hm = np.zeros((60, 80), np.float32)
+    hm[10:20, 10:20] = 0.9
+    hm[40:50, 50:70] = 0.7
+    hm[5, 70] = 1.0                                        # a single noisy pixel
+    hulls = contact_regions(hm)
+    assert len(hulls) == 2
+    lo = sorted(h.min(0).tolist() for h in hulls)
+    assert lo == [[10.0, 10.0], [50.0, 40.0]]
+
+
+def test_wrist_on_knee_region(body, knee_case):
+    rough, kp, hm, terms = knee_case
+    assert len(terms.regions) == 1
+    reg = terms.regions[0]
+    assert {"left_wrist", "right_knee"} <= set(reg.bones)
+    assert not set(reg.bones) & {"head", "left_knee", "left_ankle", "right_wrist", "left_elbow",
+                                 "spine", "neck"}
+    # the off-figure blob touches no bone and is dropped
+    assert [d[1] for d in terms.dropped] == ["touches no drawn bone"]
+    segs = {SKETCH_BONES[s.bone][1]: s for s in terms.segments[0]}
+    assert segs["left_wrist"].t1 == 1.0 and segs["left_wrist"].t0 > 0.3
+    assert segs["left_wrist"].t_peak > 0.9                # heatmap peaks at the wrist end
+    assert segs["right_knee"].t1 == 1.0
+    hull = reg.points
+    assert hull.shape[1] == 2 and (hull.min(0) > 200).all() and (hull.max(0) < 270).all()
+
+
+def test_wrist_on_knee_vertices(body, knee_case):
+    rough, kp, hm, terms = knee_case
+    idx = terms.vertex_sets[0]
+    cv = body.contact_vertices.numpy()
+    V = rough.vertices[cv]
+    w = body.lbs_weights[body.contact_vertices].numpy()
+    hand = (w[:, [SMPLX_INDEX["left_wrist"]] + list(range(25, 40))].sum(1) > 0.5) \
+        & body.contact_mask.numpy()
+    knee = np.linalg.norm(V - rough.joints_viewer[SMPLX_INDEX["right_knee"]], axis=1) < 0.06
+    sel = np.zeros(len(cv), bool)
+    sel[idx] = True
+    assert sel[hand].mean() > 0.95                         # the whole hand
+    assert sel[knee].mean() > 0.9                          # the knee
+    # nothing from far-away parts: head, the other leg, the other arm, the upper arm
+    for j in ("head", "left_knee", "left_ankle", "right_elbow", "right_wrist", "left_shoulder"):
+        near_j = np.linalg.norm(V - rough.joints_viewer[SMPLX_INDEX[j]], axis=1) < 0.08
+        assert not sel[near_j].any(), j
+    assert not sel[~body.contact_mask.numpy()].any()       # masked vertices never in contact
+
+
+def test_vertex_assignment_follows_skinning(body, knee_case):
+    rough = knee_case[0]
+    cv = body.contact_vertices.numpy()
+    bone, t = assign_vertices(rough.vertices[cv], body.lbs_weights[body.contact_vertices].numpy(),
+                              rough.joints_viewer)
+    names = [SKETCH_BONES[b][1] for b in bone]
+    V = rough.vertices[cv]
+    near_elbow_mid = np.linalg.norm(
+        V - 0.5 * (rough.joints_viewer[SMPLX_INDEX["left_elbow"]]
+                   + rough.joints_viewer[SMPLX_INDEX["left_wrist"]]), axis=1) < 0.04
+    assert near_elbow_mid.any()
+    assert all(names[i] == "left_wrist" for i in np.flatnonzero(near_elbow_mid))
+    assert np.all(np.abs(t[near_elbow_mid] - 0.5) < 0.2)
+
+
+def test_one_part_region_is_dropped(body):
+    rough = make_rough(body, {})                           # T-pose
+    kp = keypoints_of(rough)
+    mid = 0.5 * (kp[KEYPOINT_INDEX["left_elbow"], :2] + kp[KEYPOINT_INDEX["left_wrist"], :2])
+    terms = build_contact_terms(blob(mid, 5.0), kp, body, rough)
+    assert terms.empty and len(terms.dropped) == 1
+    assert terms.dropped[0][0].bones == ["left_wrist"]     # the forearm alone
+    assert "geodesically far" in terms.dropped[0][1]
+
+
+def test_empty_heatmap_gives_empty_terms(body, knee_case):
+    rough, kp, _, _ = knee_case
+    for hm in (None, np.zeros((H, W), np.float32), np.full((H, W), 0.3, np.float32)):
+        terms = build_contact_terms(hm, kp, body, rough)
+        assert terms.empty and terms.regions == []
+        v = torch.zeros(1, 100, 3, requires_grad=True)
+        j = torch.zeros(1, 55, 3, requires_grad=True)
+        assert float(terms.loss_3d(v).detach()) == 0.0
+        assert float(terms.loss_2d(j, rough.to_pixels).detach()) == 0.0
+        terms.loss(v, j, rough.to_pixels).backward()       # still part of the graph
+    with pytest.raises(ValueError):
+        build_contact_terms(np.zeros((4, 4, 3)), kp, body, rough)
+
+
+def test_contact_2d_term(body, knee_case):
+    rough, kp, hm, terms = knee_case
+    j = torch.tensor(rough.joints_viewer, dtype=torch.float32)[None]
+    assert len(terms.pairs_2d) == len(terms.segments[0]) * (len(terms.segments[0]) - 1) // 2
+    assert float(terms.loss_2d(j, rough.to_pixels)) < 1e-6            # ideal: the drawn vectors
+    shifted = j + torch.tensor([0.3, -0.2, 0.1])                       # relative vectors only
+    assert float(terms.loss_2d(shifted, rough.to_pixels)) < 1e-6
+    moved = j.clone()
+    moved[0, SMPLX_INDEX["left_wrist"], 0] += 0.05                     # 5 cm = 10 px = 4.4 px
+    e = float(terms.loss_2d(moved, rough.to_pixels))                   # in the 224-px frame
+    e2 = float(terms.loss_2d(moved, (rough.scale, rough.center)))
+    assert e > 1.0 and e == pytest.approx(e2, rel=1e-5)
+
+
+def test_contact_3d_term_prefers_touching(body, knee_case):
+    rough, kp, hm, terms = knee_case
+    v_touch = torch.tensor(rough.vertices, dtype=torch.float32)[None]
+    raised = dict(HAND_ON_KNEE, left_shoulder=[0.0, 0.0, 0.3], left_elbow=[0.0, 0.0, 0.0])
+    with torch.no_grad():
+        v_apart, _ = body.forward(torch.zeros(1, 3), body_pose(raised))
+    terms.self_contact.reset()
+    e_touch = terms.loss_3d_terms(v_touch)["contact_set"]
+    terms.self_contact.reset()
+    e_apart = terms.loss_3d_terms(v_apart)["contact_set"]
+    assert 0 < float(e_touch) < 0.5 * float(e_apart)
+    # differentiable through the posed body
+    bp = body_pose(HAND_ON_KNEE).requires_grad_(True)
+    v, _ = body.forward(torch.zeros(1, 3), bp)
+    terms.self_contact.reset()
+    terms.loss_3d(v).backward()
+    i = SMPLX_INDEX["left_shoulder"] - 1
+    assert bp.grad[0, 3 * i:3 * i + 3].abs().sum() > 0
+
+
+# ----------------------------------------------------------------------------- Müller terms
+
+def two_spheres(offset, rotate_b_deg=0.0):
+    """Two coarse unit spheres, each with a vertex on the x axis facing the other; B is moved
+    by ``offset`` and rotated about its contact vertex."""
+    s = trimesh.creation.icosphere(2, 1.0)
+    v0 = s.vertices[np.argmax(s.vertices[:, 0])]
+    R = Rotation.align_vectors([[1.0, 0, 0]], [v0])[0]
+    va = R.apply(s.vertices)
+    vb = -va + [2.0, 0, 0]                                  # mirrored: its pole at (1, 0, 0)
+    fb = s.faces[:, ::-1]                                   # keep B's faces outward
+    if rotate_b_deg:
+        rb = Rotation.from_euler("z", rotate_b_deg, degrees=True)
+        vb = rb.apply(vb - [1.0, 0, 0]) + [1.0, 0, 0]
+    vb = vb + offset
+    n = len(va)
+    verts = np.vstack([va, vb])
+    faces = np.vstack([s.faces, fb + n])
+    lab = np.r_[np.zeros(n, int), np.ones(n, int)]
+    pole_a, pole_b = int(np.argmax(va[:, 0])), n + int(np.argmin(vb[:, 0] - offset[0]))
+    return verts, faces, lab, (pole_a, pole_b)
+
+
+def sphere_terms(offset, rotate=0.0, inside="rays"):
+    verts, faces, lab, poles = two_spheres(np.asarray(offset, float), rotate)
+    far = lab[:, None] != lab[None]
+    loss = SelfContactLoss(faces, far, regions=[list(poles)], parts=lab, inside=inside)
+    v = torch.tensor(verts, dtype=torch.float32, requires_grad=True)
+    terms = loss(v[None])
+    return {k: float(x.detach()) for k, x in terms.items()}, terms, v
+
+
+def test_self_contact_terms_zero_at_ideal():
+    t, _, _ = sphere_terms([0.0, 0, 0])                    # touching poles, opposed normals
+    for k in ("contact_set", "pull", "push", "align", "total"):
+        assert t[k] == pytest.approx(0.0, abs=1e-6), k
+
+
+def test_self_contact_terms_positive_away_from_ideal():
+    gap, terms, v = sphere_terms([0.01, 0, 0])             # 1 cm apart: pulled together
+    assert gap["contact_set"] > 0 and gap["pull"] > 0 and gap["push"] == 0
+    assert gap["align"] == pytest.approx(0.0, abs=1e-6)
+    terms["total"].backward()
+    n = len(v) // 2
+    assert v.grad[:n, 0].sum() < 0 and v.grad[n:, 0].sum() > 0   # descent closes the gap
+    tilt, _, _ = sphere_terms([0.0, 0, 0], rotate=30.0)    # poles touch, normals 30 deg apart
+    assert tilt["align"] >= 2 * (1 - np.cos(np.radians(30))) - 1e-3   # the pole pair, both ways
+    deep, _, _ = sphere_terms([-0.03, 0, 0])               # 3 cm interpenetration: pushed
+    assert deep["push"] > 0
+    far_apart, _, _ = sphere_terms([0.5, 0, 0])            # nothing near: only L_C~ remains
+    assert far_apart["pull"] == far_apart["push"] == far_apart["align"] == 0.0
+    assert far_apart["contact_set"] == pytest.approx(np.tanh(0.5), rel=1e-4)
+
+
+def test_inside_test_agrees_with_winding_numbers(body):
+    with torch.no_grad():
+        v, _ = body.contact_forward(torch.zeros(1, 3), body_pose(HAND_IN_TORSO))
+    v = v[0]
+    loss = SelfContactLoss.for_body(body)
+    st = loss._refresh(v)
+    cand = st["cand"].numpy()
+    assert len(cand) > 200
+    vn = v.numpy().astype(np.float64)
+    faces = body.contact_faces.numpy()
+    normals = vertex_normals(v[None], body.contact_faces)[0].numpy()
+    pts = vn[cand] + INSIDE_OFFSET * normals[cand]
+    sub = np.arange(0, len(cand), 3)                       # winding numbers are ~1 µs/pair
+    ref = inside_mask(vn, faces, pts[sub], "winding")
+    assert 50 < ref.sum() < len(sub) - 50                  # both kinds present
+    rays = inside_mask(vn, faces, pts[sub], "rays")
+    assert (rays == ref).mean() > 0.99
+    assert np.array_equal(st["inside"].numpy()[sub], rays)
+    # what is inside is the left forearm / hand in the torso, or the torso in them
+    parts = body_parts(body.lbs_weights[body.contact_vertices].numpy())[cand[sub]][ref]
+    arm_or_torso = {SMPLX_INDEX[j] for j in ("left_elbow", "left_wrist", "pelvis", "spine1",
+                                             "spine2", "spine3", "right_hip", "left_hip")}
+    assert set(parts.tolist()) <= arm_or_torso
+
+
+def test_push_resolves_interpenetration(body):
+    bp = body_pose(HAND_IN_TORSO).requires_grad_(True)
+    loss = SelfContactLoss.for_body(body, refresh_every=5)
+
+    def n_inside():
+        with torch.no_grad():
+            v, _ = body.contact_forward(torch.zeros(1, 3), bp)
+        return int(loss.contact_state(v[0])["inside"].sum())
+    n0 = n_inside()
+    opt = torch.optim.Adam([bp], lr=0.02)
+    for _ in range(20):
+        opt.zero_grad()
+        v, _ = body.contact_forward(torch.zeros(1, 3), bp)
+        loss(v)["push"].backward()
+        opt.step()
+    n1 = n_inside()
+    assert n0 > 100 and n1 < 0.4 * n0
+
+
+def test_body_parts_labels(body):
+    parts = body_parts(body.lbs_weights[body.contact_vertices].numpy())
+    assert parts.min() >= 0 and parts.max() <= 21
+    V = body.contact_template.numpy()
+    tip = np.argmax(V[:, 0])                               # left fingertip in the T-pose
+    assert parts[tip] == SMPLX_INDEX["left_wrist"]
