@@ -100,7 +100,8 @@ def inside_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     """Which ``points`` (N, 3) lie inside the closed mesh (vertices, faces).
 
     method: "winding" (brute-force generalized winding number > 0.5, exact reference),
-    "rays" (ray parity with Embree via trimesh; falls back to "winding" without embreex),
+    "rays" (ray parity with Embree via trimesh; without embreex falls back to "normal", or to
+    "winding" when no partners are given),
     "normal" (behind the outward normal of ``partner`` vertex, the nearest far vertex of each
     point: cheapest, approximate; needs ``partner`` and ``normals``).
     """
@@ -108,7 +109,9 @@ def inside_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
     if len(points) == 0:
         return np.zeros(0, bool)
     if method == "rays" and not _embree_available():
-        method = "winding"
+        # without embreex trimesh's own ray caster needs rtree and is slow; brute-force
+        # winding numbers cost seconds: fall back to the normal sign when it can be had
+        method = "normal" if partner is not None and normals is not None else "winding"
     if method == "winding":
         tri = torch.as_tensor(np.asarray(vertices, np.float32)[np.asarray(faces)])
         wn = winding_numbers(torch.as_tensor(points, dtype=torch.float32), tri)
@@ -219,7 +222,8 @@ class SelfContactLoss:
                 normals = vertex_normals(v.detach()[None], self.faces[sub_faces])[0].numpy()
                 pts = vn[cand] + INSIDE_OFFSET * normals[cand]
                 partner = None
-                if self.inside == "normal":
+                if self.inside == "normal" or (self.inside == "rays"
+                                               and not _embree_available()):
                     d = np.linalg.norm(vn[ii] - vn[jj], axis=1)
                     order = np.lexsort((d, inv))
                     first = np.r_[True, inv[order][1:] != inv[order][:-1]]
