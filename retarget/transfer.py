@@ -330,14 +330,14 @@ def _rotation_path(pb):
             "AXIS_ANGLE": "rotation_axis_angle"}.get(pb.rotation_mode, "rotation_euler")
 
 
-def _max_error(target_obj, desired):
-    worst = 0.0
+def _errors(target_obj, desired):
+    """Degrees between the evaluated and the wanted rotation, per mapped bone."""
+    out = {}
     for name, m in desired.items():
         got = target_obj.pose.bones[name].matrix
-        diff = (_rotation(got).transposed() @ m.to_3x3()).to_quaternion()
-        worst = max(worst, math.degrees(diff.angle) if diff.angle <= math.pi
-                    else 360 - math.degrees(diff.angle))
-    return worst
+        q = (_rotation(got).transposed() @ m.to_3x3()).to_quaternion()
+        out[name] = math.degrees(2 * math.atan2(Vector((q.x, q.y, q.z)).length, abs(q.w)))
+    return out
 
 
 def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=None,
@@ -394,12 +394,23 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
             pbones[name].matrix_basis = m
         if verify and target_obj.name in context.view_layer.objects:
             context.view_layer.update()
-            report.max_error_deg = _max_error(target_obj, desired)
-            if report.max_error_deg > REFINE_TOLERANCE_DEG:
+            errors = _errors(target_obj, desired)
+            if max(errors.values(), default=0.0) > REFINE_TOLERANCE_DEG:
                 _refine(target_obj, desired, context)
                 report.refined = True
-                report.max_error_deg = _max_error(target_obj, desired)
-                report.notes.append("bones follow constraints: corrected level by level")
+                errors = _errors(target_obj, desired)
+                report.notes.append("some bones inherit differently or hang from constraint-"
+                                    "driven parents: set again level by level")
+            report.max_error_deg = max(errors.values(), default=0.0)
+            stuck = sorted((n for n, e in errors.items() if e > 1.0), key=errors.get,
+                           reverse=True)
+            if stuck:
+                report.notes.append(
+                    f"{len(stuck)} bones do not take their pose because their own "
+                    "constraints override it: " + ", ".join(
+                        f"{n} ({', '.join(c.type for c in pbones[n].constraints if not c.mute) or 'driven'}, "
+                        f"{errors[n]:.0f} deg off)" for n in stuck[:6])
+                    + ". Mute those constraints or switch the rig to FK, then retarget again.")
         if keyframe:
             for name in basis:
                 pb = pbones[name]

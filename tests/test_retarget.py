@@ -16,18 +16,19 @@ from mathutils import Matrix, Vector  # noqa: E402
 
 import retarget  # noqa: E402
 from retarget.bone_table import CHAIN_CHILDREN, SMPLX_JOINT_NAMES, TWIST_REFERENCES  # noqa: E402
-from retarget_rigs import (FAMILIES, HAND_WRITTEN_POSES, build_rig, build_smplx_source,  # noqa: E402
-                           clear_scene, pose_smplx, random_pose)
+from retarget_rigs import (HAND_WRITTEN_POSES, build_rig, build_smplx_source,  # noqa: E402
+                           pose_smplx, random_pose)
 
 TOLERANCE_DEG = 2.0
 
 
 @pytest.fixture(scope="module")
 def source():
-    clear_scene()
-    src = build_smplx_source()
+    src = build_smplx_source("SMPLX_retarget_test")
     yield src
-    clear_scene()
+    arm = src.data
+    bpy.data.objects.remove(src, do_unlink=True)
+    bpy.data.armatures.remove(arm)
 
 
 @pytest.fixture
@@ -273,6 +274,35 @@ def test_a_constraint_on_an_unmapped_parent_is_corrected(fresh, source):
     bpy.data.objects.remove(empty, do_unlink=True)
 
 
+def test_bones_that_do_not_inherit_rotation_are_set_through_blender(fresh, source):
+    tgt = _rig(fresh, "mixamo")
+    tgt.data.bones["LeftForeArm"].use_inherit_rotation = False
+    pose_smplx(source, *HAND_WRITTEN_POSES["twist_reach"])
+    bone_map = retarget.detect_bone_map(tgt)
+    report = retarget.retarget_pose(source, tgt, bone_map)
+    assert report.refined and report.max_error_deg < 0.05
+    assert max(direction_errors(source, tgt, bone_map.mapping).values()) < TOLERANCE_DEG
+
+
+def test_bones_held_by_their_own_ik_are_named_in_the_report(fresh, source):
+    tgt = _rig(fresh, "mixamo")
+    ik = tgt.pose.bones["LeftForeArm"].constraints.new("IK")
+    ik.target, ik.subtarget, ik.chain_count = tgt, "RightHand", 2
+    pose_smplx(source, *HAND_WRITTEN_POSES["arms_up"])
+    report = retarget.retarget_pose(source, tgt)
+    assert report.max_error_deg > 10
+    note = next(n for n in report.notes if "own constraints" in n)
+    assert "LeftForeArm (IK" in note and "Mute those constraints" in note
+
+
+def test_rigify_deform_only_export_drives_the_def_chain(fresh):
+    tgt = _rig(fresh, "rigify_metarig", rest_pose="A", prefix="DEF-")
+    result = retarget.detect_bone_map(tgt)
+    assert result.family == "rigify_def" and result.drive == "DEF deform chain"
+    assert result.mapping["left_elbow"] == "DEF-forearm.L"
+    assert result.mapping == dict(tgt["concept_bones"])
+
+
 def test_keyframe_at_current_frame(fresh, source):
     tgt = _rig(fresh, "mixamo")
     bpy.context.scene.frame_set(7)
@@ -413,7 +443,9 @@ def test_bone_map_saves_as_editable_json_and_loads_back(fresh, source, tmp_path)
 
 def test_operator_retargets_in_one_undo_step_and_reports_failures(fresh, source):
     from retarget import blender_ui
-    blender_ui.register()
+    ours = not hasattr(bpy.types.Scene, "retarget_settings")   # the add-on may have done it
+    if ours:
+        blender_ui.register()
     try:
         assert blender_ui.RETARGET_OT_copy_pose.bl_label == "Retarget Pose"
         assert "UNDO" in blender_ui.RETARGET_OT_copy_pose.bl_options
@@ -439,4 +471,5 @@ def test_operator_retargets_in_one_undo_step_and_reports_failures(fresh, source)
         assert "Cannot retarget" in settings.last_report
         assert _snapshot(tgt) == before
     finally:
-        blender_ui.unregister()
+        if ours:
+            blender_ui.unregister()
