@@ -392,8 +392,16 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
                                 + " to FK")
         for name, m in basis.items():
             pbones[name].matrix_basis = m
-        if verify and target_obj.name in context.view_layer.objects:
-            context.view_layer.update()
+        evaluated = False
+        if verify:
+            depsgraph = context.evaluated_depsgraph_get()      # evaluates the new pose
+            # a rig disabled in the viewport or in an excluded collection is not evaluated:
+            # its pose matrices are stale, so there is nothing to check against
+            evaluated = target_obj.evaluated_get(depsgraph) != target_obj
+            if not evaluated:
+                report.notes.append("the target is not evaluated (disabled in the viewport or "
+                                    "in an excluded collection): result not checked")
+        if evaluated:
             errors = _errors(target_obj, desired)
             if max(errors.values(), default=0.0) > REFINE_TOLERANCE_DEG:
                 _refine(target_obj, desired, context)

@@ -303,6 +303,18 @@ def test_rigify_deform_only_export_drives_the_def_chain(fresh):
     assert result.mapping == dict(tgt["concept_bones"])
 
 
+def test_a_target_disabled_in_the_viewport_is_posed_and_not_misjudged(fresh, source):
+    tgt = _rig(fresh, "mixamo")
+    tgt.hide_viewport = True              # not evaluated: its pose matrices stay stale
+    pose_smplx(source, *HAND_WRITTEN_POSES["walk"])
+    bone_map = retarget.detect_bone_map(tgt)
+    report = retarget.retarget_pose(source, tgt, bone_map)
+    assert not report.refined and report.max_error_deg is None
+    assert any("not evaluated" in n for n in report.notes)
+    tgt.hide_viewport = False
+    assert max(direction_errors(source, tgt, bone_map.mapping).values()) < TOLERANCE_DEG
+
+
 def test_keyframe_at_current_frame(fresh, source):
     tgt = _rig(fresh, "mixamo")
     bpy.context.scene.frame_set(7)
