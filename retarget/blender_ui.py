@@ -30,7 +30,8 @@ class RetargetMapRow(bpy.types.PropertyGroup):
 
 class RetargetSettings(bpy.types.PropertyGroup):
     source: PointerProperty(name="Source", type=bpy.types.Object, poll=_is_armature,
-                            description="The SMPL-X armature whose pose is copied")
+                            description="The SMPL-X armature whose pose is copied (empty: "
+                                        "the scene's SMPL-X armature)")
     target: PointerProperty(name="Retarget to", type=bpy.types.Object, poll=_is_armature,
                             description="Your rig: the armature that gets the pose")
     rows: CollectionProperty(type=RetargetMapRow)
@@ -49,6 +50,22 @@ CLASSES_DATA = (RetargetMapRow, RetargetSettings)
 
 def settings_of(context) -> RetargetSettings:
     return context.scene.retarget_settings
+
+
+_SOURCE_BONES = ("pelvis", "left_hip", "right_hip", "spine3", "left_shoulder", "right_shoulder",
+                 "left_wrist", "right_wrist")
+
+
+def source_of(context):
+    """The panel's source, or else the scene's SMPL-X armature (bones named as the joints)."""
+    settings = settings_of(context)
+    if settings.source is not None:
+        return settings.source
+    for obj in context.scene.objects:
+        if obj.type == "ARMATURE" and obj != settings.target and all(
+                n in obj.data.bones for n in _SOURCE_BONES):
+            return obj
+    return None
 
 
 def rows_to_map(settings) -> BoneMapResult:
@@ -118,13 +135,19 @@ class RETARGET_OT_copy_pose(bpy.types.Operator):
     @classmethod
     def poll(cls, context):
         s = settings_of(context)
-        return s.source is not None and s.target is not None and s.source != s.target
+        if s.target is None:
+            cls.poll_message_set("Pick the rig to pose in 'Retarget to'")
+            return False
+        if source_of(context) is None:
+            cls.poll_message_set("No SMPL-X armature in the scene: pose a sketch first")
+            return False
+        return True
 
     def execute(self, context):
         settings = settings_of(context)
         try:
             bone_map = _current_map(settings)
-            report = retarget_pose(settings.source, settings.target, bone_map=bone_map,
+            report = retarget_pose(source_of(context), settings.target, bone_map=bone_map,
                                    keyframe=settings.keyframe, context=context)
         except (RetargetError, ValueError) as exc:
             settings.last_report = str(exc).splitlines()[0]
@@ -216,6 +239,10 @@ def draw_retarget_box(layout, context):
     box.label(text="Retarget", icon="ARMATURE_DATA")
     col = box.column(align=True)
     col.prop(settings, "source")
+    if settings.source is None:
+        found = source_of(context)
+        col.label(text=f"Using '{found.name}'" if found else "No SMPL-X armature yet",
+                  icon="INFO")
     col.prop(settings, "target")
     row = box.row(align=True)
     row.operator(RETARGET_OT_detect_map.bl_idname, icon="VIEWZOOM")

@@ -463,7 +463,10 @@ def test_operator_retargets_in_one_undo_step_and_reports_failures(fresh, source)
         assert "UNDO" in blender_ui.RETARGET_OT_copy_pose.bl_options
         tgt = _rig(fresh, "mpfb_default", rest_pose="A")
         settings = bpy.context.scene.retarget_settings
-        settings.source, settings.target = source, tgt
+        settings.source, settings.target = None, tgt
+        found = blender_ui.source_of(bpy.context)             # found by its SMPL-X bones
+        assert found is not None and found != tgt and "left_wrist" in found.data.bones
+        settings.source = source
         assert bpy.ops.retarget.detect_map() == {"FINISHED"}
         assert settings.family == "mpfb_default" and len(settings.rows) == 55
         row = next(r for r in settings.rows if r.joint == "left_elbow")
