@@ -50,6 +50,25 @@ def pad_to(obj, count):
     bpy.ops.object.mode_set(mode="OBJECT")
 
 
+def add_skinned_mesh(rig, rings=128):
+    """A UV sphere (~32k vertices) deformed by the rig, every vertex on one of its bones."""
+    mesh = bpy.data.meshes.new("skin")
+    import bmesh
+    bm = bmesh.new()
+    bmesh.ops.create_uvsphere(bm, u_segments=2 * rings, v_segments=rings, radius=0.5)
+    bm.to_mesh(mesh)
+    bm.free()
+    obj = bpy.data.objects.new("skin", mesh)
+    bpy.context.scene.collection.objects.link(obj)
+    names = [b.name for b in rig.data.bones]
+    groups = [obj.vertex_groups.new(name=n) for n in names]
+    for i in range(len(mesh.vertices)):
+        groups[i % len(groups)].add([i], 1.0, "REPLACE")
+    mod = obj.modifiers.new("Armature", "ARMATURE")
+    mod.object = rig
+    return obj
+
+
 def max_direction_error(src, tgt, mapping):
     bpy.context.view_layer.update()
     sh = {pb.name: src.matrix_world @ pb.head for pb in src.pose.bones}
@@ -137,6 +156,22 @@ def main():
             times.append((time.perf_counter() - t0) * 1000)
             errors.append(max_direction_error(src, tgt, bone_map.mapping))
         rows.append((method, statistics.median(times), max(times), max(errors)))
+    for method in ("detect+direct+verify", "direct+verify, skinned mesh"):
+        if method.endswith("mesh"):
+            skin = add_skinned_mesh(tgt)
+        times, errors = [], []
+        for r in range(args.repeats):
+            rotations, transl = poses[r % len(poses)]
+            pose_smplx(src, rotations, transl)
+            for pb in tgt.pose.bones:
+                pb.matrix_basis = Matrix.Identity(4)
+            bpy.context.view_layer.update()
+            t0 = time.perf_counter()
+            retarget.retarget_pose(src, tgt, None if method.startswith("detect") else bone_map)
+            times.append((time.perf_counter() - t0) * 1000)
+            errors.append(max_direction_error(src, tgt, bone_map.mapping))
+        rows.append((method, statistics.median(times), max(times), max(errors)))
+    print(f"skinned mesh: {len(skin.data.vertices)} vertices")
     detect_t = []
     for _ in range(10):
         t0 = time.perf_counter()
@@ -144,9 +179,9 @@ def main():
         detect_t.append((time.perf_counter() - t0) * 1000)
     print(f"rig: {len(tgt.data.bones)} bones, {len(bone_map.mapping)} mapped "
           f"({bone_map.family}); source 55 bones; {args.repeats} poses per method")
-    print(f"{'method':18s} {'median ms':>10s} {'max ms':>8s} {'max error deg':>14s}")
+    print(f"{'method':30s} {'median ms':>10s} {'max ms':>8s} {'max error deg':>14s}")
     for method, med, worst, err in rows:
-        print(f"{method:18s} {med:10.2f} {worst:8.2f} {err:14.2e}")
+        print(f"{method:30s} {med:10.2f} {worst:8.2f} {err:14.2e}")
     print(f"detect_bone_map: median {statistics.median(detect_t):.2f} ms")
     print("command: PYTHONPATH=. .venv/bin/python tests/bench/bench_retarget.py")
 
