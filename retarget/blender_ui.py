@@ -77,6 +77,7 @@ def rows_to_map(settings) -> BoneMapResult:
             if table["family"] == settings.family:
                 result.root_pivot = list(table.get("root_pivot", []))
                 result.switches = list(table.get("switches", []))
+                result.followers = dict(table.get("followers", {}))
                 result.label = table.get("label", "")
     return result
 

@@ -33,6 +33,7 @@ class BoneMapResult:
     drive: str = ""            # which bones of a control rig are driven, e.g. "FK controls"
     root_pivot: list = field(default_factory=list)   # bones whose head is the hips pivot
     switches: list = field(default_factory=list)     # custom properties set before posing
+    followers: dict = field(default_factory=dict)    # helper bone -> joint it stays glued to
 
     @property
     def missing_required(self) -> list:
@@ -41,7 +42,8 @@ class BoneMapResult:
     def to_dict(self) -> dict:
         return {"format": MAP_FORMAT, "family": self.family, "label": self.label,
                 "drive": self.drive, "root_pivot": list(self.root_pivot),
-                "switches": list(self.switches), "notes": list(self.notes),
+                "switches": list(self.switches), "followers": dict(self.followers),
+                "notes": list(self.notes),
                 "mapping": {j: self.mapping[j] for j in SMPLX_JOINT_NAMES if j in self.mapping}}
 
     @classmethod
@@ -63,7 +65,8 @@ class BoneMapResult:
                    unmapped=[j for j in SMPLX_JOINT_NAMES if j not in mapping],
                    notes=list(data.get("notes", [])), label=data.get("label", ""),
                    drive=data.get("drive", ""), root_pivot=list(data.get("root_pivot", [])),
-                   switches=list(data.get("switches", [])))
+                   switches=list(data.get("switches", [])),
+                   followers=dict(data.get("followers", {})))
 
     def summary(self) -> str:
         head = f"{self.label or self.family}: {len(self.mapping)} of {len(SMPLX_JOINT_NAMES)} joints mapped"
@@ -143,6 +146,7 @@ def detect_bone_map(target_obj) -> BoneMapResult:
                                drive=table.get("drive", ""),
                                root_pivot=list(table.get("root_pivot", [])),
                                switches=list(table.get("switches", [])),
+                               followers=dict(table.get("followers", {})),
                                notes=list(table.get("notes", [])))
         if result.missing_required:
             shape, shape_notes = structural_map(target_obj, exclude=set(mapping.values()))

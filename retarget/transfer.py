@@ -246,7 +246,7 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
 
     # Root motion: the source hips' displacement from rest, scaled by leg length.
     info = {"mapping": mapping, "notes": [], "leg_scale": 1.0, "root_motion": Vector(),
-            "root_bone": mapping.get("pelvis", "")}
+            "root_bone": mapping.get("pelvis", ""), "followers": []}
     root_bone = mapping.get("pelvis")
     root_offset = Vector()
     if root_bone is not None:
@@ -268,8 +268,40 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
                 pivot_local = t_rest[root_bone].inverted_safe() @ t_rest[name].translation
                 break
 
-    # Forward kinematics on the target, writing mapped bones as we go.
+    # Forward kinematics on the target, writing mapped bones as we go. Helper bones that
+    # follow a joint (UE's ik_hand_l, ik_foot_l ...) keep their rest offset to its bone; they
+    # are placed in a second pass, once their joint's bone has its pose.
     t_basis = {pb.name: pb.matrix_basis.copy() for pb in target_obj.pose.bones}
+    followers = _followers(bone_map, mapping, tgt_bones)
+    pose, basis, desired = _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone,
+                                        pivot_local, root_offset, {})
+    if followers:
+        glued = {}
+        for name, joint in followers.items():
+            anchor = mapping[joint]
+            glued[name] = pose[anchor] @ t_rest[anchor].inverted_safe() @ t_rest[name]
+        pose, basis, desired = _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone,
+                                            pivot_local, root_offset, glued)
+        info["followers"] = sorted(followers)
+    return basis, desired, info
+
+
+def _followers(bone_map, mapping, tgt_bones):
+    """Helper bones to glue to joints: present, unmapped, and no ancestor of a mapped bone."""
+    mapped = set(mapping.values())
+    out = {}
+    for name, joint in getattr(bone_map, "followers", {}).items():
+        bone = tgt_bones.get(name)
+        if bone is None or name in mapped or joint not in mapping:
+            continue
+        if any(b.name in mapped for b in bone.children_recursive):
+            continue
+        out[name] = joint
+    return out
+
+
+def _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone, pivot_local, root_offset,
+                 glued):
     pose, basis, desired = {}, {}, {}
     for bone in t_order:
         name = bone.name
@@ -290,9 +322,14 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
             desired[name] = m
             basis[name] = inherited.inverted_safe() @ m
             pose[name] = m
+        elif name in glued:
+            m = glued[name]
+            desired[name] = m
+            basis[name] = inherited.inverted_safe() @ m
+            pose[name] = m
         else:
             pose[name] = inherited @ t_basis[name]
-    return basis, desired, info
+    return pose, basis, desired
 
 
 def _check_inputs(source_obj, target_obj):
@@ -377,6 +414,8 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
                             root_bone=info["root_bone"], leg_scale=info["leg_scale"],
                             root_motion=tuple(info["root_motion"]), notes=list(info["notes"]),
                             frame=frame)
+    if info["followers"]:
+        report.notes.append("helper bones kept on their joints: " + ", ".join(info["followers"]))
     if absent:
         report.notes.append("map names bones the target lacks (skipped): "
                             + ", ".join(f"{j} -> {b}" for j, b in absent.items()))
@@ -423,7 +462,7 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
             for name in basis:
                 pb = pbones[name]
                 pb.keyframe_insert(_rotation_path(pb), frame=frame, group=name)
-                if name == report.root_bone:
+                if name == report.root_bone or name in info["followers"]:
                     pb.keyframe_insert("location", frame=frame, group=name)
             report.keyframed = True
     except Exception:

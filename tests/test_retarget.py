@@ -315,6 +315,19 @@ def test_a_target_disabled_in_the_viewport_is_posed_and_not_misjudged(fresh, sou
     assert max(direction_errors(source, tgt, bone_map.mapping).values()) < TOLERANCE_DEG
 
 
+def test_unreal_ik_helper_bones_stay_on_the_hands_and_feet(fresh, source):
+    tgt = _rig(fresh, "ue4", rest_pose="A", unit_scale=0.01)
+    pose_smplx(source, *HAND_WRITTEN_POSES["walk"])
+    report = retarget.retarget_pose(source, tgt)
+    assert set(report.mapped.values()).isdisjoint({"ik_hand_l", "ik_foot_r"})
+    heads = _heads(tgt)
+    for helper, bone in (("ik_hand_l", "hand_l"), ("ik_hand_r", "hand_r"),
+                         ("ik_hand_gun", "hand_r"), ("ik_foot_l", "foot_l"),
+                         ("ik_foot_r", "foot_r")):
+        assert (heads[helper] - heads[bone]).length < 1e-4, helper
+    assert (heads["ik_hand_l"] - tgt.matrix_world @ tgt.data.bones["ik_hand_l"].head_local).length > 0.1
+
+
 def test_keyframe_at_current_frame(fresh, source):
     tgt = _rig(fresh, "mixamo")
     bpy.context.scene.frame_set(7)

@@ -27,20 +27,24 @@ from retarget_rigs import (HAND_WRITTEN_POSES, build_rig, build_smplx_source,  #
 CASES = (("mixamo", dict(rest_pose="T", prefix="mixamorig:", unit_scale=0.01), "walk"),
          ("ue5", dict(rest_pose="A", scale=1.1), "twist_reach"),
          ("rigify_metarig", dict(rest_pose="A", scale=0.9), "squat"),
-         ("mpfb_default", dict(rest_pose="A"), "arms_up"))
+         ("mpfb_default", dict(rest_pose="A"), "arms_up"),
+         ("ue4", dict(rest_pose="A", axes="imported", unit_scale=0.01, y_up=True), "lying"))
 PANEL = 300
 
 
 def segments(obj, rest=False):
-    """(head, tail, side) per bone in world space; side from the bone name or its position."""
+    """(parent head, head, side) per bone in world space; side from the bone name."""
     bpy.context.view_layer.update()
     mw = obj.matrix_world
     out = []
     for pb in obj.pose.bones:
+        if pb.parent is None:
+            continue
+        # parent's head to this head: the skeleton, whatever way the bones' tails point
         if rest:
-            h, t = mw @ pb.bone.head_local, mw @ pb.bone.tail_local
+            h, t = mw @ pb.parent.bone.head_local, mw @ pb.bone.head_local
         else:
-            h, t = mw @ pb.head, mw @ pb.tail
+            h, t = mw @ pb.parent.head, mw @ pb.head
         n = pb.name.lower()
         if n.startswith("left") or n.endswith((".l", "_l")) or "left" in n or "_l_" in n:
             side = "left"
@@ -75,6 +79,20 @@ def centre_and_scale(segs):
     return centre, 0.8 * PANEL / extent
 
 
+def hips_and_scale(tgt, mapping, src, src_centre, src_scale):
+    """Centre and scale that put the target's hips on the source's, at its leg length."""
+    def heads(obj, names):
+        return [np.array(obj.matrix_world @ obj.pose.bones[n].head) for n in names]
+    s_hip, s_knee, s_ankle = (np.mean(heads(src, [f"left_{j}", f"right_{j}"]), 0)
+                              for j in ("hip", "knee", "ankle"))
+    t_hip, t_knee, t_ankle = (np.mean(heads(tgt, [mapping[f"left_{j}"], mapping[f"right_{j}"]]), 0)
+                              for j in ("hip", "knee", "ankle"))
+    s_leg = np.linalg.norm(s_knee - s_hip) + np.linalg.norm(s_ankle - s_knee)
+    t_leg = np.linalg.norm(t_knee - t_hip) + np.linalg.norm(t_ankle - t_knee)
+    scale = src_scale * s_leg / t_leg
+    return t_hip - (s_hip - src_centre) * (src_scale / scale), scale
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", default="/tmp/retarget_check")
@@ -100,7 +118,8 @@ def main():
         side = np.full((PANEL, PANEL, 3), 255, np.uint8)
         c, k = centre_and_scale(s_segs)
         draw(side, s_segs, "side", c, k, colour=(170, 170, 170), thickness=5)
-        c2, k2 = centre_and_scale(t_segs)
+        # the target over the source: hips on hips, scaled to the same leg length
+        c2, k2 = hips_and_scale(tgt, bone_map.mapping, src, c, k)
         draw(side, t_segs, "side", c2, k2, thickness=2)
         panels.append(side)
         for img, title in zip(panels, ("SMPL-X source: " + pose_name, f"{family} rest",
