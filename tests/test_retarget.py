@@ -501,3 +501,37 @@ def test_operator_retargets_in_one_undo_step_and_reports_failures(fresh, source)
     finally:
         if ours:
             blender_ui.unregister()
+
+
+# ------------------------------------------------------------------------------------------
+# The add-on's own SMPL-X armature as the source.
+
+def test_retargets_the_addons_smplx_armature(fresh):
+    scene_mod = pytest.importorskip("sketch2pose_addon.scene")
+    from sketch2pose_addon.core.body_model import load_body
+    try:
+        rest = scene_mod.RestBody.from_body(load_body())
+    except (FileNotFoundError, OSError) as exc:
+        pytest.skip(f"no body asset: {exc}")
+    coll = scene_mod.ensure_collection(bpy.context.scene)
+    arm = scene_mod.ensure_armature(bpy.context, coll, rest)
+    fresh.append(arm)
+    rng = random.Random(5)
+    for family, kw in (("mixamo", dict(rest_pose="A", unit_scale=0.01)),
+                       ("rigify_generated", dict(rest_pose="A"))):
+        tgt = _rig(fresh, family, **kw)
+        bone_map = retarget.detect_bone_map(tgt)
+        for _ in range(3):
+            smplx = {"global_orient": [rng.gauss(0, 0.3) for _ in range(3)],
+                     "body_pose": [rng.gauss(0, 0.35) for _ in range(63)],
+                     "left_hand_pose": [rng.gauss(0, 0.2) for _ in range(45)],
+                     "right_hand_pose": [rng.gauss(0, 0.2) for _ in range(45)],
+                     "jaw_pose": [0.0] * 3, "leye_pose": [0.0] * 3, "reye_pose": [0.0] * 3,
+                     "betas": [0.0] * 10, "transl": [rng.gauss(0, 0.2) for _ in range(3)]}
+            scene_mod.apply_pose(arm, smplx)
+            retarget.retarget_pose(arm, tgt, bone_map)
+            errors = direction_errors(arm, tgt, bone_map.mapping)
+            # twist lines compare body proportions here (two different skeletons): bones only
+            bones = {k: v for k, v in errors.items() if not k.endswith("twist")}
+            worst = max(bones, key=bones.get)
+            assert bones[worst] < TOLERANCE_DEG, (family, worst, bones[worst])
