@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
-from .bone_table import (DESCRIPTIONS, FINGERS, SMPLX_INDEX, SMPLX_JOINT_NAMES, describe,
+from .bone_table import (FINGERS, SMPLX_INDEX, SMPLX_JOINT_NAMES, describe,
                          missing_required)
 
 MAP_FORMAT = "retarget-bone-map/1"
@@ -402,4 +402,4 @@ def _map_fingers(hand, side, children, head, tail, forward_sign, mapping):
 
 
 __all__ = ["BoneMapResult", "detect_bone_map", "load_bone_map", "save_bone_map",
-           "structural_map", "family_tables", "DESCRIPTIONS"]
+           "structural_map", "family_tables"]

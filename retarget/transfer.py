@@ -5,13 +5,16 @@ applied after a rest-pose compensation that turns the target's rest direction (a
 rigs have a reference line across the part, its twist) onto the source's. So a T-pose source
 drives an A-pose target, whatever the bone rolls and whichever local axis the bones point
 along; the target's bone lengths stay as they are. The hips also move by the source hips'
-motion, scaled by the ratio of leg lengths.
+motion, scaled by the ratio of leg lengths. Helper bones a family names as followers (UE's IK
+bones) stay on their joint's bone.
 
 The maths works on pose-bone matrices directly: forward kinematics from each bone's rest
 matrix and ``matrix_basis`` (Blender's own composition for bones that inherit rotation and
-scale), so a retarget needs no depsgraph update and no constraint. After writing, the
-evaluated pose is read back once to check it; bones whose parents are driven by constraints
-(a control rig) are then corrected level by level through ``PoseBone.matrix``.
+scale), so a retarget needs no depsgraph update and no constraint (measured against
+constraints + bake in tests/bench/bench_retarget.py: faster and more exact). After writing,
+the evaluated pose is read back once; mapped bones that missed (bones that do not inherit
+rotation, parents driven by constraints) are set again level by level through
+``PoseBone.matrix``, and bones held by their own constraints are named in the report.
 """
 from __future__ import annotations
 
@@ -23,8 +26,8 @@ from pathlib import Path
 import bpy
 from mathutils import Matrix, Vector
 
-from .bone_table import (CHAIN_CHILDREN, PARENT_OF, SMPLX_JOINT_NAMES, TWIST_REFERENCES,
-                         describe, missing_required)
+from .bone_table import (CHAIN_CHILDREN, PARENT_OF, REQUIRED, SMPLX_JOINT_NAMES,
+                         TWIST_REFERENCES, describe, missing_required)
 from .detect import BoneMapResult, detect_bone_map, load_bone_map
 
 Y_AXIS = Vector((0.0, 1.0, 0.0))
@@ -354,7 +357,7 @@ def _check_inputs(source_obj, target_obj):
 def _failure_message(target_obj, bone_map, missing):
     lines = [f"Cannot retarget onto '{target_obj.name}': the bone map "
              f"({bone_map.label or bone_map.family}, {len(bone_map.mapping)} bones) has no "
-             f"target bone for {len(missing)} of the {15} joints a retarget needs:"]
+             f"target bone for {len(missing)} of the {len(REQUIRED)} joints a retarget needs:"]
     for m in missing:
         lines.append("  - " + (describe(m) if " or " not in m else m))
     lines.append("Give each a bone in the map (the panel's bone-map list, or a bone-map JSON "

@@ -12,7 +12,7 @@ import math
 import random
 
 import bpy
-from mathutils import Euler, Matrix, Quaternion, Vector
+from mathutils import Matrix, Quaternion, Vector
 
 from retarget.bone_table import CHAIN_CHILDREN, PARENT_OF, SMPLX_JOINT_NAMES
 
