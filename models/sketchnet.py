@@ -1,0 +1,97 @@
+"""The sketch network (training side, torch): a small residual U-Net, grey NET_H x NET_W ink
+map in, at 1/4 resolution 18 joint heatmaps + 1 self-contact logit map out, plus a
+"one humanoid figure" logit from the pooled bottleneck. Run time uses the ONNX export only.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+N_JOINTS = 18
+
+
+class Block(nn.Module):
+    def __init__(self, cin, cout, stride=1, dilation=1):
+        super().__init__()
+        self.c1 = nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False)
+        self.b1 = nn.BatchNorm2d(cout)
+        self.c2 = nn.Conv2d(cout, cout, 3, 1, padding=dilation, dilation=dilation, bias=False)
+        self.b2 = nn.BatchNorm2d(cout)
+        self.skip = None
+        if stride != 1 or cin != cout:
+            self.skip = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        y = F.relu(self.b1(self.c1(x)), inplace=True)
+        y = self.b2(self.c2(y))
+        s = x if self.skip is None else self.skip(x)
+        return F.relu(y + s, inplace=True)
+
+
+class GlobalContext(nn.Module):
+    """Adds a whole-image summary to every bottleneck cell (which way the figure faces is a
+    global question: left/right swaps were the main error of local-only models)."""
+
+    def __init__(self, c):
+        super().__init__()
+        self.fc = nn.Sequential(nn.Linear(c, c), nn.ReLU(inplace=True), nn.Linear(c, c))
+
+    def forward(self, x):
+        g = self.fc(x.mean(dim=(2, 3)))
+        return F.relu(x + g[:, :, None, None]), g
+
+
+class SketchNet(nn.Module):
+    """~1 M parameters, ~0.2 GMAC at 160x128: sized for training on two shared CPU cores."""
+
+    def __init__(self, width=1.0):
+        super().__init__()
+        c = [int(round(v * width)) for v in (16, 32, 64, 128)]
+        self.stem = nn.Sequential(nn.Conv2d(1, c[0], 3, 2, 1, bias=False), nn.BatchNorm2d(c[0]),
+                                  nn.ReLU(inplace=True),
+                                  nn.Conv2d(c[0], c[1], 3, 2, 1, bias=False), nn.BatchNorm2d(c[1]),
+                                  nn.ReLU(inplace=True))                               # 1/4
+        self.d1 = Block(c[1], c[1])
+        self.d2 = nn.Sequential(Block(c[1], c[2], 2), Block(c[2], c[2]))              # 1/8
+        self.d3 = nn.Sequential(Block(c[2], c[3], 2), Block(c[3], c[3], dilation=2),
+                                Block(c[3], c[3]))                                   # 1/16
+        self.ctx = GlobalContext(c[3])
+        self.r2 = nn.Sequential(nn.Conv2d(c[3] + c[2], c[2], 1, bias=False), nn.BatchNorm2d(c[2]),
+                                nn.ReLU(inplace=True))
+        self.u2 = Block(c[2], c[2])
+        self.r1 = nn.Sequential(nn.Conv2d(c[2] + c[1], c[1], 1, bias=False), nn.BatchNorm2d(c[1]),
+                                nn.ReLU(inplace=True))
+        self.u1 = Block(c[1], c[1])
+        self.hm = nn.Conv2d(c[1], N_JOINTS, 1)
+        self.contact = nn.Sequential(nn.Conv2d(c[1], 16, 3, padding=1), nn.ReLU(inplace=True),
+                                     nn.Conv2d(16, 1, 1))
+        self.fig = nn.Sequential(nn.Linear(c[3] * 2, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
+        with torch.no_grad():
+            self.contact[-1].bias.fill_(-4.0)
+
+    def forward(self, x):
+        f1 = self.d1(self.stem(x))
+        f2 = self.d2(f1)
+        f3 = self.d3(f2)
+        f3, g = self.ctx(f3)
+        y = F.interpolate(f3, size=f2.shape[2:], mode="bilinear", align_corners=False)
+        y = self.u2(self.r2(torch.cat([y, f2], 1)))
+        y = F.interpolate(y, size=f1.shape[2:], mode="bilinear", align_corners=False)
+        y = self.u1(self.r1(torch.cat([y, f1], 1)))
+        heat = self.hm(y)
+        contact = self.contact(y)
+        fig = self.fig(torch.cat([g, f3.amax(dim=(2, 3))], 1))
+        return heat, contact, fig
+
+
+class ExportWrapper(nn.Module):
+    """What the ONNX file computes: heatmaps, contact probability, figure logit."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, image):
+        heat, contact, fig = self.net(image)
+        return heat, torch.sigmoid(contact), fig

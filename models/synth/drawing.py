@@ -1,0 +1,332 @@
+"""Software rendering of the primitive body into a depth / part-id map (numpy), and turning
+that into a *drawing*: contour strokes from depth / part discontinuities with wobble, pressure,
+overshoot, broken and doubled strokes; fills, hatching, construction lines, stick figures,
+faces and hair for facing cues; paper, colour and scan/photo degradations.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .body import ADJ, N_PARTS, P_ID
+
+INK_COLOURS = [(20, 20, 20), (40, 40, 40), (90, 90, 90), (120, 60, 20), (30, 30, 140),
+               (20, 80, 20), (150, 60, 120), (60, 60, 60), (10, 10, 10), (160, 40, 40)]
+
+
+# ----------------------------------------------------------------------------- raster
+def raster(prims2d, H, W):
+    """prims2d: primitives already in pixel/view space (x right, y down, z toward viewer,
+    pixels). Returns depth (H, W) float32 (-inf = empty) and part id (H, W) int16 (-1)."""
+    depth = np.full((H, W), -np.inf, np.float32)
+    label = np.full((H, W), -1, np.int16)
+    for pr in prims2d:
+        if pr[0] == "cap":
+            _, pid, a, b, ra, rb = pr
+            r = max(ra, rb)
+            x0 = int(max(0, np.floor(min(a[0], b[0]) - r)))
+            x1 = int(min(W, np.ceil(max(a[0], b[0]) + r) + 1))
+            y0 = int(max(0, np.floor(min(a[1], b[1]) - r)))
+            y1 = int(min(H, np.ceil(max(a[1], b[1]) + r) + 1))
+            if x1 <= x0 or y1 <= y0:
+                continue
+            ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+            d2 = b[:2] - a[:2]
+            L2 = float(d2 @ d2)
+            if L2 < 1e-6:
+                t = np.zeros_like(xs)
+            else:
+                t = np.clip(((xs - a[0]) * d2[0] + (ys - a[1]) * d2[1]) / L2, 0, 1)
+            cx, cy = a[0] + t * d2[0], a[1] + t * d2[1]
+            rr = ra + t * (rb - ra)
+            q = rr * rr - (xs - cx) ** 2 - (ys - cy) ** 2
+            inside = q > 0
+            z = a[2] + t * (b[2] - a[2]) + np.sqrt(np.maximum(q, 0))
+        else:
+            _, pid, c, A = pr
+            r = float(np.sqrt((A ** 2).sum(axis=1)).max())
+            x0, x1 = int(max(0, np.floor(c[0] - r))), int(min(W, np.ceil(c[0] + r) + 1))
+            y0, y1 = int(max(0, np.floor(c[1] - r))), int(min(H, np.ceil(c[1] + r) + 1))
+            if x1 <= x0 or y1 <= y0:
+                continue
+            try:
+                M = np.linalg.inv(A)
+            except np.linalg.LinAlgError:
+                continue
+            ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+            px, py = xs - c[0], ys - c[1]
+            w = M[:, 2]
+            ww = float(w @ w)
+            u0 = M[0, 0] * px + M[0, 1] * py
+            u1 = M[1, 0] * px + M[1, 1] * py
+            u2 = M[2, 0] * px + M[2, 1] * py
+            uw = u0 * w[0] + u1 * w[1] + u2 * w[2]
+            uu = u0 * u0 + u1 * u1 + u2 * u2
+            disc = uw * uw - ww * (uu - 1)
+            inside = disc > 0
+            z = c[2] + (-uw + np.sqrt(np.maximum(disc, 0))) / ww
+        sub_d = depth[y0:y1, x0:x1]
+        win = inside & (z > sub_d)
+        sub_d[win] = z[win]
+        label[y0:y1, x0:x1][win] = pid
+    return depth, label
+
+
+def edge_map(depth, label, depth_jump, seams: bool):
+    """Pixels that carry a line: on the front side of a boundary between two parts (or a part
+    and the paper). With seams=False, the joint between adjacent parts is not drawn unless the
+    surface jumps in depth (an occluding fold, e.g. a forearm across the upper arm)."""
+    H, W = label.shape
+    E = np.zeros((H, W), bool)
+    lab = label.astype(np.int32)
+    lab_idx = np.where(lab < 0, N_PARTS, lab)
+    for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+        L2 = np.full_like(lab_idx, N_PARTS)
+        Z2 = np.full_like(depth, -np.inf)
+        ys = slice(max(dy, 0), H + min(dy, 0))
+        yd = slice(max(-dy, 0), H + min(-dy, 0))
+        xs = slice(max(dx, 0), W + min(dx, 0))
+        xd = slice(max(-dx, 0), W + min(-dx, 0))
+        L2[yd, xd] = lab_idx[ys, xs]
+        Z2[yd, xd] = depth[ys, xs]
+        diff = (lab_idx != L2) & (lab_idx < N_PARTS)
+        front = depth >= Z2
+        e = diff & front
+        if not seams:
+            with np.errstate(invalid="ignore"):
+                smooth = ADJ[lab_idx, L2] & (np.abs(depth - Z2) < depth_jump)
+            e &= ~smooth
+        E |= e
+    return E
+
+
+# ----------------------------------------------------------------------------- strokes
+def _smooth_noise(n, rng, scale, amp):
+    if n < 2 or amp <= 0:
+        return np.zeros(n)
+    k = max(2, int(n / max(scale, 1)) + 2)
+    ctrl = rng.normal(0, amp, size=k)
+    return np.interp(np.linspace(0, k - 1, n), np.arange(k), ctrl)
+
+
+def contour_runs(label, E, parts=None, min_len=4):
+    """Polylines (float arrays (n, 2), pixel x, y) along the edge pixels of each part's visible
+    region, in contour order."""
+    runs = []
+    ids = np.unique(label[label >= 0]) if parts is None else parts
+    for p in ids:
+        m = (label == p).astype(np.uint8)
+        if m.sum() < 3:
+            continue
+        cs, _ = cv2.findContours(m, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        for c in cs:
+            c = c[:, 0, :]
+            if len(c) < min_len:
+                continue
+            keep = E[c[:, 1], c[:, 0]]
+            if keep.all():
+                runs.append(np.vstack([c, c[:1]]).astype(np.float32))
+                continue
+            if not keep.any():
+                continue
+            # rotate so the sequence starts at a gap, then split into kept runs
+            start = int(np.argmin(keep))
+            c = np.roll(c, -start, axis=0)
+            keep = np.roll(keep, -start)
+            idx = np.flatnonzero(np.diff(np.concatenate([[0], keep.astype(np.int8), [0]])))
+            for s, e in zip(idx[::2], idx[1::2]):
+                if e - s >= min_len:
+                    runs.append(c[s:e].astype(np.float32))
+    return runs
+
+
+def draw_polyline(layer, pts, thickness, value):
+    if len(pts) < 2:
+        return
+    p = np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2)
+    cv2.polylines(layer, [p], False, int(value), int(max(1, round(thickness))), cv2.LINE_AA, shift=4)
+
+
+def stylise_run(run, rng, st):
+    """Split a contour run into hand-drawn strokes: resample, wobble, break, overshoot."""
+    if len(run) < 2:
+        return []
+    step = st["step"]
+    seg = np.linalg.norm(np.diff(run, axis=0), axis=1)
+    s = np.concatenate([[0], np.cumsum(seg)])
+    total = s[-1]
+    if total < 3:
+        return []
+    n = max(2, int(total / step) + 1)
+    t = np.linspace(0, total, n)
+    pts = np.stack([np.interp(t, s, run[:, 0]), np.interp(t, s, run[:, 1])], axis=1)
+    if n >= 5:   # soften pixel staircase
+        pts[1:-1] = 0.25 * pts[:-2] + 0.5 * pts[1:-1] + 0.25 * pts[2:]
+    out = []
+    i = 0
+    while i < n - 1:
+        L = max(2, int(rng.uniform(*st["stroke_len"]) / step))
+        j = min(n, i + L)
+        sp = pts[i:j].copy()
+        if len(sp) >= 2:
+            m = len(sp)
+            tan = np.gradient(sp, axis=0)
+            tan /= np.linalg.norm(tan, axis=1, keepdims=True) + 1e-6
+            nrm = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+            sp += nrm * _smooth_noise(m, rng, st["wobble_scale"] / step, st["wobble"])[:, None]
+            if st["overshoot"] > 0:
+                a = rng.uniform(0, st["overshoot"])
+                b = rng.uniform(0, st["overshoot"])
+                sp = np.vstack([sp[:1] - tan[:1] * a, sp, sp[-1:] + tan[-1:] * b])
+            out.append(sp)
+            if rng.random() < st["double"]:
+                sp2 = sp + rng.normal(0, st["double_off"], size=2) + \
+                    _smooth_noise(len(sp), rng, 10, st["wobble"] + 0.5)[:, None]
+                out.append(sp2)
+        if rng.random() < st["break_p"]:
+            i = min(n - 1, j + int(rng.uniform(1, st["gap"]) / step))
+        else:
+            i = j - 1
+    return out
+
+
+def stroke_style(rng, scale):
+    """Random stroke parameters; ``scale`` ~ figure height / 256."""
+    clean = rng.random() < 0.35
+    return dict(
+        step=max(1.5, 2.5 * scale),
+        stroke_len=(40 * scale, 200 * scale) if clean else (12 * scale, 70 * scale),
+        wobble=rng.uniform(0, 0.6) * scale if clean else rng.uniform(0.3, 2.0) * scale,
+        wobble_scale=rng.uniform(8, 30) * scale,
+        overshoot=0 if clean else rng.uniform(0, 7) * scale,
+        double=0.0 if clean else rng.choice([0.0, 0.2, 0.6]),
+        double_off=rng.uniform(0.5, 2.0) * scale,
+        gap=rng.uniform(2, 10) * scale,
+        break_p=0.0 if clean else rng.uniform(0, 0.4),
+        width=rng.choice([rng.uniform(0.8, 1.6), rng.uniform(1.5, 3.0), rng.uniform(3.0, 6.0)],
+                         p=[0.45, 0.4, 0.15]) * scale,
+        width_jit=rng.uniform(0, 0.4),
+        value=(rng.uniform(200, 255) if rng.random() < 0.7 else rng.uniform(90, 200)),
+    )
+
+
+def draw_strokes(layer, runs, rng, st):
+    for run in runs:
+        for sp in stylise_run(run, rng, st):
+            w = st["width"] * (1 + rng.uniform(-st["width_jit"], st["width_jit"]))
+            v = st["value"] * rng.uniform(0.8, 1.0)
+            draw_polyline(layer, sp, w, min(255, v))
+
+
+# ----------------------------------------------------------------------------- extras
+def hatch(layer, mask, rng, spacing, angle, value, width=1):
+    H, W = mask.shape
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 20:
+        return
+    tmp = np.zeros_like(layer)
+    c, s = np.cos(angle), np.sin(angle)
+    x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
+    diag = np.hypot(x1 - x0, y1 - y0)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    for o in np.arange(-diag / 2, diag / 2, spacing):
+        p0 = (cx + o * -s - c * diag / 2, cy + o * c - s * diag / 2)
+        p1 = (cx + o * -s + c * diag / 2, cy + o * c + s * diag / 2)
+        pts = np.array([p0, p1], np.float32) + rng.normal(0, spacing * 0.15, size=(2, 2))
+        draw_polyline(tmp, pts, width, value * rng.uniform(0.6, 1.0))
+    tmp[~mask] = 0
+    np.maximum(layer, tmp, out=layer)
+
+
+def scribble(layer, mask, rng, n, value, width):
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 10:
+        return
+    tmp = np.zeros_like(layer)
+    for _ in range(n):
+        k = rng.integers(len(xs))
+        p = np.array([xs[k], ys[k]], np.float32)
+        pts = [p]
+        d = rng.normal(size=2)
+        for _ in range(rng.integers(4, 14)):
+            d = d * 0.6 + rng.normal(size=2)
+            p = p + d / (np.linalg.norm(d) + 1e-6) * rng.uniform(2, 8)
+            pts.append(p)
+        draw_polyline(tmp, np.array(pts), width, value)
+    tmp[~mask] = 0
+    np.maximum(layer, tmp, out=layer)
+
+
+def ellipse(layer, centre, axes, angle_deg, value, width, rng, arc=(0, 360)):
+    c = (int(round(centre[0] * 16)), int(round(centre[1] * 16)))
+    a = (max(1, int(round(axes[0] * 16))), max(1, int(round(axes[1] * 16))))
+    cv2.ellipse(layer, c, a, angle_deg, arc[0], arc[1], int(value), int(max(1, round(width))),
+                cv2.LINE_AA, shift=4)
+
+
+# ----------------------------------------------------------------------------- paper
+def make_paper(H, W, rng):
+    """Paper colour and texture (white / cream / grey / coloured / kraft), grain, ruling."""
+    r = rng.random()
+    if r < 0.55:
+        base = np.array([rng.uniform(235, 255)] * 3)
+        base += rng.uniform(-8, 4, size=3)
+    elif r < 0.75:
+        base = np.array([rng.uniform(200, 235), rng.uniform(215, 245), rng.uniform(225, 250)])  # cream
+    elif r < 0.9:
+        base = rng.uniform(150, 250, size=3)   # coloured
+    else:
+        v = rng.uniform(160, 215)
+        base = np.array([v, v, v])
+    paper = np.empty((H, W, 3), np.float32)
+    paper[:] = base
+    if rng.random() < 0.7:   # grain
+        g = rng.normal(0, rng.uniform(1, 6), size=(H // 2 + 1, W // 2 + 1)).astype(np.float32)
+        g = cv2.resize(g, (W, H), interpolation=cv2.INTER_LINEAR)
+        paper += g[:, :, None]
+    if rng.random() < 0.08:  # ruled / squared paper
+        step = int(rng.uniform(12, 30))
+        col = base * 0.85
+        for y in range(int(rng.uniform(0, step)), H, step):
+            paper[y:y + 1] = col
+        if rng.random() < 0.5:
+            for x in range(int(rng.uniform(0, step)), W, step):
+                paper[:, x:x + 1] = col
+    return paper
+
+
+def light_and_camera(img, rng, kps_list):
+    """Uneven light, vignetting, a perspective warp of the page (labels follow), blur, noise.
+    kps_list: list of (N, 2) arrays, transformed in place. Returns the new image."""
+    H, W = img.shape[:2]
+    if rng.random() < 0.35:
+        gx, gy = rng.uniform(-0.35, 0.35, size=2)
+        yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+        g = 1 + gx * (xx / W - 0.5) + gy * (yy / H - 0.5)
+        if rng.random() < 0.5:
+            g -= rng.uniform(0, 0.35) * (((xx / W - 0.5) ** 2 + (yy / H - 0.5) ** 2) * 2)
+        img = img * g[:, :, None]
+    if rng.random() < 0.25:
+        d = rng.uniform(0.0, 0.08) * min(H, W)
+        src = np.float32([[0, 0], [W, 0], [W, H], [0, H]])
+        dst = src + rng.uniform(-d, d, size=(4, 2)).astype(np.float32)
+        Hm = cv2.getPerspectiveTransform(src, dst)
+        img = cv2.warpPerspective(img, Hm, (W, H), borderMode=cv2.BORDER_REPLICATE)
+        for k in kps_list:
+            if len(k):
+                k[:] = cv2.perspectiveTransform(k.reshape(-1, 1, 2).astype(np.float64), Hm).reshape(-1, 2)
+    if rng.random() < 0.35:
+        s = rng.uniform(0.3, 1.3)
+        img = cv2.GaussianBlur(img, (0, 0), s)
+    if rng.random() < 0.3:
+        img = img + rng.normal(0, rng.uniform(1, 8), size=img.shape).astype(np.float32)
+    return img
+
+
+def jpeg(img_u8, rng):
+    if rng.random() < 0.35:
+        q = int(rng.uniform(25, 90))
+        ok, buf = cv2.imencode(".jpg", img_u8, [cv2.IMWRITE_JPEG_QUALITY, q])
+        if ok:
+            return cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return img_u8

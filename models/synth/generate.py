@@ -1,0 +1,546 @@
+"""Synthetic labelled drawings for the sketch networks.
+
+    .venv/bin/python -m models.synth.generate --out models/work/shards --split train --seed 1
+    .venv/bin/python -m models.synth.generate --preview /tmp/synth_preview.png --n 24
+    .venv/bin/python -m models.synth.generate --bench 200
+
+Each sample: the network-input crop (NET_H x NET_W uint8 ink map, made by the same framing
+and normalisation the product runs on a user's image), the 18 keypoints in crop pixels with a
+flag (0 = not drawn / out of frame, 1 = occluded, 2 = visible), the self-contact points in crop
+pixels, and whether it is one humanoid figure (negatives: animals, insects, many-armed
+creatures, blobs, text, empty paper).
+Shards (``--out``) are written atomically as ``shard_<seed>_<n>.npz`` of ``--shard-size``
+samples, forever or until ``--max-shards``.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")   # tiny matrices: BLAS threads only contend for the cores
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, SKETCH_BONE_INDICES  # noqa: E402
+from sketch2pose_addon.core.keypoints import (NET_H, NET_W, find_figure_box,  # noqa: E402
+                                              letterbox_transform, to_network_input)
+from models.synth import body as B  # noqa: E402
+from models.synth import drawing as D  # noqa: E402
+from models.synth.poses import augment, clip_weights, load_poses, rodrigues  # noqa: E402
+
+MAX_CONTACTS = 24
+KP = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+LIMB_DROP = {  # parts removed from the drawing -> joints then not drawn
+    "l_arm": (("l_farm", "l_hand"), ("left_wrist",)),
+    "r_arm": (("r_farm", "r_hand"), ("right_wrist",)),
+    "l_arm_all": (("l_uarm", "l_farm", "l_hand"), ("left_elbow", "left_wrist")),
+    "r_arm_all": (("r_uarm", "r_farm", "r_hand"), ("right_elbow", "right_wrist")),
+    "l_foot": (("l_foot",), ("left_toe",)),
+    "r_foot": (("r_foot",), ("right_toe",)),
+    "feet": (("l_foot", "r_foot"), ("left_toe", "right_toe")),
+    "l_leg": (("l_shin", "l_foot"), ("left_ankle", "left_toe")),
+    "r_leg": (("r_shin", "r_foot"), ("right_ankle", "right_toe")),
+}
+STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy")
+STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15)
+
+
+def view_rotation(rng):
+    """Mostly front / three-quarter / side, fewer backs, some from above or below."""
+    r = rng.random()
+    if r < 0.5:
+        yaw = rng.uniform(-50, 50)
+    elif r < 0.82:
+        yaw = rng.choice([-1, 1]) * rng.uniform(50, 130)
+    else:
+        yaw = rng.uniform(130, 230)
+    pitch = rng.normal(0, 8) if rng.random() < 0.85 else rng.uniform(-50, 50)
+    roll = rng.normal(0, 6)
+    return (rodrigues([0, 0, 1], np.radians(roll)) @ rodrigues([1, 0, 0], np.radians(pitch))
+            @ rodrigues([0, 1, 0], np.radians(yaw)))
+
+
+class Projector:
+    """Body frame (metres) -> canvas (x right, y down, z toward the viewer, pixels)."""
+
+    def __init__(self, R, s, t):
+        self.R, self.s, self.t = R, s, np.asarray(t, np.float64)
+        self.F = np.diag([s, -s, s]) @ R
+
+    def pts(self, X):
+        return np.asarray(X) @ self.F.T + self.t
+
+    def prims(self, prims):
+        out = []
+        for p in prims:
+            if p[0] == "cap":
+                out.append(("cap", p[1], self.pts(p[2]), self.pts(p[3]), p[4] * self.s, p[5] * self.s))
+            else:
+                out.append(("ell", p[1], self.pts(p[2]), self.F @ p[3]))
+        return out
+
+
+def _prim_points(prims):
+    pts = []
+    for p in prims:
+        if p[0] == "cap":
+            r = max(p[4], p[5])
+            dirs = np.vstack([np.eye(3), -np.eye(3)])
+            pts += list(p[2] + dirs * r) + list(p[3] + dirs * r)
+        else:
+            for k in range(3):
+                pts += [p[2] + p[3][:, k], p[2] - p[3][:, k]]
+    return np.array(pts)
+
+
+PALETTE = [(60, 60, 200), (50, 150, 230), (200, 120, 40), (80, 170, 80), (170, 80, 160),
+           (40, 40, 40), (220, 220, 220), (30, 90, 160), (150, 150, 150), (80, 200, 230),
+           (200, 60, 60), (120, 200, 255), (100, 60, 20)]
+SKIN = [(180, 200, 240), (150, 180, 225), (100, 140, 190), (80, 110, 150), (200, 220, 250)]
+
+
+class Generator:
+    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.08):
+        self.poses, keys = load_poses(split)
+        self.w = clip_weights(keys)
+        self.cdf = np.cumsum(self.w)
+        self.rng = np.random.default_rng(seed)
+        self.neg_p = neg_p
+
+    # ------------------------------------------------------------------ one sample
+    def sample(self):
+        rng = self.rng
+        for _ in range(5):
+            try:
+                return self._sample(rng)
+            except (ValueError, cv2.error, np.linalg.LinAlgError, IndexError, ZeroDivisionError):
+                continue
+        return self._sample(rng)
+
+    def _sample(self, rng):
+        negative = rng.random() < self.neg_p
+        style = STYLES[rng.choice(len(STYLES), p=STYLE_P)]
+        drawn = np.ones(18, bool)
+        labels3d = None
+        head = None
+        if negative:
+            kind = rng.choice(["creature", "creature", "creature", "text", "empty", "scribble"])
+            prims = B.build_creature(rng) if kind == "creature" else []
+            if style == "stick":
+                style = "contour"
+        else:
+            kind = "human"
+            i = min(int(np.searchsorted(self.cdf, rng.random())), len(self.poses) - 1)
+            P, tags = augment(self.poses[i], rng)
+            cartoon = rng.random() < 0.45
+            Q, prop = B.scale_skeleton(P.astype(np.float64), rng, cartoon)
+            cfg = {}
+            cfg["hair"] = rng.choice([None, "short", "long", "bun"], p=[0.35, 0.35, 0.2, 0.1])
+            if rng.random() < (0.2 if cartoon else 0.1):
+                cfg["dress"] = rng.uniform(0.35, 1.05)
+            if rng.random() < (0.18 if cartoon else 0.03):
+                cfg["blob"] = True
+            if cartoon:
+                cfg["hand_s"] = rng.uniform(0.7, 2.0)
+                cfg["foot_s"] = rng.uniform(0.7, 2.0)
+            prims, labels3d, head = B.build_body(Q, prop, rng, cfg)
+            # contacts are measured on a body of ordinary thickness (same bones): fat cartoon
+            # limbs overlapping the torso are not what people mark as a self-contact
+            nominal, _, _ = B.build_body(Q, dict(prop, limb_r=1.0, torso_w=1.0), rng, {})
+            if rng.random() < 0.07:
+                key = list(LIMB_DROP)[rng.integers(len(LIMB_DROP))]
+                parts, joints = LIMB_DROP[key]
+                ids = {B.P_ID[p] for p in parts}
+                prims = [p for p in prims if p[1] not in ids]
+                nominal = [p for p in nominal if p[1] not in ids]
+                for j in joints:
+                    drawn[KP[j]] = False
+            contacts3d, _ = B.self_contacts(nominal)
+
+        # ---------------------------------------------------------- view and canvas
+        R = view_rotation(rng)
+        pts3 = _prim_points(prims) if prims else np.array([[-0.3, 0, 0], [0.3, 1.7, 0]])
+        if labels3d is not None:
+            pts3 = np.vstack([pts3, labels3d])
+        v = pts3 @ (np.diag([1, -1, 1]) @ R).T
+        lo, hi = v[:, :2].min(0), v[:, :2].max(0)
+        ext = max(hi[0] - lo[0], hi[1] - lo[1], 1e-3)
+        fig_px = rng.uniform(150, 330)
+        s = fig_px / ext
+        marg = rng.uniform(0.04, 0.45, size=4) * fig_px
+        Wc = int(np.clip((hi[0] - lo[0]) * s + marg[0] + marg[1], 64, 520))
+        Hc = int(np.clip((hi[1] - lo[1]) * s + marg[2] + marg[3], 64, 520))
+        t = np.array([marg[0] - lo[0] * s, marg[2] - lo[1] * s, 0.0])
+        proj = Projector(R, s, t)
+        p2 = proj.prims(prims)
+        scale = fig_px / 256.0
+
+        depth, label = D.raster(p2, Hc, Wc)
+        paper = D.make_paper(Hc, Wc, rng)
+        layer = np.zeros((Hc, Wc), np.uint8)       # ink alpha
+        img = paper.copy()
+        ink = np.array(D.INK_COLOURS[rng.integers(len(D.INK_COLOURS))], np.float32)
+        if rng.random() < 0.15:
+            ink = rng.uniform(0, 200, size=3).astype(np.float32)
+        st = D.stroke_style(rng, scale)
+        kp2 = proj.pts(labels3d)[:, :2] if labels3d is not None else np.zeros((0, 2))
+        con2 = proj.pts(contacts3d)[:, :2] if (labels3d is not None and len(contacts3d)) else np.zeros((0, 2))
+
+        if kind in ("text", "empty", "scribble"):
+            if kind == "text":
+                self._text(img, rng, n=rng.integers(1, 6))
+            elif kind == "scribble":
+                D.scribble(layer, np.ones((Hc, Wc), bool), rng, rng.integers(1, 12), st["value"],
+                           st["width"])
+        elif style == "stick":
+            self._stick(layer, kp2, head, proj, rng, st, drawn)
+        else:
+            seams = style == "mannequin"
+            E = D.edge_map(depth, label, 0.08 * s, seams)
+            if style in ("filled", "fill_only"):
+                img = self._fill(img, label, rng, soft=(style == "fill_only"))
+            if style == "sketchy":
+                st["double"] = max(st["double"], 0.5)
+                st["overshoot"] = max(st["overshoot"], 4 * scale)
+                st["stroke_len"] = (10 * scale, 50 * scale)
+                st["wobble"] = max(st["wobble"], 0.8 * scale)
+                st["break_p"] = max(st["break_p"], 0.2)
+            if style != "fill_only" or rng.random() < 0.3:
+                if style == "fill_only":
+                    st["value"] *= 0.5
+                runs = D.contour_runs(label, E)
+                D.draw_strokes(layer, runs, rng, st)
+            if style in ("sketchy", "mannequin") or rng.random() < 0.12:
+                self._construction(layer, kp2, head, proj, rng, st, style == "mannequin")
+            if rng.random() < (0.4 if style == "sketchy" else 0.12):
+                for pid in rng.choice(B.N_PARTS, size=rng.integers(1, 5)):
+                    m = label == pid
+                    if m.any():
+                        D.hatch(layer, m, rng, rng.uniform(3, 7) * scale, rng.uniform(0, np.pi),
+                                st["value"] * 0.6, max(1, st["width"] * 0.5))
+            hair = label == B.P_ID["hair"]
+            if hair.any() and rng.random() < 0.5:
+                D.scribble(layer, hair, rng, int(rng.integers(3, 15)), st["value"], max(1, st["width"] * 0.7))
+            if head is not None and rng.random() < 0.85:
+                self._face(layer, img, label, head, proj, rng, st, style)
+
+        a = (layer.astype(np.float32) / 255.0)[:, :, None]
+        img = img * (1 - a) + ink * a
+        if rng.random() < 0.12 and kind != "empty":
+            self._text(img, rng, n=rng.integers(1, 3), margin_only=True, fig_box=self._box(kp2, label))
+        warp_list = [kp2, con2]
+        img = D.light_and_camera(img, rng, warp_list)
+        img_u8 = D.jpeg(np.clip(img, 0, 255).astype(np.uint8), rng)
+
+        # ---------------------------------------------------------- framing (as at run time)
+        if kind == "human" and rng.random() < 0.3:
+            ys, xs = np.nonzero(label >= 0) if style != "stick" else (kp2[:, 1], kp2[:, 0])
+            if len(xs) == 0:
+                raise ValueError("empty")
+            box = np.array([min(xs.min(), kp2[:, 0].min()), min(ys.min(), kp2[:, 1].min()),
+                            max(xs.max(), kp2[:, 0].max()), max(ys.max(), kp2[:, 1].max())], np.float64)
+            m = rng.uniform(0.02, 0.15) * max(box[2] - box[0], box[3] - box[1])
+            box = box + np.array([-m, -m, m, m]) + rng.normal(0, 0.03, 4) * (box[3] - box[1])
+        else:
+            box, _ = find_figure_box(img_u8, margin=rng.uniform(0.03, 0.14))
+            box = np.array(box)
+        if rng.random() < 0.07:  # cropped drawing: part of the figure outside the frame
+            bw, bh = box[2] - box[0], box[3] - box[1]
+            side = rng.integers(4)
+            cut = rng.uniform(0.1, 0.35)
+            if side == 0:
+                box[3] -= cut * bh
+            elif side == 1:
+                box[1] += cut * bh
+            elif side == 2:
+                box[0] += cut * bw
+            else:
+                box[2] -= cut * bw
+        M = letterbox_transform(tuple(box))
+        x = to_network_input(img_u8, M)
+        crop = np.clip(x * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+        kps = np.zeros((18, 3), np.float32)
+        if kind == "human":
+            kc = kp2 @ M[:, :2].T + M[:, 2]
+            vis = self._visibility(proj.pts(labels3d), depth, label, s)
+            inside = (kc[:, 0] >= 0) & (kc[:, 0] < NET_W) & (kc[:, 1] >= 0) & (kc[:, 1] < NET_H)
+            # outside the box the network sees paper: not drawn there
+            kps[:, :2] = kc
+            kps[:, 2] = np.where(drawn & inside, np.where(vis, 2, 1), 0)
+        cons = np.zeros((MAX_CONTACTS, 2), np.float32)
+        nc = 0
+        if len(con2):
+            cc = con2 @ M[:, :2].T + M[:, 2]
+            ok = (cc[:, 0] >= 0) & (cc[:, 0] < NET_W) & (cc[:, 1] >= 0) & (cc[:, 1] < NET_H)
+            cc = cc[ok][:MAX_CONTACTS]
+            nc = len(cc)
+            cons[:nc] = cc
+        return dict(image=crop, kps=kps, contacts=cons, ncontacts=nc,
+                    is_figure=int(kind == "human"), style=STYLES.index(style))
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _box(kp2, label):
+        ys, xs = np.nonzero(label >= 0)
+        if len(xs) == 0:
+            return None
+        return (xs.min(), ys.min(), xs.max(), ys.max())
+
+    @staticmethod
+    def _visibility(k3, depth, label, s):
+        H, W = depth.shape
+        vis = np.zeros(len(k3), bool)
+        for j, (x, y, z) in enumerate(k3):
+            xi, yi = int(round(x)), int(round(y))
+            if 0 <= xi < W and 0 <= yi < H:
+                vis[j] = depth[yi, xi] <= z + 0.12 * s
+        return vis
+
+    def _fill(self, img, label, rng, soft):
+        n = B.N_PARTS
+        cols = np.zeros((n + 1, 3), np.float32)
+        skin = np.array(SKIN[rng.integers(len(SKIN))], np.float32)
+        shirt, pants, hair, extra = (np.array(PALETTE[rng.integers(len(PALETTE))], np.float32)
+                                     for _ in range(4))
+        for name in ("head", "neck", "l_hand", "r_hand"):
+            cols[B.P_ID[name]] = skin
+        for name in ("chest", "waist", "l_uarm", "r_uarm"):
+            cols[B.P_ID[name]] = shirt
+        for name in ("l_farm", "r_farm"):
+            cols[B.P_ID[name]] = shirt if rng.random() < 0.5 else skin
+        for name in ("pelvis", "l_thigh", "r_thigh"):
+            cols[B.P_ID[name]] = pants
+        for name in ("l_shin", "r_shin"):
+            cols[B.P_ID[name]] = pants if rng.random() < 0.6 else skin
+        for name in ("l_foot", "r_foot"):
+            cols[B.P_ID[name]] = np.array(PALETTE[rng.integers(len(PALETTE))], np.float32)
+        cols[B.P_ID["hair"]] = hair
+        cols[B.P_ID["dress"]] = extra
+        cols[B.P_ID["extra"]] = extra
+        if rng.random() < 0.25:  # one colour for everything (a silhouette / monochrome fill)
+            cols[:n] = np.array(PALETTE[rng.integers(len(PALETTE))], np.float32)
+        cols += rng.normal(0, 10, size=cols.shape).astype(np.float32)
+        lab = np.where(label < 0, n, label)
+        fill = cols[lab]
+        mask = (label >= 0).astype(np.float32)
+        if soft:
+            mask = cv2.GaussianBlur(mask, (0, 0), rng.uniform(0.8, 2.5))
+            fill = cv2.GaussianBlur(fill, (0, 0), 1.5)
+            if rng.random() < 0.5:
+                dx, dy = rng.normal(0, 2, size=2)
+                Mt = np.float32([[1, 0, dx], [0, 1, dy]])
+                mask = cv2.warpAffine(mask, Mt, mask.shape[::-1])
+                fill = cv2.warpAffine(fill, Mt, mask.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
+        alpha = mask[:, :, None] * rng.uniform(0.6, 1.0)
+        tex = 1 + rng.normal(0, rng.uniform(0, 0.06), size=(img.shape[0], img.shape[1], 1)).astype(np.float32)
+        return img * (1 - alpha) + fill * tex * alpha
+
+    def _stick(self, layer, kp2, head, proj, rng, st, drawn):
+        w = max(1.0, st["width"] * rng.uniform(0.8, 1.6))
+        v = st["value"]
+        variant = rng.random()
+        for a, b in SKETCH_BONE_INDICES:
+            if not (drawn[a] and drawn[b]):
+                continue
+            name_b = KEYPOINT_NAMES[b]
+            if name_b == "head":
+                continue
+            if variant < 0.4 and name_b in ("left_shoulder", "right_shoulder", "left_hip", "right_hip", "spine"):
+                pass
+            pts = np.array([kp2[a], kp2[b]], np.float32)
+            pts += rng.normal(0, 0.8 * st["wobble"] + 0.2, size=pts.shape)
+            if st["overshoot"] > 0:
+                d = pts[1] - pts[0]
+                d /= np.linalg.norm(d) + 1e-6
+                pts[1] += d * rng.uniform(0, st["overshoot"])
+            D.draw_polyline(layer, pts, w, v)
+        hc, HF, hr = head
+        c2 = proj.pts(hc)[:2]
+        r = hr * proj.s * rng.uniform(0.8, 1.1)
+        D.ellipse(layer, c2, (r, r * rng.uniform(1.0, 1.25)), rng.normal(0, 10), v, w, rng)
+        if rng.random() < 0.4:  # a body outline: oval torso
+            ctr = 0.5 * (kp2[KP["neck"]] + kp2[KP["pelvis"]])
+            d = kp2[KP["neck"]] - kp2[KP["pelvis"]]
+            L = np.linalg.norm(d) / 2
+            ang = np.degrees(np.arctan2(d[1], d[0]))
+            D.ellipse(layer, ctr, (L * 1.05, L * rng.uniform(0.3, 0.7)), ang, v, w, rng)
+        self._face(layer, None, None, head, proj, rng, st, "stick")
+
+    def _construction(self, layer, kp2, head, proj, rng, st, joints):
+        v = st["value"] * rng.uniform(0.3, 0.6)
+        w = max(1, st["width"] * 0.6)
+        chain = [KP["head"], KP["neck"], KP["spine"], KP["pelvis"]]
+        pts = kp2[chain] + rng.normal(0, 2, size=(4, 2))
+        D.draw_polyline(layer, pts, w, v)
+        if rng.random() < 0.6:
+            D.draw_polyline(layer, kp2[[KP["left_shoulder"], KP["right_shoulder"]]], w, v)
+            D.draw_polyline(layer, kp2[[KP["left_hip"], KP["right_hip"]]], w, v)
+        if joints or rng.random() < 0.3:
+            r = max(2.0, 0.03 * proj.s)
+            for j in range(18):
+                if KEYPOINT_NAMES[j] in ("head", "spine"):
+                    continue
+                D.ellipse(layer, kp2[j], (r, r), 0, v, w, rng)
+        if head is not None and rng.random() < 0.5:
+            hc, HF, hr = head
+            c2 = proj.pts(hc)[:2]
+            D.ellipse(layer, c2, (hr * proj.s, hr * proj.s * 1.2), rng.normal(0, 15), v, w, rng)
+
+    def _face(self, layer, img, label, head, proj, rng, st, style):
+        """Facing cues: eyes and mouth on a face turned to the viewer, one eye and a nose in
+        profile, hair strokes on the back of the head."""
+        hc, HF, hr = head
+        F = proj.F / proj.s          # rotation part with y flipped
+        fwd = F @ HF[:, 2]           # head forward in the canvas frame (z toward viewer)
+        up = F @ HF[:, 1]
+        lat = F @ HF[:, 0]
+        r = hr * proj.s
+        c = proj.pts(hc)
+        v = st["value"]
+        w = max(1.0, st["width"] * 0.8)
+        dot = max(1.0, 0.1 * r)
+        if fwd[2] > 0.2:
+            for sgn in (1, -1):
+                e = c + r * (0.85 * fwd + 0.35 * sgn * lat + 0.15 * up) * np.array([1, 1, 1])
+                if self._on_head(label, e):
+                    cv2.circle(layer, (int(round(e[0] * 16)), int(round(e[1] * 16))), int(dot * 16),
+                               int(v), -1 if rng.random() < 0.7 else max(1, int(w)), cv2.LINE_AA, shift=4)
+            m = c + r * (0.8 * fwd - 0.45 * up)
+            if rng.random() < 0.8 and self._on_head(label, m):
+                ang = np.degrees(np.arctan2(lat[1], lat[0]))
+                D.ellipse(layer, m[:2], (0.3 * r, 0.12 * r), ang, v, w, rng, arc=(0, 180))
+            if rng.random() < 0.4:
+                n = c + r * (1.0 * fwd)
+                if self._on_head(label, n):
+                    D.draw_polyline(layer, np.array([n[:2], n[:2] - 0.15 * r * up[:2]], np.float32), w, v)
+        elif fwd[2] > -0.35:
+            e = c + r * (0.7 * fwd + 0.2 * up)
+            side = np.sign(fwd[0]) if abs(fwd[0]) > 1e-3 else 1.0
+            cv2.circle(layer, (int(round(e[0] * 16)), int(round(e[1] * 16))), int(dot * 16), int(v), -1,
+                       cv2.LINE_AA, shift=4)
+            tip = c + r * (1.12 * fwd)
+            D.draw_polyline(layer, np.array([c[:2] + r * (0.95 * fwd[:2] + 0.1 * up[:2]), tip[:2],
+                                             c[:2] + r * (0.95 * fwd[:2] - 0.15 * up[:2])], np.float32), w, v)
+            del side
+        else:
+            if label is not None:
+                m = label == B.P_ID["head"]
+                if label is not None and (label == B.P_ID["hair"]).any():
+                    m = m | (label == B.P_ID["hair"])
+            else:
+                yy, xx = np.mgrid[0:layer.shape[0], 0:layer.shape[1]]
+                m = (xx - c[0]) ** 2 + (yy - c[1]) ** 2 < r * r
+            if rng.random() < 0.8:
+                D.hatch(layer, m, rng, max(2.0, 0.12 * r), rng.uniform(1.2, 1.9), v * 0.8, max(1, w * 0.7))
+
+    @staticmethod
+    def _on_head(label, p):
+        if label is None:
+            return True
+        x, y = int(round(p[0])), int(round(p[1]))
+        H, W = label.shape
+        return 0 <= x < W and 0 <= y < H and label[y, x] in (B.P_ID["head"], B.P_ID["hair"])
+
+    def _text(self, img, rng, n=3, margin_only=False, fig_box=None):
+        H, W = img.shape[:2]
+        letters = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789 "
+        for _ in range(n):
+            s = "".join(rng.choice(list(letters), size=rng.integers(3, 14)))
+            fs = rng.uniform(0.3, 0.9)
+            x, y = int(rng.uniform(0, W * 0.7)), int(rng.uniform(10, H - 2))
+            if margin_only and fig_box is not None:
+                if fig_box[1] > 25:
+                    y = int(rng.uniform(12, max(13, fig_box[1] - 4)))
+                elif H - fig_box[3] > 25:
+                    y = int(rng.uniform(fig_box[3] + 14, H - 2))
+                else:
+                    return
+            col = tuple(float(c) for c in rng.uniform(0, 120, size=3))
+            cv2.putText(img, s, (x, y), int(rng.choice([0, 1, 2, 3, 4, 6, 7])), fs, col, 1, cv2.LINE_AA)
+
+
+# ----------------------------------------------------------------------------- CLI
+def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None):
+    out.mkdir(parents=True, exist_ok=True)
+    gen = Generator(split=split, seed=seed)
+    k = 0
+    while max_shards is None or k < max_shards:
+        name = out / f"shard_{split}_{seed:04d}_{k:05d}.npz"
+        if name.exists():
+            k += 1
+            continue
+        t0 = time.time()
+        samples = [gen.sample() for _ in range(shard_size)]
+        arrs = {key: np.stack([s[key] for s in samples]) for key in samples[0]}
+        tmp = name.with_suffix(".tmp.npz")
+        np.savez(tmp, **arrs)
+        os.replace(tmp, name)
+        dt = time.time() - t0
+        print(f"{time.strftime('%H:%M:%S')} wrote {name.name}: {shard_size} samples in {dt:.1f}s "
+              f"({shard_size / dt:.1f}/s)", flush=True)
+        k += 1
+
+
+def preview(path: str, n: int, seed: int, split: str):
+    gen = Generator(split=split, seed=seed)
+    tiles = []
+    for _ in range(n):
+        s = gen.sample()
+        im = cv2.cvtColor(255 - s["image"], cv2.COLOR_GRAY2BGR)
+        for j, (x, y, f) in enumerate(s["kps"]):
+            if f == 0:
+                continue
+            name = KEYPOINT_NAMES[j]
+            col = (0, 0, 255) if name.startswith("left") else (255, 0, 0) if name.startswith("right") else (0, 160, 0)
+            cv2.circle(im, (int(x), int(y)), 2 if f == 2 else 1, col, -1)
+        for x, y in s["contacts"][:s["ncontacts"]]:
+            cv2.drawMarker(im, (int(x), int(y)), (0, 200, 255), cv2.MARKER_CROSS, 6, 1)
+        if not s["is_figure"]:
+            cv2.putText(im, "NEG", (3, 12), 0, 0.4, (0, 0, 255), 1)
+        cv2.putText(im, STYLES[s["style"]][:5], (3, NET_H - 4), 0, 0.3, (0, 120, 0), 1)
+        tiles.append(im)
+    cols = 8
+    while len(tiles) % cols:
+        tiles.append(np.full_like(tiles[0], 255))
+    rows = [np.hstack(tiles[i:i + cols]) for i in range(0, len(tiles), cols)]
+    cv2.imwrite(path, np.vstack(rows))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--split", default="train", choices=["train", "heldout"])
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--shard-size", type=int, default=500)
+    ap.add_argument("--max-shards", type=int)
+    ap.add_argument("--preview")
+    ap.add_argument("--n", type=int, default=24)
+    ap.add_argument("--bench", type=int)
+    a = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    if a.preview:
+        preview(a.preview, a.n, a.seed, a.split)
+    if a.bench:
+        gen = Generator(split=a.split, seed=a.seed)
+        gen.sample()
+        t0 = time.time()
+        for _ in range(a.bench):
+            gen.sample()
+        dt = time.time() - t0
+        print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
+    if a.out:
+        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,307 @@
+"""The sketch networks at run time: find the figure on the page, run the keypoint /
+self-contact network (onnxruntime, no torch), decode, and map back to original pixels.
+
+``SketchNetworks.shared(threads=2).detect(image_or_path) -> Detection``.
+
+The network input is the figure's crop, letterboxed (aspect kept) into NET_H x NET_W grey,
+ink = 1, paper = 0. Outputs at 1/4 resolution: 18 joint heatmaps (peak ~ confidence), one
+self-contact probability map, and one "this is a single humanoid figure" logit.
+"""
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .joint_names import KEYPOINT_NAMES
+from .paths import model_file
+
+NET_H, NET_W = 160, 128      # network input (rows, cols)
+STRIDE = 4                   # heatmaps are NET_H/4 x NET_W/4
+MODEL_NAME = "sketch_keypoints.onnx"
+FRAME_MARGIN = 0.08          # crop margin around the ink, fraction of the box's longer side
+FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
+CONTACT_THRESHOLD = 0.5      # the paper's conservative self-contact threshold
+
+
+def _cv2():
+    import cv2
+    return cv2
+
+
+@dataclass
+class Detection:
+    """Keypoints and contacts in ORIGINAL image pixels (x right, y down)."""
+    keypoints: np.ndarray                    # (18, 3): x, y, confidence in [0, 1]
+    contact_heatmap: np.ndarray | None       # (H, W) float32 in [0, 1], original pixels
+    figure_box: tuple                        # (x0, y0, x1, y1) the framed crop, original px
+    figure_confidence: float                 # [0, 1]: one humanoid figure is drawn here
+    is_figure: bool
+    image_size: tuple = (0, 0)               # (width, height)
+    names: tuple = field(default=KEYPOINT_NAMES)
+
+    def keypoints_dict(self) -> dict:
+        return {n: [float(x), float(y), float(c)] for n, (x, y, c) in zip(self.names, self.keypoints)}
+
+
+# ----------------------------------------------------------------------------- framing
+def ink_mask(image_bgr: np.ndarray, max_side: int = 512):
+    """Binary mask of drawn marks (dark or coloured against the local paper colour), computed
+    on a reduced copy. Returns (mask uint8 0/1 at reduced size, scale reduced/original)."""
+    cv2 = _cv2()
+    h, w = image_bgr.shape[:2]
+    s = min(1.0, max_side / max(h, w))
+    small = cv2.resize(image_bgr, (max(1, round(w * s)), max(1, round(h * s))),
+                       interpolation=cv2.INTER_AREA) if s < 1.0 else image_bgr
+    if small.ndim == 2:
+        small = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR)
+    # paper estimate: the brightest colour nearby (strokes and fills are darker than paper)
+    k = max(15, int(round(max(small.shape[:2]) / 20)) | 1)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+    paper = cv2.blur(cv2.dilate(small, kernel), (k, k))
+    d = cv2.subtract(paper, small)                            # darkness per channel (uint8)
+    diff = cv2.max(cv2.max(d[:, :, 0], d[:, :, 1]), d[:, :, 2])
+    sat = cv2.subtract(cv2.max(cv2.max(small[:, :, 0], small[:, :, 1]), small[:, :, 2]),
+                       cv2.min(cv2.min(small[:, :, 0], small[:, :, 1]), small[:, :, 2]))
+    psat = cv2.subtract(cv2.max(cv2.max(paper[:, :, 0], paper[:, :, 1]), paper[:, :, 2]),
+                        cv2.min(cv2.min(paper[:, :, 0], paper[:, :, 1]), paper[:, :, 2]))
+    score = cv2.max(diff, cv2.subtract(sat, cv2.add(psat, 10)))
+    hist = np.bincount(score[::2, ::2].ravel(), minlength=256)
+    med = int(np.searchsorted(np.cumsum(hist), hist.sum() / 2))
+    thr = max(18, med + 10)
+    mask = (score > thr).astype(np.uint8)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((2, 2), np.uint8))
+    return mask, s
+
+
+def find_figure_box(image_bgr: np.ndarray, margin: float = FRAME_MARGIN):
+    """Box (x0, y0, x1, y1) in original pixels around the main drawn figure, with margin.
+
+    Ink is split into connected components (after joining broken strokes); the figure is the
+    component with the most ink plus every component close to it (grown until stable); specks
+    far from it (page noise, text at the edge, a stain) are left out. Falls back to the whole
+    image when nothing is drawn. Also returns the fraction of the image covered by ink.
+    """
+    cv2 = _cv2()
+    h, w = image_bgr.shape[:2]
+    mask, s = ink_mask(image_bgr)
+    mh, mw = mask.shape
+    ink_frac = float(mask.mean())
+    if mask.sum() < 10:
+        return (0.0, 0.0, float(w), float(h)), ink_frac
+    join = max(3, int(round(max(mh, mw) / 60)))
+    joined = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (join, join)))
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
+    if n <= 1:
+        return (0.0, 0.0, float(w), float(h)), ink_frac
+    ink_per = np.bincount(lab.ravel(), weights=mask.ravel().astype(np.float64), minlength=n)
+    comps = [i for i in range(1, n) if ink_per[i] >= 3]
+    if not comps:
+        return (0.0, 0.0, float(w), float(h)), ink_frac
+    main = max(comps, key=lambda i: ink_per[i])
+    x, y, bw, bh = stats[main, :4]
+    box = [x, y, x + bw, y + bh]
+    used = {main}
+    changed = True
+    while changed:
+        changed = False
+        size = max(box[2] - box[0], box[3] - box[1])
+        reach = 0.12 * size + join
+        for i in comps:
+            if i in used:
+                continue
+            cx, cy, cw, ch = stats[i, :4]
+            dx = max(box[0] - (cx + cw), cx - box[2], 0)
+            dy = max(box[1] - (cy + ch), cy - box[3], 0)
+            if max(dx, dy) <= reach and ink_per[i] >= 0.002 * ink_per[main]:
+                box = [min(box[0], cx), min(box[1], cy), max(box[2], cx + cw), max(box[3], cy + ch)]
+                used.add(i)
+                changed = True
+    x0, y0, x1, y1 = (np.array(box, np.float64) / s)
+    m = margin * max(x1 - x0, y1 - y0)
+    x0, y0 = max(0.0, x0 - m), max(0.0, y0 - m)
+    x1, y1 = min(float(w), x1 + m), min(float(h), y1 + m)
+    return (x0, y0, x1, y1), ink_frac
+
+
+def letterbox_transform(box, out_h: int = NET_H, out_w: int = NET_W):
+    """2x3 affine taking original pixels to network-input pixels: the box, centred, scaled to
+    fit (aspect ratio kept)."""
+    x0, y0, x1, y1 = box
+    bw, bh = max(x1 - x0, 1.0), max(y1 - y0, 1.0)
+    s = min(out_w / bw, out_h / bh)
+    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+    return np.array([[s, 0.0, out_w / 2.0 - s * cx], [0.0, s, out_h / 2.0 - s * cy]], np.float64)
+
+
+def paper_colour(image_bgr: np.ndarray) -> tuple:
+    """Median colour of the image border (the paper), used to pad the letterbox."""
+    b = np.concatenate([image_bgr[0], image_bgr[-1], image_bgr[:, 0], image_bgr[:, -1]])
+    return tuple(int(v) for v in np.median(b, axis=0))
+
+
+def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
+                     out_w: int = NET_W) -> np.ndarray:
+    """Warp into the network frame and normalise: float32 (out_h, out_w), ink 1, paper 0."""
+    cv2 = _cv2()
+    s = M[0, 0]
+    src = image_bgr
+    if s < 0.5:  # pre-shrink big images so the warp averages instead of aliasing
+        f = 2.0 * s
+        src = cv2.resize(image_bgr, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        M = M.copy()
+        M[:, :2] /= f
+    gray = cv2.cvtColor(src, cv2.COLOR_BGR2GRAY) if src.ndim == 3 else src
+    pad = int(np.median(np.concatenate([gray[0], gray[-1], gray[:, 0], gray[:, -1]])))
+    crop = cv2.warpAffine(gray, M, (out_w, out_h), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=pad)
+    return normalise_gray(crop)
+
+
+def normalise_gray(crop_u8: np.ndarray) -> np.ndarray:
+    """uint8 grey crop -> float32 ink map: paper (robust bright level) 0, darkest ink ~1."""
+    g = crop_u8.astype(np.float32)
+    hi = float(np.percentile(g, 90))
+    lo = min(float(g.min()), hi - 40.0)
+    x = (hi - g) / max(hi - lo, 1.0)
+    return np.clip(x, 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- decoding
+def decode_heatmaps(hm: np.ndarray):
+    """(K, h, w) heatmaps -> (K, 3) x, y in heatmap cells (sub-cell parabola refinement), peak."""
+    k, h, w = hm.shape
+    flat = hm.reshape(k, -1)
+    idx = flat.argmax(axis=1)
+    ys, xs = np.divmod(idx, w)
+    out = np.zeros((k, 3), np.float32)
+    for j in range(k):
+        x, y = int(xs[j]), int(ys[j])
+        v = float(hm[j, y, x])
+        dx = dy = 0.0
+        if 0 < x < w - 1:
+            l, r = hm[j, y, x - 1], hm[j, y, x + 1]
+            den = 2 * v - l - r
+            if den > 1e-6:
+                dx = float(np.clip(0.5 * (r - l) / den, -0.5, 0.5))
+        if 0 < y < h - 1:
+            u, d = hm[j, y - 1, x], hm[j, y + 1, x]
+            den = 2 * v - u - d
+            if den > 1e-6:
+                dy = float(np.clip(0.5 * (d - u) / den, -0.5, 0.5))
+        out[j] = (x + dx, y + dy, v)
+    return out
+
+
+# ----------------------------------------------------------------------------- sessions
+class SketchNetworks:
+    """onnxruntime sessions for the sketch networks, created once and reused."""
+
+    _shared: dict = {}
+    _lock = threading.Lock()
+
+    def __init__(self, model_path=None, threads: int = 2):
+        import onnxruntime as ort
+        path = Path(model_path) if model_path is not None else model_file(MODEL_NAME)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self.session = ort.InferenceSession(str(path), sess_options=opts,
+                                            providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        self.output_names = [o.name for o in self.session.get_outputs()]
+        shape = self.session.get_inputs()[0].shape
+        self.net_h = shape[2] if isinstance(shape[2], int) else NET_H
+        self.net_w = shape[3] if isinstance(shape[3], int) else NET_W
+        self.threads = threads
+        self.path = path
+        self._run_lock = threading.Lock()
+
+    @classmethod
+    def shared(cls, threads: int = 2, model_path=None) -> "SketchNetworks":
+        key = (str(model_path), int(threads))
+        with cls._lock:
+            if key not in cls._shared:
+                cls._shared[key] = cls(model_path=model_path, threads=threads)
+            return cls._shared[key]
+
+    def run_crop(self, x: np.ndarray):
+        """Network on prepared input(s) (N, 1, H, W) float32 -> dict of outputs."""
+        with self._run_lock:
+            outs = self.session.run(None, {self.input_name: x.astype(np.float32)})
+        return dict(zip(self.output_names, outs))
+
+    def detect(self, image, box=None, flip_test: bool = True) -> Detection:
+        """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
+        or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing."""
+        from .image_io import load_image, to_bgr
+        if isinstance(image, (str, Path)):
+            img = load_image(image)
+        else:
+            img = to_bgr(image)
+        h, w = img.shape[:2]
+        if box is None:
+            box, _ = find_figure_box(img)
+        M = letterbox_transform(box, self.net_h, self.net_w)
+        x = to_network_input(img, M, self.net_h, self.net_w)[None, None]
+        if flip_test:
+            x = np.concatenate([x, x[:, :, :, ::-1]], axis=0)
+        out = self.run_crop(np.ascontiguousarray(x))
+        hm = out["heatmaps"].astype(np.float32)
+        con = out["contacts"].astype(np.float32)
+        fig = 1.0 / (1.0 + np.exp(-out["figure"].astype(np.float32).reshape(-1)))
+        if flip_test:
+            from .joint_names import mirror_name
+            perm = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
+            hm = 0.5 * (hm[0] + hm[1][perm][:, :, ::-1])
+            con = 0.5 * (con[0] + con[1][:, :, ::-1])
+            figc = float(fig.mean())
+        else:
+            hm, con, figc = hm[0], con[0], float(fig[0])
+        kp = decode_heatmaps(hm)
+        stride_y = self.net_h / hm.shape[1]
+        stride_x = self.net_w / hm.shape[2]
+        inv = _cv2().invertAffineTransform(M)
+        pts = np.stack([kp[:, 0] * stride_x, kp[:, 1] * stride_y, np.ones(len(kp))], axis=1)
+        xy = pts @ inv.T
+        conf = np.clip(kp[:, 2], 0.0, 1.0)
+        keypoints = np.concatenate([xy, conf[:, None]], axis=1).astype(np.float32)
+        # contact map back to original pixels
+        cv2 = _cv2()
+        cm = cv2.resize(con[0], (self.net_w, self.net_h), interpolation=cv2.INTER_LINEAR)
+        contact = cv2.warpAffine(cm, inv, (w, h), flags=cv2.INTER_LINEAR,
+                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+        # one humanoid figure: the classifier, tempered by how sure the joints are
+        joint_term = float(np.mean(np.sort(conf)[-12:]))
+        figure_conf = float(np.clip(min(figc, 0.5 + joint_term), 0.0, 1.0))
+        return Detection(keypoints=keypoints, contact_heatmap=contact.astype(np.float32),
+                         figure_box=tuple(float(v) for v in box), figure_confidence=figure_conf,
+                         is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h))
+
+
+def contact_regions(contact_heatmap: np.ndarray, threshold: float = CONTACT_THRESHOLD,
+                    min_area: int = 4):
+    """Threshold the self-contact map (paper: 0.5) and split it into connected regions; each
+    region is an (N, 2) array of x, y pixel points (for the pose fit)."""
+    cv2 = _cv2()
+    m = (contact_heatmap >= threshold).astype(np.uint8)
+    n, lab = cv2.connectedComponents(m, connectivity=8)
+    regions = []
+    for i in range(1, n):
+        ys, xs = np.nonzero(lab == i)
+        if len(xs) >= min_area:
+            regions.append(np.stack([xs, ys], axis=1).astype(np.float32))
+    return regions
+
+
+def require_figure(det: Detection, name: str = "image") -> Detection:
+    """Raise InputError when the detection does not look like one drawn humanoid figure."""
+    if not det.is_figure:
+        raise InputError(f"{name}: no single human figure found in the drawing "
+                         f"(confidence {det.figure_confidence:.2f})")
+    return det
