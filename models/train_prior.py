@@ -409,17 +409,24 @@ def eval_prior(pr: P.PosePrior, ps):
     res = {}
     with torch.no_grad():
         ref = pr.neg_log_prob(bp)
+        ref_gmm = pr.gmm_neg_log_prob(bp)
         for name, x in cases.items():
             nll = pr.neg_log_prob(x)
+            gmm = pr.gmm_neg_log_prob(x)
             lim = P.joint_limit_penalty(x)
             better = ((ref < nll).float().mean().item() * 100
                       if len(x) == len(ref) and x is not bp else None)
+            gbetter = ((ref_gmm < gmm).float().mean().item() * 100
+                       if len(x) == len(ref) and x is not bp else None)
             res[name] = {"nll_median": nll.median().item(), "nll_mean": nll.mean().item(),
+                         "gmm_nll_median": gmm.median().item(),
+                         "pct_heldout_scored_better_gmm_only": gbetter,
                          "limit_penalty_mean": lim.mean().item(),
                          "pct_heldout_scored_better": better}
-            log(f"prior {name:26s} NLL median {nll.median():9.1f} mean {nll.mean():11.1f}  "
-                f"limit penalty {lim.mean():7.3f}"
-                + (f"  held-out better in {better:5.1f}%" if better is not None else ""))
+            log(f"prior {name:26s} NLL median {nll.median():9.1f} (GMM alone "
+                f"{gmm.median():7.1f})  limit penalty {lim.mean():7.3f}"
+                + (f"  held-out better in {better:5.1f}% (GMM alone {gbetter:5.1f}%)"
+                   if better is not None else ""))
     return res
 
 

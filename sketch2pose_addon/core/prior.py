@@ -321,15 +321,19 @@ def load_lifter(path=None) -> PoseLifter:
 # ---------------------------------------------------------------------------------------------
 
 class PosePrior(nn.Module):
-    """Gaussian mixture over ``body_pose`` (63 axis-angle numbers).
+    """Gaussian mixture over ``body_pose`` (63 axis-angle numbers), truncated by joint limits.
 
-    ``neg_log_prob(body_pose (B, 63)) -> (B,)`` is the exact mixture negative log-density
-    (differentiable); ``joint_limit_penalty`` the soft limits.  Typical values on held-out CMU
-    poses are in ``self.stats`` (see models/README.md).
+    ``neg_log_prob(body_pose (B, 63)) -> (B,)`` (differentiable) is the mixture's negative
+    log-density plus ``limit_weight`` (default 100) x ``joint_limit_penalty``: the mixture's
+    Gaussian tails know nothing of anatomy (a knee bent backwards from a sitting pose is not
+    much less likely than the sitting pose itself), the limits do.  ``gmm_neg_log_prob`` is the
+    mixture alone.  Typical values on held-out CMU poses are in ``self.stats``
+    (``heldout_nll_median`` about -65, 95th percentile about -18; see models/README.md).
     """
 
-    def __init__(self, means, chol_prec, log_weights, stats=None):
+    def __init__(self, means, chol_prec, log_weights, stats=None, limit_weight: float = 100.0):
         super().__init__()
+        self.limit_weight = float(limit_weight)
         self.register_buffer("means", torch.as_tensor(means, dtype=torch.float32))
         # precision = L L^T with L lower-triangular (K, D, D)
         self.register_buffer("chol_prec", torch.as_tensor(chol_prec, dtype=torch.float32))
@@ -345,8 +349,14 @@ class PosePrior(nn.Module):
         y = torch.einsum("bkd,kde->bke", d, self.chol_prec)         # L^T d
         return self.log_weights + self.log_norm - 0.5 * (y * y).sum(-1)
 
-    def neg_log_prob(self, body_pose: torch.Tensor) -> torch.Tensor:
+    def gmm_neg_log_prob(self, body_pose: torch.Tensor) -> torch.Tensor:
         return -torch.logsumexp(self.component_log_prob(body_pose), dim=1)
+
+    def neg_log_prob(self, body_pose: torch.Tensor) -> torch.Tensor:
+        nll = self.gmm_neg_log_prob(body_pose)
+        if self.limit_weight:
+            nll = nll + self.limit_weight * joint_limit_penalty(body_pose)
+        return nll
 
     def forward(self, body_pose: torch.Tensor) -> torch.Tensor:
         return self.neg_log_prob(body_pose)
