@@ -28,8 +28,10 @@ from bpy_extras.io_utils import ExportHelper
 from . import preferences, scene
 from .core.errors import Cancelled, InputError
 
-PUMP_INTERVAL_S = 0.05      # timer period while a job runs
-APPLY_BUDGET_S = 0.02       # main-thread time per timer tick when putting the result in
+PUMP_INTERVAL_S = 0.05      # timer period while the worker runs
+APPLY_INTERVAL_S = 0.01     # timer period while the result goes into the scene
+APPLY_BUDGET_S = 0.01       # start no new slice after this much main-thread time in a tick
+SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a job runs
 UNDO_MESSAGE = "Pose from Sketch"
 
 _JOB = None                 # the one running job (PoseJob) or None
@@ -52,7 +54,38 @@ def import_core():
             "torch, or set Extra Python Packages in the add-on preferences to a folder "
             "with torch") from None
     from .core import body_model, image_io, pipeline  # noqa: F401
+    global _WARM
+    if not _WARM:
+        _warm_up()
+        _WARM = True
     return pipeline
+
+
+_WARM = False
+
+
+def _warm_up():
+    """Import on the main thread what the worker would otherwise import lazily: imports
+    hold the import lock and the GIL for long stretches (torch.optim's first step pulls in
+    torch._dynamo), which would freeze the UI while the job runs."""
+    import importlib
+
+    import torch
+    p = torch.zeros(1, requires_grad=True)
+    opt = torch.optim.Adam([p], lr=1e-3)
+    (p * 2).sum().backward()
+    opt.step()
+    for name in ("cv2", "onnxruntime", "scipy.spatial", "scipy.sparse.csgraph", "trimesh",
+                 "trimesh.ray"):
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            pass
+    for name in ("keypoints", "contacts", "self_contact", "prior", "rough_fit", "final_fit"):
+        try:
+            importlib.import_module(f"{__package__}.core.{name}")
+        except ImportError:
+            pass
 
 
 # ---------------------------------------------------------------------------------- request
@@ -115,6 +148,8 @@ def make_request(context) -> PoseRequest:
     names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
     options = pipeline.FitOptions(**{k: v for k, v in wanted.items() if k in names})
     n = preferences.threads(context)
+    if n <= 0 and not bpy.app.background:
+        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
     if n > 0:
         import torch
         torch.set_num_threads(n)
@@ -124,10 +159,10 @@ def make_request(context) -> PoseRequest:
 
 def rest_body(body_path, betas) -> scene.RestBody:
     """The rest geometry for the scene (cached per body and shape). Pure core: worker-safe."""
-    from .core import body_model
+    from .core import pipeline
     key = (body_path or "free", tuple(np.round(np.asarray(betas, float).ravel(), 5)))
     if key not in _REST_CACHE:
-        body = body_model.load_body(body_path)
+        body = pipeline.get_body(body_path)        # the fit's own (cached) body
         _REST_CACHE[key] = scene.RestBody.from_body(body, betas, key=body_path or "free")
     return _REST_CACHE[key]
 
@@ -177,6 +212,11 @@ class PoseJob:
             self.events.put(("error", f"{type(e).__name__}: {e}"))
 
     def start_thread(self):
+        # Blender's UI takes the GIL once per Python draw callback; with the default 5 ms
+        # switch interval each take can wait that long behind the busy worker, and a redraw
+        # runs dozens of them. A short interval while the job runs keeps the UI fluid.
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
         self.thread = threading.Thread(target=self.work, name="sketch2pose-job", daemon=True)
         self.thread.start()
 
@@ -227,11 +267,16 @@ class PoseJob:
             if done:
                 t = self.result.timings_s.get("total")
                 self._finish("finished", "Posed" + (f" in {t:.1f} s" if t else ""))
-        _redraw()
+        shown = (status.stage, round(status.progress, 2), self.outcome, self.steps is None)
+        if shown != getattr(self, "_shown", None):
+            self._shown = shown
+            _redraw()
         return self.outcome is not None
 
     def _finish(self, outcome, message):
         self.outcome, self.message = outcome, message
+        if getattr(self, "_switch_interval", None):
+            sys.setswitchinterval(self._switch_interval)
         status = _status()
         status.running = False
         status.stage = "" if outcome != "finished" else "Done"
@@ -316,7 +361,7 @@ def pump_job():
         if job.outcome == "error" and not bpy.app.background:
             _popup(job.message)
         return None
-    return PUMP_INTERVAL_S
+    return APPLY_INTERVAL_S if job.steps is not None else PUMP_INTERVAL_S
 
 
 def _popup(message):
@@ -333,6 +378,8 @@ def stop_job():
     global _JOB
     if _JOB is not None:
         _JOB.cancel_event.set()
+        if getattr(_JOB, "_switch_interval", None):
+            sys.setswitchinterval(_JOB._switch_interval)
         _JOB = None
     if bpy.app.timers.is_registered(pump_job):
         bpy.app.timers.unregister(pump_job)

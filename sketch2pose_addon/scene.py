@@ -218,11 +218,13 @@ def body_mesh_steps(coll, arm_obj, rest: RestBody, body_obj=None):
     mesh.vertices.foreach_set("co", verts.ravel())
     mesh.loops.add(faces.size)
     mesh.loops.foreach_set("vertex_index", faces.ravel())
+    yield None
     mesh.polygons.add(len(faces))
     mesh.polygons.foreach_set("loop_start", np.arange(0, faces.size, 3, dtype=np.int32))
     if not bpy.types.MeshPolygon.bl_rna.properties["loop_total"].is_readonly:   # Blender < 4.0
         mesh.polygons.foreach_set("loop_total", np.full(len(faces), 3, np.int32))
     mesh.update()
+    yield None
     mesh.polygons.foreach_set("use_smooth", np.ones(len(faces), bool))
     yield None
     if body_obj is not None and body_obj.name in bpy.data.objects and body_obj.type == "MESH":
@@ -245,7 +247,7 @@ def body_mesh_steps(coll, arm_obj, rest: RestBody, body_obj=None):
             group.add(ones.tolist(), 1.0, "REPLACE")
         for i, wi in zip(idx[w < 0.9999].tolist(), w[w < 0.9999].tolist()):
             group.add((i,), wi, "REPLACE")
-        if j % 6 == 5:
+        if j % 4 == 3:
             yield None
     body_obj[PROP_BODY] = rest.key
     _bind_to_armature(body_obj, arm_obj)
@@ -489,8 +491,8 @@ def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
     yield
     settings.reference = ensure_reference(coll, result.image_path, result, settings.reference,
                                           image=image)
+    yield
     settings.joints_2d = ensure_joints_2d(coll, result, settings.joints_2d)
-    context.view_layer.update()
 
 
 def run_steps(steps, budget_s=None) -> bool:
