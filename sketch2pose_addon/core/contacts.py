@@ -274,7 +274,7 @@ def _np(x):
 def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                         threshold: float = THRESHOLD, margin_frac: float = 0.05,
                         end_pad_m: float = 0.02, refresh_every: int = 10,
-                        inside: str = "rays", general: bool = True) -> ContactTerms:
+                        inside: str = "auto", general: bool = True) -> ContactTerms:
     """Contact regions of a sketch mapped onto the rough fit's body (paper Fig. 8).
 
     contact_heatmap: (H, W) float in original image pixels, or None (no contacts).

@@ -152,7 +152,7 @@ class SelfContactLoss:
     """
 
     def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
-                 radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "rays",
+                 radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
                  max_region_vertices: int = 800, general: bool = True):
         self.faces_np = np.asarray(faces, np.int64)
         self.faces = torch.as_tensor(self.faces_np)
@@ -189,6 +189,7 @@ class SelfContactLoss:
                 self.part_pairs += [(a, b) for b in range(a + 1, len(labels))
                                     if far_a[self.parts[b]].any()]
         self.step = 0
+        self._n_refresh = 0
         self._state = None
 
     @classmethod
@@ -201,9 +202,10 @@ class SelfContactLoss:
 
     # -- candidate sets, refreshed every few iterations, no gradient
     def reset(self):
-        self.step, self._state = 0, None
+        self.step, self._state, self._n_refresh = 0, None, 0
 
-    def _refresh(self, v: torch.Tensor) -> dict:
+    def _refresh(self, v: torch.Tensor, method: str | None = None) -> dict:
+        override = method
         vn = v.detach().double().numpy()
         st = {"cand": torch.zeros(0, dtype=torch.long)}
         if self.general:
@@ -221,14 +223,23 @@ class SelfContactLoss:
                 sub_faces = np.flatnonzero(touched[self.faces_np].any(1))
                 normals = vertex_normals(v.detach()[None], self.faces[sub_faces])[0].numpy()
                 pts = vn[cand] + INSIDE_OFFSET * normals[cand]
+                # "auto": exact ray parity on the first refresh (the rough fit may hold deep
+                # interpenetrations), then the nearest-far-vertex normal sign, which agrees
+                # near the surface where the later iterations keep the candidates
+                method = override or self.inside
+                if method == "auto":
+                    method = "rays" if self._n_refresh == 0 else "normal"
+                if method == "rays" and not _embree_available():
+                    method = "normal"
                 partner = None
-                if self.inside == "normal" or (self.inside == "rays"
-                                               and not _embree_available()):
+                if method == "normal":
                     d = np.linalg.norm(vn[ii] - vn[jj], axis=1)
                     order = np.lexsort((d, inv))
                     first = np.r_[True, inv[order][1:] != inv[order][:-1]]
                     partner = jj[order][first]
-                inside = inside_mask(vn, self.faces_np, pts, self.inside, partner, normals)
+                inside = inside_mask(vn, self.faces_np, pts, method, partner, normals)
+            if override is None:
+                self._n_refresh += 1
             st.update(cand=torch.as_tensor(cand), inv=torch.as_tensor(inv),
                       jj=torch.as_tensor(jj), ii=torch.as_tensor(ii),
                       inside=torch.as_tensor(inside),
@@ -312,8 +323,9 @@ class SelfContactLoss:
         return terms
 
     def contact_state(self, vertices: torch.Tensor) -> dict:
-        """Diagnostics for one posed mesh (Vc, 3): vertices in contact and inside (numpy)."""
-        st = self._refresh(vertices.detach())
+        """Diagnostics for one posed mesh (Vc, 3): vertices in contact and inside (numpy;
+        exact inside test). Leaves the optimisation state alone."""
+        st = self._refresh(vertices.detach(), method="rays")
         v = vertices.detach()
         incontact = np.zeros(self.nv, bool)
         inside = np.zeros(self.nv, bool)

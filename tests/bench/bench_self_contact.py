@@ -1,14 +1,19 @@
-"""Self-contact terms: inside-test agreement and speed, per-iteration cost of E_cont3D.
+"""Self-contact terms: inside-test agreement and speed, per-iteration cost of E_cont3D, and the
+cost of the contact terms inside a whole fit.
 
-    .venv/bin/python tests/bench/bench_self_contact.py [--out /tmp/self_contact_bench]
+    .venv/bin/python tests/bench/bench_self_contact.py [--out /tmp/self_contact_bench] [--skip-fit]
 
 On the free body's contact mesh, posed with a hand pushed into the torso (and one with the
 hand resting on the belly): compares the three inside tests of ``self_contact.inside_mask``
 against brute-force generalized winding numbers (agreement, ms), then times the contact terms
 over a 60-iteration loop (forward + backward, refresh every k iterations). Writes a PNG of the
-posed body with contact / inside / region vertices coloured. One thread (as the fit runs).
+posed body with contact / inside / region vertices coloured. One thread for the terms.
+Last, ``pose_from_keypoints`` on keypoints projected from a hand-on-knee pose with a heatmap blob
+over the wrist and the knee: fit time with and without contacts (2 threads), the wrist-knee
+distance, and a picture of both results.
 """
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -77,6 +82,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="/tmp/self_contact_bench")
     ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--skip-fit", action="store_true")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     out = Path(args.out)
@@ -85,14 +91,15 @@ def main(argv=None):
     faces = body.contact_faces.numpy()
     far = body.contact_geodesic_far.numpy()
     valid = body.contact_mask.numpy()
-    print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces")
+    print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces; "
+          f"load average {os.getloadavg()[0]:.1f}")
 
     for name, entries in POSES.items():
         v, _ = posed_contact_mesh(body, entries)
         vn = v.numpy().astype(np.float64)
         normals = vertex_normals(v[None], body.contact_faces)[0].numpy()
         pts = vn + INSIDE_OFFSET * normals
-        loss = SelfContactLoss(faces, far, valid)
+        loss = SelfContactLoss.for_body(body)
         st = loss._refresh(v)
         cand = st["cand"].numpy()
         print(f"\n[{name}] candidates (far vertex within {loss.radius * 100:.0f} cm): {len(cand)}")
@@ -125,30 +132,40 @@ def main(argv=None):
               f"{(rays_all == ref_all).mean() * 100:.2f} %")
 
         # per-iteration cost: forward + backward of the terms (contact set = the hand + belly)
-        wr = body.joints_rest[SMPLX_INDEX["left_wrist"]]
         hand = np.flatnonzero(body.contact_weights[:, [SMPLX_INDEX["left_wrist"]] + list(
             range(25, 40))].sum(1).numpy() > 0.5)
         belly = np.flatnonzero((np.abs(body.contact_template[:, 1].numpy() - 0.25) < 0.08)
                                & (body.contact_template[:, 2].numpy() > 0.05)
                                & (np.abs(body.contact_template[:, 0].numpy()) < 0.12))
         region = np.concatenate([hand, belly])
-        del wr
-        for k in (1, 5, 10):
-            loss = SelfContactLoss(faces, far, valid, [region], refresh_every=k)
+        t = time.perf_counter()
+        for _ in range(args.iterations):
+            vv, _ = body.contact_forward(torch.zeros(1, 3),
+                                         body_pose(entries).requires_grad_())
+            vv.sum().backward()
+        ms_lbs = (time.perf_counter() - t) / args.iterations * 1e3
+        print(f"  (reference: contact-mesh LBS forward+backward {ms_lbs:.1f} ms)")
+        for inside, k in (("rays", 1), ("rays", 5), ("rays", 10), ("normal", 10), ("auto", 5),
+                          ("auto", 10)):
+            loss = SelfContactLoss.for_body(body, [region], refresh_every=k, inside=inside)
             x = v.clone().requires_grad_(True)
             t = time.perf_counter()
             for _ in range(args.iterations):
                 terms = loss(x[None])
                 terms["total"].backward()
             ms = (time.perf_counter() - t) / args.iterations * 1e3
-            print(f"  E_cont3D forward+backward, refresh every {k:2d}: {ms:6.1f} ms/iteration "
-                  f"(terms: " + ", ".join(f"{n} {float(val):.3f}" for n, val in terms.items())
-                  + ")")
+            print(f"  E_cont3D fwd+bwd, inside {inside:6s} refresh every {k:2d}: {ms:6.1f} ms/it "
+                  f"({ms / ms_lbs:.1f}x LBS; terms: " + ", ".join(
+                      f"{n} {float(val.detach()):.3f}" for n, val in terms.items()) + ")")
+        loss = SelfContactLoss.for_body(body, [region])
+        x = v.clone().requires_grad_(True)
+        loss(x[None])
         t = time.perf_counter()
         for _ in range(args.iterations):
-            vv, _ = body.contact_forward(torch.zeros(1, 3), body_pose(entries).requires_grad_())
-        ms_lbs = (time.perf_counter() - t) / args.iterations * 1e3
-        print(f"  (contact-mesh LBS forward alone: {ms_lbs:.1f} ms)")
+            loss.step = 1                                  # never refresh: the per-iteration part
+            loss(x[None])["total"].backward()
+        print(f"  E_cont3D fwd+bwd without refreshes: "
+              f"{(time.perf_counter() - t) / args.iterations * 1e3:.1f} ms/it")
 
         state = loss.contact_state(v)
         col = np.tile([200.0, 185.0, 165.0], (len(vn), 1))
@@ -159,7 +176,68 @@ def main(argv=None):
         cv2.putText(img, f"{name}: blue region, green in contact, red inside", (10, 25),
                     cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
         cv2.imwrite(str(out / f"{name}.png"), img)
+    if not args.skip_fit:
+        bench_fit(body, out)
     print(f"\npictures in {out}")
+
+
+HAND_ON_KNEE = {"left_shoulder": [0.0, -0.461, -0.655], "left_elbow": [0.0, -0.23, -0.327],
+                "right_hip": [-1.3, 0.0, 0.0], "right_knee": [1.5, 0.0, 0.0],
+                "spine1": [-0.026, -0.591, -0.141], "spine2": [0.078, -0.574, -0.375]}
+
+
+def bench_fit(body, out, repeats=3):
+    from sketch2pose_addon.core.contacts import build_contact_terms
+    from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES
+    from sketch2pose_addon.core.pipeline import FitOptions, pose_from_keypoints
+    from sketch2pose_addon.core.rough_fit import RoughFit
+    torch.set_num_threads(2)
+    with torch.no_grad():
+        v, j = body.forward(torch.zeros(1, 3), body_pose(HAND_ON_KNEE))
+    gt = RoughFit(params={}, joints_viewer=j[0].numpy(), vertices=v[0].numpy(), scale=0.005,
+                  center=(256.0, 240.0))
+    kp = np.concatenate([gt.to_pixels(gt.joints_viewer[list(KEYPOINT_SMPLX_INDICES)]),
+                         np.ones((18, 1))], 1)
+    c = 0.5 * (kp[KEYPOINT_INDEX["left_wrist"], :2] + kp[KEYPOINT_INDEX["right_knee"], :2])
+    yy, xx = np.mgrid[0:512, 0:512]
+    hm = np.exp(-((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / 200.0).astype(np.float32)
+    terms_gt = build_contact_terms(hm, kp, body, gt)
+    print(f"\n[fit] hand-on-knee keypoints + heatmap blob, 2 threads; region bones: "
+          f"{[r.bones for r in terms_gt.regions]}")
+    pose_from_keypoints(kp, (512, 512), FitOptions(use_contacts=False))      # warm-up
+    imgs = []
+    for use in (False, True):
+        times, res = [], None
+        for _ in range(repeats):
+            t = time.perf_counter()
+            res = pose_from_keypoints(kp, (512, 512), FitOptions(use_contacts=use),
+                                      contacts_heatmap=hm)
+            times.append(time.perf_counter() - t)
+        J = res.joints_3d
+        d = np.linalg.norm(J[SMPLX_INDEX["left_wrist"]] - J[SMPLX_INDEX["right_knee"]])
+        p = {k: torch.tensor(val)[None] for k, val in res.smplx.items()}
+        with torch.no_grad():
+            vv, _ = body.contact_forward(p["global_orient"], p["body_pose"], transl=p["transl"])
+        terms_gt.self_contact.reset()
+        e = terms_gt.loss_3d_terms(vv)
+        st = terms_gt.self_contact.contact_state(vv[0])
+        print(f"  contacts {'on ' if use else 'off'}: total {np.median(times):.2f} s "
+              f"(median of {repeats}; contacts stage {res.timings_s.get('contacts', 0):.3f} s), "
+              f"wrist-knee {d * 100:.1f} cm, L_C~ {float(e['contact_set']):.3f}, "
+              f"{int(st['in_contact'].sum())} vertices in contact, {int(st['inside'].sum())} inside")
+        col = np.tile([200.0, 185.0, 165.0], (len(vv[0]), 1))
+        for vs in terms_gt.vertex_sets:
+            col[vs] = [90, 140, 230]
+        col[st["in_contact"]] = [60, 190, 60]
+        col[st["inside"]] = [220, 40, 40]
+        vn = vv[0].numpy().astype(np.float64)
+        faces = body.contact_faces.numpy()
+        im = np.concatenate([render(vn, faces, col), render(vn, faces, col, SIDE)], 1)
+        cv2.putText(im, f"fit, contacts {'on' if use else 'off'}: blue region, green contact, "
+                    "red inside", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (0, 0, 0), 1,
+                    cv2.LINE_AA)
+        imgs.append(im)
+    cv2.imwrite(str(out / "fit_hand_on_knee.png"), np.concatenate(imgs, 0))
 
 
 if __name__ == "__main__":
