@@ -249,7 +249,7 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
 
     # Root motion: the source hips' displacement from rest, scaled by leg length.
     info = {"mapping": mapping, "notes": [], "leg_scale": 1.0, "root_motion": Vector(),
-            "root_bone": mapping.get("pelvis", ""), "followers": []}
+            "root_bone": mapping.get("pelvis", ""), "followers": {}}
     root_bone = mapping.get("pelvis")
     root_offset = Vector()
     if root_bone is not None:
@@ -285,7 +285,7 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
             glued[name] = pose[anchor] @ t_rest[anchor].inverted_safe() @ t_rest[name]
         pose, basis, desired = _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone,
                                             pivot_local, root_offset, glued)
-        info["followers"] = sorted(followers)
+        info["followers"] = dict(followers)
     return basis, desired, info
 
 
@@ -418,7 +418,7 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
                             root_motion=tuple(info["root_motion"]), notes=list(info["notes"]),
                             frame=frame)
     if info["followers"]:
-        report.notes.append("helper bones kept on their joints: " + ", ".join(info["followers"]))
+        report.notes.append("helper bones kept on their joints: " + ", ".join(sorted(info["followers"])))
     if absent:
         report.notes.append("map names bones the target lacks (skipped): "
                             + ", ".join(f"{j} -> {b}" for j, b in absent.items()))
@@ -446,7 +446,10 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
         if evaluated:
             errors = _errors(target_obj, desired)
             if max(errors.values(), default=0.0) > REFINE_TOLERANCE_DEG:
-                _refine(target_obj, desired, context)
+                joint_of = {b: j for j, b in info["mapping"].items()}
+                joint_of.update(info["followers"])
+                _refine(target_obj, desired, context, joint_of,
+                        placed={report.root_bone, *info["followers"]})
                 report.refined = True
                 errors = _errors(target_obj, desired)
                 report.notes.append("some bones inherit differently or hang from constraint-"
@@ -478,16 +481,28 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
     return report
 
 
-def _refine(target_obj, desired, context):
-    """Set mapped bones through PoseBone.matrix, one hierarchy level at a time, so each sees
-    its parent's evaluated (constraint-driven) pose."""
+def _joint_depth(joint):
+    d = 0
+    while PARENT_OF[joint] is not None:
+        joint, d = PARENT_OF[joint], d + 1
+    return d
+
+
+def _refine(target_obj, desired, context, joint_of, placed=()):
+    """Set mapped bones through PoseBone.matrix, one level at a time, so each sees its
+    evaluated (constraint-driven) parents. Levels follow the SMPL-X tree (pelvis, spine1 and
+    hips, ...), not the rig's hierarchy: control rigs route a hand's fingers through
+    constraints, not through parents. Only the rotation is set: a bone's head stays where its
+    evaluated parents put it, except for ``placed`` bones (root, helper bones)."""
     depth = {}
     for name in desired:
-        bone, d = target_obj.data.bones[name], 0
-        while bone.parent is not None:
-            bone, d = bone.parent, d + 1
-        depth.setdefault(d, []).append(name)
+        depth.setdefault(_joint_depth(joint_of[name]), []).append(name)
+    pbones = target_obj.pose.bones
     for d in sorted(depth):
         for name in depth[d]:
-            target_obj.pose.bones[name].matrix = desired[name]
+            m = desired[name]
+            if name not in placed:
+                m = m.copy()
+                m.translation = pbones[name].matrix.translation
+            pbones[name].matrix = m
         context.view_layer.update()
