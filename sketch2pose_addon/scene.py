@@ -493,6 +493,9 @@ def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
                                           image=image)
     yield
     settings.joints_2d = ensure_joints_2d(coll, result, settings.joints_2d)
+    retarget = getattr(scene, "retarget_settings", None)     # the retarget panel's source
+    if retarget is not None and getattr(retarget, "source", True) is None:
+        retarget.source = arm_obj
 
 
 def run_steps(steps, budget_s=None) -> bool:

@@ -47,11 +47,12 @@ def registered():
 
 
 def _use_sketch(joints_file, path=SKETCH):
+    """The bundled sketch with its hand-made joints: the add-on's behaviour, independent of
+    how well the sketch networks of the day read this drawing (see the networks test)."""
     s = bpy.context.scene.sketch2pose
     s.image_source = "FILE"
     s.image_path = str(path)
-    # the networks' path once they are installed, else the hand-made joints
-    s.keypoints_path = "" if networks_installed() else str(joints_file)
+    s.keypoints_path = str(joints_file) if joints_file else ""
     return s
 
 
@@ -302,6 +303,32 @@ def test_corrupt_image_is_reported_and_changes_nothing(posed, joints_file, tmp_p
     finally:
         _use_sketch(joints_file)
     assert _scene_snapshot() == before
+
+
+@pytest.mark.skipif(not networks_installed(), reason="sketch networks not installed")
+def test_sketch_image_through_the_networks(posed, joints_file):
+    """No joints file: the networks read the sketch. Either the pose comes in (55 bones on
+    the fitted joints) or the user gets the networks' one-line reason and the scene is kept."""
+    from sketch2pose_addon import scene
+    before = _scene_snapshot()
+    _use_sketch(None)
+    try:
+        try:
+            outcome = bpy.ops.sketch2pose.pose_from_sketch()
+        except RuntimeError as e:
+            outcome = str(e)
+    finally:
+        _use_sketch(joints_file)
+    if outcome == {"FINISHED"}:
+        result = scene.result_from_prop(posed.armature)
+        assert result.keypoints[:, 2].max() > 0 and result.extras.get("figure_confidence")
+        expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+        assert np.abs(scene.joints_world(posed.armature) - expected).max() < 1e-3
+    else:
+        status = bpy.context.window_manager.sketch2pose_job
+        assert status.message_is_error and "char1.png" in status.message, outcome
+        assert "Traceback" not in status.message
+        assert _scene_snapshot() == before
 
 
 # ------------------------------------------------------------------------------ exports

@@ -22,13 +22,13 @@ def test_batch_on_a_folder_with_one_bad_file(tmp_path):
     (images / "char1.png").write_bytes(SKETCH.read_bytes())
     (images / "torn.png").write_bytes(SKETCH.read_bytes()[:3000])
     args = [str(p) for p in sorted(images.iterdir())]
-    if not any((ROOT / "models").glob("*.onnx")):      # no networks yet: the hand-made joints
-        ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
-        kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
-              if n in ann and not n.endswith("_toe")}
-        joints = tmp_path / "char1_joints.json"
-        joints.write_text(json.dumps({"keypoints": kp}))
-        args += ["--keypoints", str(joints)]
+    # the hand-made joints: batch behaviour, not the networks' accuracy
+    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
+          if n in ann and not n.endswith("_toe")}
+    joints = tmp_path / "char1_joints.json"
+    joints.write_text(json.dumps({"keypoints": kp}))
+    args += ["--keypoints", str(joints)]
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     proc = subprocess.run([sys.executable, "-m", "sketch2pose_addon.batch", *args,

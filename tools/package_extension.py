@@ -185,6 +185,8 @@ INSTALL_TEST = textwrap.dedent(r'''
     from_ext = {m.__name__: m.__file__.startswith(user) for m in (cv2, onnxruntime, scipy, trimesh)}
     assert all(from_ext.values()), from_ext
     import_module(mod + ".retarget")          # the retarget package travels inside
+    shipped = sorted(p.name for p in paths.models_dir().iterdir())
+    assert "body_free.npz" in shipped, shipped
     s = bpy.context.scene.sketch2pose
     s.image_path = sketch
     s.keypoints_path = joints
@@ -192,22 +194,21 @@ INSTALL_TEST = textwrap.dedent(r'''
     arm = s.armature
     print(json.dumps({"installed": pkg.__file__, "models": str(paths.models_dir()),
                       "wheels_from_extension": from_ext, "bones": len(arm.data.bones),
-                      "body_vertices": len(s.body.data.vertices),
+                      "body_vertices": len(s.body.data.vertices), "models_shipped": shipped,
                       "seconds": round(time.time() - t0, 1)}))
 ''')
 
 
 def install_test(zip_path: Path) -> None:
     sketch = ROOT / "examples" / "char1.png"
-    joints = ""
-    if not list((ROOT / "models").glob("*.onnx")):
-        ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
-        names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
-                 "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
-                 "left_ankle", "right_hip", "right_knee", "right_ankle")
-        joints_file = Path(tempfile.mkdtemp()) / "char1_joints.json"
-        joints_file.write_text(json.dumps({"keypoints": {n: ann[n] for n in names}}))
-        joints = str(joints_file)
+    # the hand-made joints: tests the install, not the networks' accuracy
+    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
+             "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
+             "left_ankle", "right_hip", "right_knee", "right_ankle")
+    joints_file = Path(tempfile.mkdtemp()) / "char1_joints.json"
+    joints_file.write_text(json.dumps({"keypoints": {n: ann[n] for n in names}}))
+    joints = str(joints_file)
     with tempfile.TemporaryDirectory(prefix="sketch2pose_user_") as user:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user, OMP_NUM_THREADS="1")
         env.pop("PYTHONPATH", None)        # the add-on must come from the installed zip

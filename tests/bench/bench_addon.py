@@ -29,14 +29,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 SKETCH = ROOT / "examples" / "char1.png"
+NETWORKS = False
 NAMES = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
          "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
          "left_ankle", "right_hip", "right_knee", "right_ankle")
 
 
 def joints_file(tmp: Path) -> str:
-    """The hand-made joints of char1 when the sketch networks are not installed, else ''."""
-    if any((ROOT / "models").glob("*.onnx")):
+    """The hand-made joints of char1 (``--networks``: '' = let the networks read the sketch)."""
+    if NETWORKS:
         return ""
     ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
     path = tmp / "char1_joints.json"
@@ -56,6 +57,14 @@ from sketch2pose_addon import operators
 s = bpy.context.scene.sketch2pose
 s.image_path, s.keypoints_path = sys.argv[1], sys.argv[2]
 out = {}
+last, gaps = time.perf_counter(), []          # the same loop with no job: the machine's noise
+while len(gaps) < 200:
+    time.sleep(0.01)
+    now = time.perf_counter()
+    gaps.append(now - last - 0.01)
+    last = now
+out["idle"] = {"max_gap_ms": round(max(gaps) * 1000, 1),
+               "p99_gap_ms": round(sorted(gaps)[int(0.99 * len(gaps))] * 1000, 1)}
 for run in ("first", "second"):
     t0 = time.perf_counter()
     bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD")
@@ -122,7 +131,11 @@ def run_py(code, *args, threads=1):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--networks", action="store_true",
+                    help="detect the joints with the sketch networks instead of the joints file")
     args = ap.parse_args()
+    global NETWORKS
+    NETWORKS = args.networks
     tmp = Path(tempfile.mkdtemp(prefix="bench_addon_"))
     joints = joints_file(tmp)
     numbers = {"threads": args.threads, "input": "joints file" if joints else "image"}
@@ -168,6 +181,8 @@ def main():
         print(f"| main thread: longest gap while a job runs ({run} job) | "
               f"{m[run]['max_gap_ms']} ms (p99 {m[run]['p99_gap_ms']} ms, longest pump "
               f"{m[run]['max_pump_ms']} ms) | <= 50 ms |")
+    print(f"| the same loop with no job (machine noise) | {m['idle']['max_gap_ms']} ms "
+          f"(p99 {m['idle']['p99_gap_ms']} ms) | - |")
     print(f"| main thread: operator press, first job (imports, warm-up) | "
           f"{m['first']['press_s']} s | (part of the first-run overhead) |")
     print(f"| first run in a fresh Blender: press to result in the scene | {f['wall_s']} s "

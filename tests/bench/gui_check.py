@@ -97,8 +97,7 @@ class Check:
                 bpy.data.objects.remove(ob)
             report["objects_before"] = len(bpy.data.objects)
             s.image_path = str(SKETCH)
-            if not any((ROOT / "models").glob("*.onnx")):
-                s.keypoints_path = str(joints_file())
+            s.keypoints_path = str(joints_file())     # deterministic: the hand-made joints
             bpy.ops.ed.undo_push(message="before")
             with bpy.context.temp_override(window=win, area=area, region=region):
                 self.t_press = time.perf_counter()
