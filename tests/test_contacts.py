@@ -192,6 +192,9 @@ def test_contact_3d_term_prefers_touching(body, knee_case):
     terms.self_contact.reset()
     e_apart = terms.loss_3d_terms(v_apart)["contact_set"]
     assert 0 < float(e_touch) < 0.5 * float(e_apart)
+    scores = terms.region_scores(torch.cat([v_touch, v_apart]))        # batch, stateless
+    assert scores[0] == pytest.approx(float(e_touch), rel=1e-4)
+    assert scores[1] == pytest.approx(float(e_apart), rel=1e-4)
     # differentiable through the posed body
     bp = body_pose(HAND_ON_KNEE).requires_grad_(True)
     v, _ = body.forward(torch.zeros(1, 3), bp)

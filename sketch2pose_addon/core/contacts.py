@@ -232,6 +232,13 @@ class ContactTerms:
         """E_cont3D (Appendix A) of the posed mesh, summed over the batch."""
         return self.loss_3d_terms(vertices)["total"]
 
+    def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
+        """L_C~ per batch element (B,) of posed meshes (B, V, 3), no gradient: how far the
+        regions are from touching; lets a caller pick among candidate poses."""
+        if self.empty or self.self_contact is None:
+            return torch.zeros(vertices.shape[0] if vertices.dim() == 3 else 1)
+        return self.self_contact.region_scores(self.contact_mesh_vertices(vertices))
+
     def loss_2d(self, joints_viewer: torch.Tensor, to_pixels) -> torch.Tensor:
         """E_cont2D: sum over point pairs of |c - c^|^2, 224-px frame units.
 

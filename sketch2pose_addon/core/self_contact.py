@@ -322,6 +322,19 @@ class SelfContactLoss:
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
 
+    def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
+        """L_C~ of each posed mesh in a batch (B, Vc, 3) -> (B,), no gradient, no state: e.g.
+        to choose among rough-fit candidates (depth flips) the one whose regions touch."""
+        if vertices.dim() == 2:
+            vertices = vertices[None]
+        out = torch.zeros(len(vertices))
+        with torch.no_grad():
+            for idx, far in self.regions:
+                v = vertices[:, idx]
+                d = torch.cdist(v, v).masked_fill(~far, float("inf")).amin(2)
+                out += torch.tanh(d).mean(1)
+        return out
+
     def contact_state(self, vertices: torch.Tensor) -> dict:
         """Diagnostics for one posed mesh (Vc, 3): vertices in contact and inside (numpy;
         exact inside test). Leaves the optimisation state alone."""
