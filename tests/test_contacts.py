@@ -143,6 +143,16 @@ def test_vertex_assignment_follows_skinning(body, knee_case):
     assert np.all(np.abs(t[near_elbow_mid] - 0.5) < 0.2)
 
 
+def test_undrawn_joints_skip_their_bones(body, knee_case):
+    rough, kp, hm, _ = knee_case
+    kp = kp.copy()
+    kp[KEYPOINT_INDEX["right_ankle"], 2] = 0.0             # shin and foot not drawn
+    terms = build_contact_terms(hm, kp, body, rough)
+    assert len(terms.regions) == 1
+    assert "right_ankle" not in terms.regions[0].bones and "right_toe" not in terms.regions[0].bones
+    assert {"left_wrist", "right_knee"} <= set(terms.regions[0].bones)
+
+
 def test_one_part_region_is_dropped(body):
     rough = make_rough(body, {})                           # T-pose
     kp = keypoints_of(rough)
