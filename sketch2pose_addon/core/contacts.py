@@ -143,8 +143,10 @@ def contact_regions(heatmap: np.ndarray, threshold: float = THRESHOLD,
     for i in range(1, n):
         if stats[i, cv2.CC_STAT_AREA] < min_area:
             continue
-        ys, xs = np.nonzero(labels == i)
-        pts = np.stack([xs, ys], 1).astype(np.float32)
+        x0, y0, w, h = (stats[i, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP,
+                                              cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+        ys, xs = np.nonzero(labels[y0:y0 + h, x0:x0 + w] == i)
+        pts = np.stack([xs + x0, ys + y0], 1).astype(np.float32)
         hulls.append(cv2.convexHull(pts).reshape(-1, 2).astype(np.float64))
     return hulls
 
