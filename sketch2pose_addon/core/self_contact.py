@@ -19,15 +19,21 @@ All of it works on the body's decimated, watertight *contact mesh* (``BodyModel.
 Deviations, for speed (the paper spends 90 % of 90 s on a GPU in winding numbers):
 - No HD resampling: the terms run on the contact mesh's vertices.
 - ``f_g`` is only evaluated where it can matter: candidate pairs (geodesically far, closer than
-  ``radius`` = 10 cm, where tanh^2(f/0.04) still has a gradient) are found with a k-d tree on the
-  detached vertices and refreshed every ``refresh_every`` iterations; between refreshes each
-  iteration only computes distances over those pairs (differentiable).
+  ``radius`` = 6 cm; tanh^2(f/0.04) is nearly flat beyond) are found with k-d trees on the
+  detached vertices, between body parts (dominant skinning joint; a rigid part cannot touch
+  itself 30 cm away) whose inflated bounding boxes overlap, and refreshed every
+  ``refresh_every`` (10) iterations; each iteration picks the nearest partner among those pairs
+  and differentiates the distances to it.
 - The inside test selects a set and needs no gradient: it runs on the candidate vertices only, on
   points offset 1 mm along their outward normal (so a vertex's own surface does not count; as
-  Müller offsets the HD points), with an Embree ray-parity test (``trimesh`` + ``embreex``).
-  ``winding_numbers`` (brute force, torch) is the exact reference and a fallback; the
-  nearest-far-vertex normal sign is the cheapest option. ``tests/bench/bench_self_contact.py``
-  measures agreement and speed of the three.
+  Müller offsets the HD points). ``inside="auto"`` (default): Embree ray parity (``trimesh`` +
+  ``embreex``; 100 % agreement with winding numbers on the benchmark poses) on the first
+  refresh, where the rough fit may hold deep interpenetrations, then the sign of the nearest
+  far vertex's normal (98-100 % agreement, it misses only deep vertices). ``winding_numbers``
+  (brute force, torch) is the exact reference. ``tests/bench/bench_self_contact.py`` measures
+  agreement and speed of the three.
+- Müller's filtering of the template's own self-intersections is not needed: the free body's
+  rest, arms-down and sitting poses have no inside vertex.
 """
 from __future__ import annotations
 
