@@ -13,7 +13,8 @@ from bpy.props import (BoolProperty, CollectionProperty, IntProperty, PointerPro
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from .bone_table import DESCRIPTIONS, SMPLX_JOINT_NAMES
-from .detect import BoneMapResult, detect_bone_map, load_bone_map, save_bone_map
+from .detect import (BoneMapResult, apply_table, detect_bone_map, family_tables, load_bone_map,
+                     save_bone_map)
 from .transfer import RetargetError, retarget_pose
 
 
@@ -69,22 +70,13 @@ def source_of(context):
 
 
 def rows_to_map(settings) -> BoneMapResult:
-    data = {"family": settings.family or "custom", "drive": settings.drive,
-            "mapping": {r.joint: r.bone for r in settings.rows if r.bone}}
-    result = BoneMapResult.from_dict(data)
-    if settings.family:
-        for table in _tables():
-            if table["family"] == settings.family:
-                result.root_pivot = list(table.get("root_pivot", []))
-                result.switches = list(table.get("switches", []))
-                result.followers = dict(table.get("followers", {}))
-                result.label = table.get("label", "")
+    """The rows as a map, with the rig-level settings of the family they were detected as."""
+    result = BoneMapResult.from_dict({"family": settings.family or "custom",
+                                      "mapping": {r.joint: r.bone for r in settings.rows if r.bone}})
+    table = next((t for t in family_tables() if t["family"] == settings.family), None)
+    if table is not None:
+        apply_table(result, table)
     return result
-
-
-def _tables():
-    from .detect import family_tables
-    return family_tables()
 
 
 def map_to_rows(settings, bone_map: BoneMapResult, target_name: str):

@@ -34,6 +34,8 @@ class BoneMapResult:
     root_pivot: list = field(default_factory=list)   # bones whose head is the hips pivot
     switches: list = field(default_factory=list)     # custom properties set before posing
     followers: dict = field(default_factory=dict)    # helper bone -> joint it stays glued to
+    root_bone: list = field(default_factory=list)    # bones that carry root motion (first found)
+    segments: dict = field(default_factory=dict)     # joint -> bones giving its rest direction
 
     @property
     def missing_required(self) -> list:
@@ -43,6 +45,7 @@ class BoneMapResult:
         return {"format": MAP_FORMAT, "family": self.family, "label": self.label,
                 "drive": self.drive, "root_pivot": list(self.root_pivot),
                 "switches": list(self.switches), "followers": dict(self.followers),
+                "root_bone": list(self.root_bone), "segments": dict(self.segments),
                 "notes": list(self.notes),
                 "mapping": {j: self.mapping[j] for j in SMPLX_JOINT_NAMES if j in self.mapping}}
 
@@ -66,13 +69,34 @@ class BoneMapResult:
                    notes=list(data.get("notes", [])), label=data.get("label", ""),
                    drive=data.get("drive", ""), root_pivot=list(data.get("root_pivot", [])),
                    switches=list(data.get("switches", [])),
-                   followers=dict(data.get("followers", {})))
+                   followers=dict(data.get("followers", {})),
+                   root_bone=_as_list(data.get("root_bone", [])),
+                   segments={k: _as_list(v) for k, v in data.get("segments", {}).items()})
 
     def summary(self) -> str:
         head = f"{self.label or self.family}: {len(self.mapping)} of {len(SMPLX_JOINT_NAMES)} joints mapped"
         if self.drive:
             head += f", driving {self.drive}"
         return head
+
+
+def _as_list(value):
+    return [value] if isinstance(value, str) else list(value)
+
+
+TABLE_FIELDS = ("drive", "root_pivot", "switches", "followers", "root_bone", "segments")
+
+
+def apply_table(result: BoneMapResult, table: dict) -> BoneMapResult:
+    """Copy a family table's rig-level settings (everything but the aliases) onto a map."""
+    result.label = table.get("label", table["family"])
+    result.drive = table.get("drive", "")
+    result.root_pivot = _as_list(table.get("root_pivot", []))
+    result.switches = list(table.get("switches", []))
+    result.followers = dict(table.get("followers", {}))
+    result.root_bone = _as_list(table.get("root_bone", []))
+    result.segments = {k: _as_list(v) for k, v in table.get("segments", {}).items()}
+    return result
 
 
 def save_bone_map(bone_map, path) -> Path:
@@ -141,13 +165,9 @@ def detect_bone_map(target_obj) -> BoneMapResult:
     (score, _), table, mapping = best
     notes = []
     if len(mapping) >= MIN_NAMED:
-        result = BoneMapResult(family=table["family"], mapping=dict(mapping), unmapped=[],
-                               label=table.get("label", table["family"]),
-                               drive=table.get("drive", ""),
-                               root_pivot=list(table.get("root_pivot", [])),
-                               switches=list(table.get("switches", [])),
-                               followers=dict(table.get("followers", {})),
-                               notes=list(table.get("notes", [])))
+        result = apply_table(BoneMapResult(family=table["family"], mapping=dict(mapping),
+                                           unmapped=[], notes=list(table.get("notes", []))),
+                             table)
         if result.missing_required:
             shape, shape_notes = structural_map(target_obj, exclude=set(mapping.values()))
             filled = {j: b for j, b in shape.items() if j not in result.mapping}

@@ -197,6 +197,17 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
     for j in mapping:
         d_src[j], d_tgt[j], chain_dir[j] = _direction_pair(
             j, s_head_rest, s_rot_rest, t_head_rest, t_rot_rest, mapping, eps_s, eps_t)
+    # A control that sits above the part it moves (Rigify's hips-side FK) takes the rest
+    # direction of the part, from a bone the table names (its head to its tail).
+    for j, names in getattr(bone_map, "segments", {}).items():
+        seg = next((n for n in names if n in tgt_names), None)
+        if j in mapping and seg is not None and CHAIN_CHILDREN[j]:
+            d = (tw @ tgt_bones[seg].tail_local) - t_head_rest[seg]
+            child = next((c for c in CHAIN_CHILDREN[j] if c in src_map), None)
+            if d.length > eps_t and child is not None:
+                d_tgt[j] = d.normalized()
+                d_src[j] = (s_head_rest[child] - s_head_rest[j]).normalized()
+                chain_dir[j] = True
     aligned = [(t_rot_rest[mapping[j]] @ Y_AXIS).angle(d_tgt[j], 0.0)
                for j in mapping if chain_dir[j]]
     axes_follow_chain = bool(aligned) and sorted(aligned)[len(aligned) // 2] < math.radians(10)
@@ -247,12 +258,18 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
         q = s_rot_pose[j] @ s_rot_rest[j].transposed()
         desired_rot[bone] = tw_rot_inv @ q @ align[j] @ t_rot_rest[bone]
 
-    # Root motion: the source hips' displacement from rest, scaled by leg length.
+    # Root motion: the source hips' displacement from rest, scaled by leg length. It goes on
+    # the table's root bone (a control rig's master, e.g. Rigify's torso: moved, not turned)
+    # or else on the bone mapped to the pelvis; the hips pivot (a table-named bone's head,
+    # else the root's own head) lands where the source hips went.
+    root_bone = next((n for n in getattr(bone_map, "root_bone", []) if n in tgt_names),
+                     mapping.get("pelvis"))
+    pivot = next((n for n in bone_map.root_pivot if n in tgt_names), root_bone)
     info = {"mapping": mapping, "notes": [], "leg_scale": 1.0, "root_motion": Vector(),
-            "root_bone": mapping.get("pelvis", ""), "followers": {}}
-    root_bone = mapping.get("pelvis")
+            "root_bone": root_bone or "", "pivot": pivot, "followers": {},
+            "pivot_target": None}
     root_offset = Vector()
-    if root_bone is not None:
+    if root_bone is not None and "pelvis" in mapping:
         leg_s, leg_t = _leg_length(s_head_rest, src_map), _leg_length(t_head_rest, mapping)
         if leg_s and leg_t:
             info["leg_scale"] = leg_t / leg_s
@@ -264,27 +281,36 @@ def plan_pose(source_obj, target_obj, bone_map: BoneMapResult):
         if tgt_bones[root_bone].use_connect and root_offset.length > 1e-9:
             info["notes"].append(f"'{root_bone}' is connected to its parent: root motion skipped")
             root_offset = Vector()
-    pivot_local = Vector()
-    if root_bone is not None:
-        for name in bone_map.root_pivot:
-            if name in tgt_names:
-                pivot_local = t_rest[root_bone].inverted_safe() @ t_rest[name].translation
-                break
+        info["pivot_target"] = True
 
     # Forward kinematics on the target, writing mapped bones as we go. Helper bones that
     # follow a joint (UE's ik_hand_l, ik_foot_l ...) keep their rest offset to its bone; they
-    # are placed in a second pass, once their joint's bone has its pose.
+    # are placed in a second pass, once their joint's bone has its pose. A last pass moves the
+    # root so that the pivot is where it should be, when turning the pelvis moved it.
     t_basis = {pb.name: pb.matrix_basis.copy() for pb in target_obj.pose.bones}
     followers = _followers(bone_map, mapping, tgt_bones)
-    pose, basis, desired = _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone,
-                                        pivot_local, root_offset, {})
+
+    def run(offset, glued):
+        return _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone, offset, glued)
+
+    pose, basis, desired = run(root_offset, {})
+    if info["pivot_target"] is not None:
+        # where the pivot would be with the root's parents as they are and nothing turned
+        rb = tgt_bones[root_bone]
+        inherited = t_rest[root_bone] if rb.parent is None else (
+            pose[rb.parent.name] @ t_rest[rb.parent.name].inverted_safe() @ t_rest[root_bone])
+        target = inherited @ (t_rest[root_bone].inverted_safe() @ t_rest[pivot].translation)
+        info["pivot_target"] = target + root_offset
+        miss = info["pivot_target"] - pose[pivot].translation
+        if miss.length > 1e-6 and not (tgt_bones[root_bone].use_connect):
+            root_offset = root_offset + miss
+            pose, basis, desired = run(root_offset, {})
     if followers:
         glued = {}
         for name, joint in followers.items():
             anchor = mapping[joint]
             glued[name] = pose[anchor] @ t_rest[anchor].inverted_safe() @ t_rest[name]
-        pose, basis, desired = _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone,
-                                            pivot_local, root_offset, glued)
+        pose, basis, desired = run(root_offset, glued)
         info["followers"] = dict(followers)
     return basis, desired, info
 
@@ -303,8 +329,7 @@ def _followers(bone_map, mapping, tgt_bones):
     return out
 
 
-def _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone, pivot_local, root_offset,
-                 glued):
+def _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone, root_offset, glued):
     pose, basis, desired = {}, {}, {}
     for bone in t_order:
         name = bone.name
@@ -314,24 +339,20 @@ def _target_pass(t_order, t_rest, t_basis, desired_rot, root_bone, pivot_local, 
             p = bone.parent.name
             inherited = pose[p] @ (t_rest[p].inverted_safe() @ t_rest[name])
         if name in desired_rot:
-            rot = desired_rot[name]
-            if name == root_bone:
-                pivot_now = inherited @ pivot_local
-                loc = pivot_now + root_offset - rot @ pivot_local
-            else:
-                loc = inherited.translation
-            m = rot.to_4x4()
-            m.translation = loc
-            desired[name] = m
-            basis[name] = inherited.inverted_safe() @ m
-            pose[name] = m
+            m = desired_rot[name].to_4x4()
+            m.translation = inherited.translation
         elif name in glued:
-            m = glued[name]
-            desired[name] = m
-            basis[name] = inherited.inverted_safe() @ m
-            pose[name] = m
+            m = glued[name].copy()
+        elif name == root_bone:             # moved, not turned: its basis starts afresh
+            m = inherited.copy()
         else:
             pose[name] = inherited @ t_basis[name]
+            continue
+        if name == root_bone:
+            m.translation = m.translation + root_offset
+        desired[name] = m
+        basis[name] = inherited.inverted_safe() @ m
+        pose[name] = m
     return pose, basis, desired
 
 
@@ -445,15 +466,22 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
                                     "in an excluded collection): result not checked")
         if evaluated:
             errors = _errors(target_obj, desired)
-            if max(errors.values(), default=0.0) > REFINE_TOLERANCE_DEG:
-                joint_of = {b: j for j, b in info["mapping"].items()}
-                joint_of.update(info["followers"])
-                _refine(target_obj, desired, context, joint_of,
-                        placed={report.root_bone, *info["followers"]})
+            joint_of = {b: j for j, b in info["mapping"].items()}
+            joint_of.update(info["followers"])
+            joint_of.setdefault(report.root_bone, "pelvis")
+            for sweep in range(3):
+                # later sweeps only redo bones still off: a control rig may drive a joint's
+                # bone from a joint further down the SMPL-X tree (Rigify: hips above spine_fk)
+                off = {n for n, e in errors.items() if e > REFINE_TOLERANCE_DEG}
+                if not off:
+                    break
+                _refine(target_obj, {n: desired[n] for n in desired if sweep == 0 or n in off},
+                        context, joint_of, placed={report.root_bone, *info["followers"]})
                 report.refined = True
                 errors = _errors(target_obj, desired)
                 report.notes.append("some bones inherit differently or hang from constraint-"
                                     "driven parents: set again level by level")
+            _place_pivot(target_obj, info, context)
             report.max_error_deg = max(errors.values(), default=0.0)
             stuck = sorted((n for n, e in errors.items() if e > 1.0), key=errors.get,
                            reverse=True)
@@ -479,6 +507,21 @@ def retarget_pose(source_obj, target_obj, bone_map=None, keyframe=False, frame=N
         raise
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _place_pivot(target_obj, info, context):
+    """Move the root bone so that the evaluated pivot is where the plan wants it (a control
+    rig's constraints can carry the hips elsewhere than plain parenting would)."""
+    if info.get("pivot_target") is None or not info["root_bone"]:
+        return
+    pbones = target_obj.pose.bones
+    miss = info["pivot_target"] - pbones[info["pivot"]].head
+    if miss.length > 1e-5 and not pbones[info["root_bone"]].bone.use_connect:
+        root = pbones[info["root_bone"]]
+        m = root.matrix.copy()
+        m.translation = m.translation + miss
+        root.matrix = m
+        context.view_layer.update()
 
 
 def _joint_depth(joint):
