@@ -333,11 +333,19 @@ def _status():
 
 
 def _redraw():
+    """Redraw the panels and put the progress in the status bar of every window."""
     wm = bpy.context.window_manager
+    status = wm.sketch2pose_job
+    text = f"Sketch2Pose: {status.stage} {status.progress * 100:.0f}%" if status.running else None
     for win in getattr(wm, "windows", []):
         for area in win.screen.areas:
-            if area.type in ("VIEW_3D", "STATUSBAR"):
+            if area.type == "VIEW_3D":
                 area.tag_redraw()
+        try:
+            with bpy.context.temp_override(window=win):
+                win.workspace.status_text_set(text)
+        except (RuntimeError, TypeError, AttributeError):
+            pass
 
 
 def current_job():

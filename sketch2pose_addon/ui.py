@@ -1,4 +1,4 @@
-"""The 3D View sidebar tab "Sketch2Pose" and the status-bar progress."""
+"""The 3D View sidebar tab "Sketch2Pose" (the status-bar progress is set by the job)."""
 import bpy
 
 from . import operators
@@ -101,7 +101,7 @@ class SKETCH2POSE_PT_adjust(bpy.types.Panel):
         settings = context.scene.sketch2pose
         for side in ("left", "right"):
             row = layout.row(align=True)
-            row.prop(settings, f"{side}_hand_preset")
+            row.prop(settings, f"{side}_hand_preset", text=side.capitalize())
             sub = row.row(align=True)
             sub.active = getattr(settings, f"{side}_hand_preset") not in ("FITTED", "FLAT")
             sub.prop(settings, f"{side}_hand_curl", text="")
@@ -144,16 +144,6 @@ class SKETCH2POSE_PT_retarget(bpy.types.Panel):
         _retarget_box()(self.layout, context)
 
 
-def draw_status_bar(self, context):
-    """Progress of the running job in the status bar."""
-    if operators.current_job() is None:
-        return
-    status = context.window_manager.sketch2pose_job
-    row = self.layout.row(align=True)
-    draw_progress(row, status, f"Sketch2Pose: {status.stage} {status.progress * 100:.0f}%")
-    row.operator("sketch2pose.cancel", text="", icon="CANCEL")
-
-
 CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
            SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
 
@@ -161,10 +151,8 @@ CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
 
 
 def unregister():
-    bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -93,6 +93,13 @@ class Check:
             win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
             win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
             area.spaces[0].show_region_ui = True
+            self.state = "tab0"
+            return 0.5
+        if self.state == "tab0":
+            self.click_tab(win, area)
+            self.state = "press"
+            return 0.5
+        if self.state == "press":
             for ob in list(bpy.data.objects):       # an empty scene, the factory cube gone
                 bpy.data.objects.remove(ob)
             report["objects_before"] = len(bpy.data.objects)
@@ -163,15 +170,7 @@ class Check:
             self.state = "tab"
             return 0.5
         if self.state == "tab":
-            # click the sidebar's "Sketch2Pose" tab (its tabs run down the right edge)
-            ui = next(r for r in area.regions if r.type == "UI")
-            report["sidebar"] = [ui.x, ui.y, ui.width, ui.height]
-            x = ui.x + ui.width - 10
-            y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-            win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
-            win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200, y=area.y + 200)
+            self.click_tab(win, area)
             self.state = "shot"
             return 0.5
         if self.state == "shot":
@@ -180,6 +179,18 @@ class Check:
             self.render()
             finish(True)
             return None
+
+    def click_tab(self, win, area):
+        """Click the sidebar's "Sketch2Pose" tab (Blender 3.4 has no API to pick a tab; its
+        tabs run down the sidebar's right edge: Item, Tool, View, Sketch2Pose)."""
+        ui = next(r for r in area.regions if r.type == "UI")
+        report["sidebar"] = [ui.x, ui.y, ui.width, ui.height]
+        x = ui.x + ui.width - 10
+        y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
+        win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
+        win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
+        win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
+        win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200, y=area.y + 200)
 
     def render(self):
         sc = bpy.context.scene
