@@ -89,8 +89,6 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     body = load_body()
     faces = body.contact_faces.numpy()
-    far = body.contact_geodesic_far.numpy()
-    valid = body.contact_mask.numpy()
     print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces; "
           f"load average {os.getloadavg()[0]:.1f}")
 
