@@ -199,6 +199,20 @@ def augment(P, rng, contact_prob=0.22):
         if rng.random() < 0.4:
             bend(P, J[s + 'ForeArm'], J[s + 'Hand'], J[s + 'Mid1'], rng, rng.uniform(-40, 90),
                  150, fwd)
+    if rng.random() < 0.14:  # the children's-drawing stance: arms out to the sides, legs apart
+        tags.append("spread")
+        for s, sgn in (('l', 1.0), ('r', -1.0)):
+            elev = np.radians(rng.uniform(-60, 70))
+            d = lat * sgn * np.cos(elev) + up * np.sin(elev) + fwd * rng.normal(0, 0.25)
+            cur = P[J[s + 'ForeArm']] - P[J[s + 'Shldr']]
+            rotate_subtree(P, J[s + 'Shldr'], _align(cur, d))
+            bend(P, J[s + 'ForeArm'], J[s + 'Hand'], J[s + 'Mid1'], rng, rng.uniform(-60, 40), 150,
+                 up if rng.random() < 0.5 else fwd)
+            if rng.random() < 0.7:
+                thigh = P[J[s + 'Shin']] - P[J[s + 'Thigh']]
+                ab = np.radians(rng.uniform(5, 30))
+                want = -up * np.cos(ab) + lat * sgn * np.sin(ab)
+                rotate_subtree(P, J[s + 'Thigh'], _align(thigh, want))
     if rng.random() < 0.3:   # lean / twist the upper body
         R = rodrigues(lat, np.radians(rng.uniform(-15, 35))) @ rodrigues(fwd, np.radians(rng.normal(0, 10))) \
             @ rodrigues(up, np.radians(rng.normal(0, 15)))

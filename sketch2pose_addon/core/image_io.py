@@ -28,7 +28,7 @@ def _cv2():
 def _check_header_size(data: bytes, name: str) -> None:
     """Refuse huge images from their header before decoding them (no 50k x 50k allocation)."""
     w = h = None
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
         w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
     if w is not None and w * h > MAX_PIXELS:
         raise InputError(f"{name}: image is too large ({w}x{h} = {w * h / 1e6:.0f} Mpix; "

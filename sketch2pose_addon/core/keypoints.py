@@ -120,6 +120,11 @@ def find_figure_box(image_bgr: np.ndarray, margin: float = FRAME_MARGIN):
                 box = [min(box[0], cx), min(box[1], cy), max(box[2], cx + cw), max(box[3], cy + ch)]
                 used.add(i)
                 changed = True
+    # the box of the ink itself (the joined mask is fatter by the joining radius)
+    sel = np.isin(lab, list(used)) & (mask > 0)
+    ys, xs = np.nonzero(sel)
+    if len(xs):
+        box = [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
     x0, y0, x1, y1 = (np.array(box, np.float64) / s)
     m = margin * max(x1 - x0, y1 - y0)
     x0, y0 = max(0.0, x0 - m), max(0.0, y0 - m)

@@ -1,0 +1,220 @@
+"""Evaluate the exported sketch network (onnxruntime, as the product runs it).
+
+    .venv/bin/python models/eval_drawings.py [--model models/sketch_keypoints.onnx] [--no-flip]
+
+1. Real drawings (/work/shared/data/drawings; validation only, never trained on): PCK@0.1 per
+   joint and overall (a joint is correct within 0.1 x the longer side of the box of the
+   annotated joints), on the joints each set annotates; overlays of every prediction in
+   /tmp/sketchnet_eval/. Non-human drawings (char5, char6, garlic.png) must not give a
+   confident figure.
+2. Held-out synthetic drawings (poses from held-out mocap clips; models/work/sketchnet/val, or
+   generated with --synth N): PCK@0.1, PCK@0.05, self-contact pixel precision / recall at 0.5,
+   figure-classifier accuracy.
+"""
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sketch2pose_addon.core.image_io import load_image  # noqa: E402
+from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, SKETCH_BONE_INDICES  # noqa: E402
+from sketch2pose_addon.core.keypoints import (STRIDE, SketchNetworks,  # noqa: E402
+                                              decode_heatmaps)
+
+DATA = Path(os.environ.get("SKETCH2POSE_DATA", "/work/shared/data")) / "drawings"
+OUT = Path("/tmp/sketchnet_eval")
+KI = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+# annotation name -> our keypoint, per set (AnimatedDrawings "hand" = wrist, "foot" = ankle
+# are already renamed in the json; its duplicated *_foot / nose / root entries are skipped)
+COMMON = ["head", "pelvis", "left_shoulder", "left_elbow", "left_wrist", "right_shoulder",
+          "right_elbow", "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip",
+          "right_knee", "right_ankle"]
+MAP_AD = {n: n for n in COMMON} | {"neck": "neck"}
+MAP_LADY = {n: n for n in COMMON} | {"torso": "spine"}
+
+
+def real_sets():
+    items = []
+    for i in range(1, 5):
+        p = DATA / "animated_drawings" / f"char{i}" / "texture.png"
+        items.append((f"char{i}", p, MAP_AD))
+    for p in sorted(glob.glob(str(DATA / "charactergan_lady" / "*.png"))):
+        items.append((f"lady_{Path(p).stem}", Path(p), MAP_LADY))
+    return items
+
+
+def nonhuman_sets():
+    return [("char5", DATA / "animated_drawings" / "char5" / "texture.png"),
+            ("char6", DATA / "animated_drawings" / "char6" / "texture.png"),
+            ("garlic", DATA / "animated_drawings" / "drawings" / "garlic.png")]
+
+
+def draw_overlay(img, kp, gt=None, title=""):
+    im = img.copy()
+    s = max(1.0, max(im.shape[:2]) / 500)
+    col = lambda n: (0, 0, 230) if n.startswith("left") else (230, 80, 0) if n.startswith("right") else (0, 170, 0)
+    for a, b in SKETCH_BONE_INDICES:
+        pa, pb = kp[a], kp[b]
+        cv2.line(im, (int(pa[0]), int(pa[1])), (int(pb[0]), int(pb[1])), col(KEYPOINT_NAMES[b]),
+                 max(1, int(2 * s)), cv2.LINE_AA)
+    for j, (x, y, c) in enumerate(kp):
+        cv2.circle(im, (int(x), int(y)), max(2, int(4 * s)), col(KEYPOINT_NAMES[j]), -1, cv2.LINE_AA)
+    if gt:
+        for name, (x, y) in gt.items():
+            cv2.circle(im, (int(x), int(y)), max(3, int(7 * s)), (0, 0, 0), max(1, int(s)), cv2.LINE_AA)
+            j = KI[name]
+            cv2.line(im, (int(x), int(y)), (int(kp[j, 0]), int(kp[j, 1])), (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(im, title, (5, int(18 * s)), 0, 0.5 * s, (0, 0, 0), max(1, int(s)), cv2.LINE_AA)
+    return im
+
+
+def eval_real(nets, flip, out_dir: Path):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ok, tot = np.zeros(18), np.zeros(18)
+    per_fig = []
+    tiles = []
+    for name, path, mapping in real_sets():
+        ann = json.load(open(str(path) + ".json"))["keypoints"]
+        gt = {mapping[k]: v for k, v in ann.items() if k in mapping}
+        img = load_image(path)
+        det = nets.detect(img, flip_test=flip)
+        pts = np.array(list(gt.values()))
+        ref = max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]))
+        good = 0
+        for k, (x, y) in gt.items():
+            j = KI[k]
+            d = np.hypot(det.keypoints[j, 0] - x, det.keypoints[j, 1] - y)
+            hit = d <= 0.1 * ref
+            ok[j] += hit
+            tot[j] += 1
+            good += hit
+        per_fig.append((name, good / len(gt), det.figure_confidence))
+        ov = draw_overlay(img, det.keypoints, gt, f"{name} pck {good / len(gt):.2f} fig {det.figure_confidence:.2f}")
+        cv2.imwrite(str(out_dir / f"{name}.png"), ov)
+        tiles.append(ov)
+    for name, path in nonhuman_sets():
+        img = load_image(path)
+        det = nets.detect(img, flip_test=flip)
+        per_fig.append((name, None, det.figure_confidence))
+        ov = draw_overlay(img, det.keypoints, None, f"{name} fig {det.figure_confidence:.2f} "
+                                                    f"{'FIGURE' if det.is_figure else 'not a figure'}")
+        cv2.imwrite(str(out_dir / f"{name}.png"), ov)
+        tiles.append(ov)
+    grid = make_grid(tiles, 260)
+    cv2.imwrite(str(out_dir / "all.png"), grid)
+    return ok, tot, per_fig
+
+
+def make_grid(tiles, h, cols=6):
+    rs = []
+    for t in tiles:
+        s = h / t.shape[0]
+        r = cv2.resize(t, (max(1, int(t.shape[1] * s)), h), interpolation=cv2.INTER_AREA)
+        w = int(h * 0.9)
+        canvas = np.full((h, w, 3), 255, np.uint8)
+        r = r[:, :w]
+        canvas[:, :r.shape[1]] = r
+        rs.append(canvas)
+    while len(rs) % cols:
+        rs.append(np.full_like(rs[0], 255))
+    return np.vstack([np.hstack(rs[i:i + cols]) for i in range(0, len(rs), cols)])
+
+
+def eval_synth(nets, val_dir: Path, n_generate: int = 0):
+    from models.train_sketchnet import contact_maps, load_folder, pck
+    if n_generate:
+        from models.synth.generate import Generator
+        g = Generator(split="heldout", seed=4242)
+        ss = [g.sample() for _ in range(n_generate)]
+        val = {k: np.stack([s[k] for s in ss]) for k in ss[0]}
+    else:
+        val = load_folder(val_dir)
+    preds, figs, cps = [], [], []
+    for i in range(0, len(val["image"]), 32):
+        x = (val["image"][i:i + 32].astype(np.float32) / 255.0)[:, None]
+        out = nets.run_crop(x)
+        for hm in out["heatmaps"]:
+            kp = decode_heatmaps(hm)
+            kp[:, :2] *= STRIDE
+            preds.append(kp)
+        figs.append(1 / (1 + np.exp(-out["figure"][:, 0])))
+        cps.append(out["contacts"][:, 0])
+    preds, figs, cps = np.array(preds), np.concatenate(figs), np.concatenate(cps)
+    isf = val["is_figure"].astype(bool)
+    ok1, tot = pck(preds[isf], val["kps"][isf], 0.1)
+    ok05, _ = pck(preds[isf], val["kps"][isf], 0.05)
+    hm_h, hm_w = cps.shape[1:]
+    tgt = contact_maps(val["contacts"], val["ncontacts"], hm_h, hm_w) >= 0.5
+    pr = cps >= 0.5
+    tp = float((pr & tgt).sum())
+    # region level: a predicted region (connected component) is right when it overlaps a
+    # true one; a true region is found when a predicted one overlaps it
+    rp, rpt, rr, rrt = 0, 0, 0, 0
+    for b in range(len(pr)):
+        if not isf[b]:
+            continue
+        n, lab = cv2.connectedComponents(pr[b].astype(np.uint8))
+        for i in range(1, n):
+            rpt += 1
+            rp += bool(tgt[b][lab == i].any())
+        n, lab = cv2.connectedComponents(tgt[b].astype(np.uint8))
+        for i in range(1, n):
+            rrt += 1
+            rr += bool(pr[b][lab == i].any())
+    return dict(n=int(isf.sum()), n_neg=int((~isf).sum()),
+                pck10=float(ok1.sum() / tot.sum()), pck05=float(ok05.sum() / tot.sum()),
+                per_joint=dict(zip(KEYPOINT_NAMES, (ok1 / np.maximum(tot, 1)).round(3).tolist())),
+                contact_pixel_p=tp / max(float(pr.sum()), 1), contact_pixel_r=tp / max(float(tgt.sum()), 1),
+                contact_region_p=rp / max(rpt, 1), contact_region_r=rr / max(rrt, 1),
+                figure_acc=float(((figs >= 0.5) == isf).mean()))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model", type=Path, default=ROOT / "models" / "sketch_keypoints.onnx")
+    ap.add_argument("--no-flip", action="store_true", help="no flip-test averaging")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val")
+    ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--json", type=Path)
+    a = ap.parse_args(argv)
+    cv2.setNumThreads(1)
+    nets = SketchNetworks(model_path=a.model, threads=a.threads)
+    ok, tot, per_fig = eval_real(nets, not a.no_flip, a.out)
+    used = tot > 0
+    print(f"Real drawings ({sum(1 for f in per_fig if f[1] is not None)} figures), PCK@0.1 "
+          f"overall {ok.sum() / tot.sum():.3f}")
+    print("| joint | PCK@0.1 | n |\n|---|---|---|")
+    for j in np.flatnonzero(used):
+        print(f"| {KEYPOINT_NAMES[j]} | {ok[j] / tot[j]:.2f} | {int(tot[j])} |")
+    print("per figure (PCK@0.1, figure confidence):")
+    for name, p, c in per_fig:
+        print(f"  {name:12s} {'-' if p is None else f'{p:.2f}':>5s}  fig {c:.2f}")
+    res = dict(real_pck10=float(ok.sum() / tot.sum()),
+               real_per_joint={KEYPOINT_NAMES[j]: float(ok[j] / tot[j]) for j in np.flatnonzero(used)},
+               per_figure=per_fig)
+    if a.synth or a.val.exists():
+        m = eval_synth(nets, a.val, a.synth)
+        print(f"Held-out synthetic ({m['n']} figures + {m['n_neg']} negatives): PCK@0.1 {m['pck10']:.3f} "
+              f"PCK@0.05 {m['pck05']:.3f}; contacts pixel P {m['contact_pixel_p']:.2f} R "
+              f"{m['contact_pixel_r']:.2f}, region P {m['contact_region_p']:.2f} R {m['contact_region_r']:.2f}; "
+              f"figure classifier accuracy {m['figure_acc']:.3f}")
+        res["synthetic"] = m
+    print(f"overlays in {a.out}/")
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1))
+
+
+if __name__ == "__main__":
+    main()
