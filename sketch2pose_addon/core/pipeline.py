@@ -22,12 +22,13 @@ from .rough_fit import rough_fit
 
 MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
 
-# Iteration counts and contact mesh per quality level. "paper": the paper's counts (EFT 150,
-# final 60) with the full mesh in the contact terms; "fast": the same counts on the
-# decimated contact mesh (see tests/bench/README.md for the measured cost of both).
+# Per quality level. "paper": the paper's way — EFT (the lifter's weights optimised, 150 rough
+# + 60 final iterations), the full mesh skinned for the contact terms. "fast": the lifter's
+# prediction starts a direct pose optimisation under the learned prior (same iteration
+# counts), contact terms on the decimated contact mesh. Costs: tests/bench/README.md.
 QUALITY = {
-    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True},
-    "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False},
+    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True, "eft": False},
+    "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False, "eft": True},
 }
 
 
@@ -42,7 +43,8 @@ class FitOptions:
     use_foreshortening: bool = True
     use_regularity: bool = True
     use_naturalness: bool = True
-    use_lifter: bool = True               # EFT with the learned lifter when it is installed
+    use_lifter: bool = True               # start from / fine-tune the learned 2D->3D lifter
+    eft: bool | None = None               # fine-tune the lifter's weights (None: from quality)
     rough_iterations: int | None = None   # None: from ``quality``
     final_iterations: int | None = None
     extras: dict = field(default_factory=dict)
@@ -140,6 +142,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     prior = get_prior() if options.use_naturalness else None
     n_rough, n_final = options.iterations()
     fast_mesh = QUALITY[options.quality]["fast_mesh"]
+    eft = QUALITY[options.quality]["eft"] if options.eft is None else options.eft
     report = progress or (lambda stage, fraction: None)
 
     def stage(name, lo, hi):
@@ -150,7 +153,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     rough = rough_fit(kp, body, image_size, lifter=lifter, prior=prior,
                       iterations=n_rough + (n_final if reproj else 0),
                       progress=stage("rough fit", 0.0, 0.6), cancel=cancel,
-                      compute_vertices=False)
+                      compute_vertices=False, eft=eft and lifter is not None)
     t_rough = time.perf_counter() - t0
     info = {"rough_e2d": rough.extras.get("e2d")}
     contact_terms, regions = None, []
@@ -193,8 +196,8 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     extras = {"mode": options.mode, "quality": options.quality,
               "camera": {"metres_per_pixel": float(scale),
                          "origin_px": [float(center[0]), float(center[1])]},
-              "naturalness": "lifter (EFT)" if lifter is not None else (
-                  "pose prior" if prior is not None else "angle prior"),
+              "naturalness": ("lifter (EFT)" if eft else "lifter start + pose prior")
+              if lifter is not None else ("pose prior" if prior is not None else "angle prior"),
               "energies": {k: v for k, v in info.items() if v is not None}}
     return PoseResult(image_path=str(image_path), image_size=tuple(int(v) for v in image_size),
                       keypoints=kp, smplx=smplx, joints_3d=joints[0].numpy().astype(float),

@@ -130,11 +130,14 @@ def initial_scale(body, kp: np.ndarray, valid: np.ndarray) -> float:
 
 def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterations: int = 150,
               prior_weight: float = 1.0, lr: float = 0.05, progress=None, cancel=None,
-              compute_vertices: bool = True) -> RoughFit:
+              compute_vertices: bool = True, eft: bool = False) -> RoughFit:
     """Fit pose, orientation and camera to the drawn joints by E_2D + prior.
 
     keypoints (18, 3): pixels (x right, y down) and confidence, 0 = not drawn.
-    lifter: a ``PoseLifter`` (EFT mode) or None (direct optimisation from four headings).
+    lifter: a ``PoseLifter`` or None (then the pose starts from a T-pose at four headings).
+    eft: optimise the lifter's weights (EFT, the paper's way; costly: the lifter has millions
+    of weights); otherwise the lifter's prediction is the start and the pose is optimised
+    directly under the prior.
     prior: a ``PosePrior`` (``neg_log_prob(body_pose)``) or None (``losses.angle_prior``).
     """
     kp = np.asarray(keypoints, float)
@@ -155,6 +158,10 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
         pose_model = LifterPose(lifter, torch.as_tensor(kp2d).float()[None],
                                 torch.as_tensor(vis).float()[None])
         B = 1
+        if not eft:
+            with torch.no_grad():
+                go, bp = pose_model()
+            pose_model = DirectPose(go, bp)
     else:
         yaws = [0.0, math.pi / 2, math.pi, -math.pi / 2]
         B = len(yaws)
@@ -177,7 +184,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     cx, cy = center
 
     params = [{"params": list(pose_model.parameters()),
-               "lr": lr if lifter is None else 1e-4},
+               "lr": 1e-4 if isinstance(pose_model, LifterPose) else lr},
               {"params": [log_s, txy], "lr": 0.02}]
     opt = torch.optim.Adam(params)
     norm = 1.0 / size_px ** 2

@@ -107,12 +107,23 @@ def main():
     ap.add_argument("--n", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--quality", default="fast", choices=("fast", "paper"))
     ap.add_argument("--pictures", type=int, default=4)
     ap.add_argument("--speed", type=int, default=10, help="fits for the fast/paper timing")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_fit"))
     ap.add_argument("--variants", default="exact,drawn")
     ap.add_argument("--no-lifter", action="store_true")
+    ap.add_argument("--lifter", help="lifter weights other than the installed ones")
+    ap.add_argument("--prior", help="pose prior weights other than the installed ones")
     args = ap.parse_args()
+    if args.lifter:
+        from sketch2pose_addon.core.prior import load_lifter
+        lifter = load_lifter(args.lifter)
+        pipeline.get_lifter = lambda: lifter
+    if args.prior:
+        from sketch2pose_addon.core.prior import load_prior
+        prior = load_prior(args.prior)
+        pipeline.get_prior = lambda: prior
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -131,22 +142,25 @@ def main():
         cases.append({"gt": j, "exact": project(j), "drawn": project(draw_skeleton(j, rng))})
 
     methods = {
-        "full": pipeline.FitOptions(use_lifter=not args.no_lifter),
-        "reprojection": pipeline.FitOptions(mode="reprojection", use_lifter=not args.no_lifter),
+        "full": pipeline.FitOptions(use_lifter=not args.no_lifter, quality=args.quality),
+        "reprojection": pipeline.FitOptions(mode="reprojection", use_lifter=not args.no_lifter,
+                                            quality=args.quality),
     }
     variants = args.variants.split(",")
-    stats = {(v, m): {"angle": [], "pampjpe": [], "time": []} for v in variants for m in methods}
+    stats = {(v, m): {"angle": [], "pampjpe": [], "time": [], "cpu": []}
+             for v in variants for m in methods}
     pipeline.pose_from_keypoints(cases[0]["exact"], IMAGE, methods["full"])   # warm up
     t_all = time.perf_counter()
     from sketch2pose_addon.core.preview import write_preview
     for i, case in enumerate(cases):
         for v in variants:
             for m, opt in methods.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 r = pipeline.pose_from_keypoints(case[v], IMAGE, opt)
                 dt = time.perf_counter() - t0
-                pred = r.joints_3d[list(KP_IDX)]
                 st = stats[(v, m)]
+                st["cpu"].append(time.process_time() - c0)
+                pred = r.joints_3d[list(KP_IDX)]
                 st["angle"].append(bone_angle_error(pred, case["gt"]))
                 st["pampjpe"].append(1000 * pa_mpjpe(pred, case["gt"]))
                 st["time"].append(dt)
@@ -160,11 +174,12 @@ def main():
     print(f"\n{len(cases)} held-out CMU poses ({args.data}), random views, "
           f"{args.threads} threads, naturalness: {r.extras['naturalness']}")
     print(f"{'variant':8s} {'method':13s} {'bone angle (deg)':>17s} {'median':>7s} "
-          f"{'PA-MPJPE (mm)':>14s} {'s/fit':>6s}")
+          f"{'PA-MPJPE (mm)':>14s} {'s/fit':>6s} {'cpu s/fit':>9s}")
     for (v, m), st in stats.items():
         a = np.array(st["angle"])
         print(f"{v:8s} {m:13s} {a.mean():17.1f} {np.median(a):7.1f} "
-              f"{np.mean(st['pampjpe']):14.1f} {np.mean(st['time']):6.2f}")
+              f"{np.mean(st['pampjpe']):14.1f} {np.mean(st['time']):6.2f} "
+              f"{np.mean(st['cpu']):9.2f}")
     for v in variants:
         a = np.array(stats[(v, 'full')]["angle"])
         b = np.array(stats[(v, 'reprojection')]["angle"])
@@ -192,15 +207,18 @@ def speed(body, cases, args):
     print(f"\nspeed, {len(cases)} fits each, with a synthetic self-contact heatmap:")
     for q in ("fast", "paper"):
         opt = pipeline.FitOptions(quality=q, use_lifter=not args.no_lifter)
-        ts = []
+        ts, cs, nc = [], [], []
         for case in cases:
             kp = case["drawn"]
-            t0 = time.perf_counter()
-            r = pipeline.pose_from_keypoints(kp, IMAGE, opt,
-                                             contacts_heatmap=synthetic_contact_heatmap(kp))
+            hm = synthetic_contact_heatmap(kp)
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = pipeline.pose_from_keypoints(kp, IMAGE, opt, contacts_heatmap=hm)
             ts.append(time.perf_counter() - t0)
-        print(f"  quality={q:5s}: {np.mean(ts):.2f} s/fit (max {np.max(ts):.2f}), "
-              f"contact regions {len(r.contacts)}, timings {r.timings_s}")
+            cs.append(time.process_time() - c0)
+            nc.append(len(r.contacts))
+        print(f"  quality={q:5s}: {np.mean(ts):.2f} s/fit wall (max {np.max(ts):.2f}), "
+              f"{np.mean(cs):.2f} s/fit CPU; fits with contact regions: "
+              f"{np.count_nonzero(nc)}/{len(nc)}")
 
 
 if __name__ == "__main__":
