@@ -156,10 +156,11 @@ def _finger_names(fmt, fnames):
 FAMILIES = {}
 
 
-def _family(key, names, extras=(), parents=None, L="L", R="R", expect=""):
+def _family(key, names, extras=(), parents=None, L="L", R="R", expect="", positions=None):
     FAMILIES[key] = dict(names=_sides(names, L, R),
                          extras=[_sides({"{s}x": e}, L, R) for e in extras],
-                         parents=_sides(parents or {}, L, R), expect=expect, L=L, R=R)
+                         parents=_sides(parents or {}, L, R), expect=expect, L=L, R=R,
+                         positions=positions or {})
 
 
 _family("mixamo", {
@@ -190,37 +191,39 @@ _family("rigify_metarig", {
    parents={"{s}_index1": "palm.01.{S}", "{s}_middle1": "palm.02.{S}", "head": "spine.005"},
    expect="rigify_metarig")
 
+# A generated Rigify rig, as its FK controls hang together (constraints replaced by parents):
+# below the spine pivot the FK controls sit at the top of the part they move (spine_fk at the
+# lower back's foot turns the hips segment, spine_fk.001 at the pivot turns the lower back),
+# torso is the master, and each ORG bone follows its control.
 _rigify_gen_names = {
-    "pelvis": "torso", "spine1": "spine_fk.001", "spine2": "spine_fk.002", "spine3": "spine_fk.003",
-    "neck": "neck", "head": "head", "{s}_collar": "shoulder.{S}",
+    "pelvis": "spine_fk", "spine1": "spine_fk.001", "spine2": "spine_fk.002",
+    "spine3": "spine_fk.003", "neck": "neck", "head": "head", "{s}_collar": "shoulder.{S}",
     "{s}_shoulder": "upper_arm_fk.{S}", "{s}_elbow": "forearm_fk.{S}", "{s}_wrist": "hand_fk.{S}",
     "{s}_hip": "thigh_fk.{S}", "{s}_knee": "shin_fk.{S}", "{s}_ankle": "foot_fk.{S}",
     "{s}_foot": "toe_fk.{S}",
     **{f"{{s}}_{f}{k}": (f"f_{f}.0{k}.{{S}}" if f != "thumb" else f"thumb.0{k}.{{S}}")
        for f in FINGERS for k in (1, 2, 3)},
 }
+RIGIFY_ORG = {"pelvis": "spine", "spine1": "spine.001", "spine2": "spine.002",
+              "spine3": "spine.003", "neck": "spine.004", "head": "spine.006",
+              "{s}_collar": "shoulder.{S}", "{s}_shoulder": "upper_arm.{S}",
+              "{s}_elbow": "forearm.{S}", "{s}_wrist": "hand.{S}", "{s}_hip": "thigh.{S}",
+              "{s}_knee": "shin.{S}", "{s}_ankle": "foot.{S}", "{s}_foot": "toe.{S}"}
 _rigify_extras = [("root", None, ("off", "pelvis", (0, 0, -0.95))),
-                  ("spine_fk", "torso", "pelvis"), ("hips", "torso", "spine1"),
-                  ("chest", "torso", "spine1"),
+                  ("torso", "root", ("lerp", "pelvis", "spine1", 0.5)),
+                  ("hips", "torso", "spine2"), ("chest", "torso", "spine2"),
                   ("upper_arm_parent.{S}", "shoulder.{S}", "{s}_shoulder"),
-                  ("thigh_parent.{S}", "torso", "{s}_hip"),
+                  ("thigh_parent.{S}", "ORG-spine", "{s}_hip"),
                   ("hand_ik.{S}", "root", "{s}_wrist"), ("foot_ik.{S}", "root", "{s}_ankle")]
-_org = {"pelvis": "spine", "spine1": "spine.001", "spine2": "spine.002", "spine3": "spine.003",
-        "neck": "spine.004", "head": "spine.006", "{s}_collar": "shoulder.{S}",
-        "{s}_shoulder": "upper_arm.{S}", "{s}_elbow": "forearm.{S}", "{s}_wrist": "hand.{S}",
-        "{s}_hip": "thigh.{S}", "{s}_knee": "shin.{S}", "{s}_ankle": "foot.{S}",
-        "{s}_foot": "toe.{S}"}
-for _pre in ("ORG-", "DEF-"):
-    for _j, _n in _org.items():
-        _par = PARENT_OF.get(_j.replace("{s}", "left"))
-        _pname = None
-        if _par is not None:
-            _pk = _par.replace("left", "{s}") if _par.startswith("left") else _par
-            _pname = _pre + _org[_pk] if _pk in _org else None
-        _rigify_extras.append((_pre + _n, _pname or "root", _j))
+_rigify_extras += [("ORG-" + n, _rigify_gen_names[j], j,
+                    CHAIN_CHILDREN[j.replace("{s}", "left")][0].replace("left", "{s}")
+                    if CHAIN_CHILDREN[j.replace("{s}", "left")] else None)
+                   for j, n in RIGIFY_ORG.items()]
+RIGIFY_ORG = _sides({j: "ORG-" + n for j, n in RIGIFY_ORG.items()}, "L", "R")
 _family("rigify_generated", _rigify_gen_names, extras=_rigify_extras,
-        parents={"pelvis": "root", "spine1": "torso", "{s}_shoulder": "upper_arm_parent.{S}",
-                 "{s}_hip": "thigh_parent.{S}"},
+        parents={"pelvis": "spine_fk.001", "spine1": "torso", "spine2": "torso",
+                 "{s}_shoulder": "upper_arm_parent.{S}", "{s}_hip": "thigh_parent.{S}"},
+        positions={"pelvis": "spine1", "spine1": "spine2"},
         expect="rigify_fk")
 
 _ue_common = {
@@ -396,11 +399,12 @@ def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, pref
         parent = PARENT_OF[j]
         while parent is not None and parent not in concept:
             parent = PARENT_OF[parent]
-        specs[bone] = dict(name=bone, parent=concept.get(parent), head=J[j], joint=j)
+        at = fam["positions"].get(j, j)     # a control placed at another joint
+        specs[bone] = dict(name=bone, parent=concept.get(parent), head=J[at], joint=j)
     for extra in fam["extras"]:
         for side_key in ("leftx", "rightx", "{s}x"):
             if side_key in extra:
-                nm, par, pt = extra[side_key]
+                nm, par, pt, *tail_pt = extra[side_key]
                 try:
                     h = point(pt)
                 except KeyError:
@@ -411,6 +415,10 @@ def build_rig(family, rest_pose="T", fingers=True, axes="chain", scale=1.0, pref
                     continue
                 along = point(("lerp", pt[1], pt[2], 1.0)) if isinstance(pt, tuple) and \
                     pt[0] == "lerp" else None
+                if tail_pt and tail_pt[0]:
+                    along = point(tail_pt[0])          # a bone spanning to the next joint
+                elif tail_pt and isinstance(pt, str) and pt in J and PARENT_OF[pt]:
+                    along = _leaf_tail(pt, h, point(PARENT_OF[pt]))    # a leaf joint's bone
                 specs[nm] = dict(name=nm, parent=par, head=h, joint=None, along=along)
     for j, par in fam["parents"].items():
         if j in concept and par is not None and par in specs:

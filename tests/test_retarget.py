@@ -8,6 +8,7 @@ up. The source is an SMPL-X armature posed with hand-written and random held-out
 import json
 import math
 import random
+from pathlib import Path
 
 import pytest
 
@@ -16,8 +17,8 @@ from mathutils import Matrix, Vector  # noqa: E402
 
 import retarget  # noqa: E402
 from retarget.bone_table import CHAIN_CHILDREN, SMPLX_JOINT_NAMES, TWIST_REFERENCES  # noqa: E402
-from retarget_rigs import (HAND_WRITTEN_POSES, build_rig, build_smplx_source,  # noqa: E402
-                           pose_smplx, random_pose)
+from retarget_rigs import (HAND_WRITTEN_POSES, RIGIFY_ORG, build_rig,  # noqa: E402
+                           build_smplx_source, pose_smplx, random_pose)
 
 TOLERANCE_DEG = 2.0
 
@@ -157,6 +158,64 @@ def test_detects_each_rig_family(fresh, family, kw):
     assert result.missing_required == []
 
 
+def _rigify_chain(tgt, prefix):
+    """The rig's own ORG-/DEF- chain, which its FK controls move: what a generated rig deforms
+    with. (The FK controls below the spine pivot sit above the part they turn.)"""
+    names = {b.name for b in tgt.data.bones}
+    return {j: prefix + b[4:] for j, b in RIGIFY_ORG.items() if prefix + b[4:] in names}
+
+
+def test_rigify_generated_rig_moves_its_org_chain_like_the_source(fresh, source):
+    tgt = _rig(fresh, "rigify_generated", rest_pose="A")
+    bone_map = retarget.detect_bone_map(tgt)
+    chain = _rigify_chain(tgt, "ORG-")
+    assert len(chain) == 22
+    for name, (rotations, transl) in _poses(3, seed=11):
+        pose_smplx(source, rotations, transl)
+        retarget.retarget_pose(source, tgt, bone_map)
+        errors = direction_errors(source, tgt, chain)
+        worst = max(errors, key=errors.get)
+        assert errors[worst] < TOLERANCE_DEG, (name, worst, errors[worst])
+        assert max(landing_errors(source, tgt, chain).values()) < 0.02
+
+
+RIGIFY_BLEND = Path(__file__).resolve().parent / "data" / "rigify_generated_rig.blend"
+
+
+def test_a_real_rigify_rig_deforms_like_the_source(fresh, source):
+    """Blender's own Rigify output (tests/data/make_rigify_rig.py): constraints, MCH bones,
+    IK/FK switches, the reversed hips-side FK chain. Its DEF bones must follow the source."""
+    with bpy.data.libraries.load(str(RIGIFY_BLEND), link=False) as (data_from, data_to):
+        data_to.objects = ["rig"]
+    rig = data_to.objects[0]
+    bpy.context.scene.collection.objects.link(rig)
+    fresh.append(rig)
+    bpy.context.view_layer.update()
+    bone_map = retarget.detect_bone_map(rig)
+    assert bone_map.family == "rigify_fk" and bone_map.drive == "FK controls"
+    chain = _rigify_chain(rig, "DEF-")
+    fingers = {j: "DEF-" + b for j, b in bone_map.mapping.items() if j[-1] in "123"
+               and ("DEF-" + b) in rig.data.bones}
+    chain.update(fingers)
+    assert len(chain) >= 50
+    s_rest = source.matrix_world @ source.data.bones["pelvis"].head_local
+    t_rest = rig.matrix_world @ rig.data.bones["DEF-spine"].head_local
+    for name, (rotations, transl) in _poses(1, seed=3)[1:4] + _poses(1, seed=3)[-1:]:
+        pose_smplx(source, rotations, transl)
+        report = retarget.retarget_pose(source, rig, bone_map)
+        assert report.refined and report.max_error_deg < 0.05
+        errors = direction_errors(source, rig, chain)
+        bones = {k: v for k, v in errors.items() if not k.endswith("twist")}
+        worst = max(bones, key=bones.get)
+        assert bones[worst] < TOLERANCE_DEG, (name, worst, bones[worst])
+        # the hips land where the source's went, scaled by leg length
+        bpy.context.view_layer.update()
+        s_now = source.matrix_world @ source.pose.bones["pelvis"].head
+        t_now = rig.matrix_world @ rig.pose.bones["DEF-spine"].head
+        assert (t_now - t_rest - (s_now - s_rest) * report.leg_scale).length < 0.01
+    assert rig.pose.bones["upper_arm_parent.L"]["IK_FK"] == 1.0
+
+
 def test_rigify_generated_rig_drives_fk_controls_and_says_so(fresh, source):
     tgt = _rig(fresh, "rigify_generated", rest_pose="A")
     result = retarget.detect_bone_map(tgt)
@@ -177,7 +236,6 @@ TRANSFER_CASES = [
     ("mixamo", dict(rest_pose="T", prefix="mixamorig:", unit_scale=0.01)),
     ("mixamo", dict(rest_pose="A", fingers=False, scale=1.2)),
     ("rigify_metarig", dict(rest_pose="A", scale=0.9)),
-    ("rigify_generated", dict(rest_pose="A")),
     ("ue4", dict(rest_pose="A", axes="imported", unit_scale=0.01, y_up=True)),
     ("ue5", dict(rest_pose="A", scale=1.1)),
     ("mpfb_default", dict(rest_pose="A")),
@@ -530,7 +588,8 @@ def test_retargets_the_addons_smplx_armature(fresh):
                      "betas": [0.0] * 10, "transl": [rng.gauss(0, 0.2) for _ in range(3)]}
             scene_mod.apply_pose(arm, smplx)
             retarget.retarget_pose(arm, tgt, bone_map)
-            errors = direction_errors(arm, tgt, bone_map.mapping)
+            checked = _rigify_chain(tgt, "ORG-") if family.startswith("rigify") else bone_map.mapping
+            errors = direction_errors(arm, tgt, checked)
             # twist lines compare body proportions here (two different skeletons): bones only
             bones = {k: v for k, v in errors.items() if not k.endswith("twist")}
             worst = max(bones, key=bones.get)
