@@ -74,11 +74,15 @@ def _load_rig(path, name):
     path = os.path.abspath(path)
     if not os.path.isfile(path):
         raise InputError(f"{path}: no such rig file")
-    with bpy.data.libraries.load(path, link=False) as (src, dst):
-        if name not in src.objects:
-            raise InputError(f"{path}: has no object {name!r} "
-                             f"(objects: {', '.join(sorted(src.objects)[:8])})")
-        dst.objects = list(src.objects)
+    try:
+        with bpy.data.libraries.load(path, link=False) as (src, dst):
+            if name not in src.objects:
+                raise InputError(f"{path}: has no object {name!r} "
+                                 f"(objects: {', '.join(sorted(src.objects)[:8])})")
+            dst.objects = list(src.objects)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read the rig file ({str(e).split(': ')[-1]}; "
+                         f"saved by a newer Blender than {bpy.app.version_string}?)") from None
     rig = None
     coll = bpy.context.scene.collection
     for obj in dst.objects:

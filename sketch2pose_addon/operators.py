@@ -86,6 +86,19 @@ def _warm_up():
             importlib.import_module(f"{__package__}.core.{name}")
         except ImportError:
             pass
+    # Blender disables at quit every module in sys.modules whose ``__addon_enabled__`` is
+    # true; torch._ops and torch._classes answer any attribute (module __getattr__), so
+    # Blender would call their "unregister". Give them a real False.
+    for mod in list(sys.modules.values()):
+        try:
+            flag = getattr(mod, "__addon_enabled__", False)
+        except Exception:
+            continue
+        if mod is not None and not isinstance(flag, bool):
+            try:
+                mod.__addon_enabled__ = False
+            except (AttributeError, TypeError):
+                pass
 
 
 # ---------------------------------------------------------------------------------- request

@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SKETCH = ROOT / "examples" / "char1.png"
 
 
-def test_batch_on_a_folder_with_one_bad_file(tmp_path):
+def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
     from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
     from sketch2pose_addon.core.result import read_result
     images = tmp_path / "sketches"
@@ -31,12 +31,22 @@ def test_batch_on_a_folder_with_one_bad_file(tmp_path):
     args += ["--keypoints", str(joints)]
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    # the user's rig: a Mixamo-named character in an A-pose, in its own .blend
+    rig = tmp_path / "rig.blend"
+    make_rig = ("import sys, bpy; sys.path.insert(0, 'tests'); "
+                "from retarget_rigs import build_rig; bpy.ops.wm.read_homefile(use_empty=True); "
+                "build_rig('mixamo', rest_pose='A', name='Hero'); "
+                f"bpy.ops.wm.save_as_mainfile(filepath={str(rig)!r})")
+    subprocess.run([sys.executable, "-c", make_rig], check=True, env=env, cwd=ROOT,
+                   capture_output=True, timeout=120)
+    args += ["--rig", str(rig), "--rig-object", "Hero"]
     proc = subprocess.run([sys.executable, "-m", "sketch2pose_addon.batch", *args,
                            "--out", str(out)], capture_output=True, text=True, env=env,
                           cwd=tmp_path, timeout=300)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "torn.png: FAILED" in proc.stderr and "not a readable image" in proc.stderr
     assert "1 of 2 sketches posed" in proc.stdout
+    assert "Retargeted" in proc.stdout and "(mixamo)" in proc.stdout
     for name in ("char1.blend", "char1.json", "char1.npz", "char1_preview.png"):
         assert (out / name).stat().st_size > 0, name
     assert not list(out.glob("torn*"))
@@ -45,11 +55,13 @@ def test_batch_on_a_folder_with_one_bad_file(tmp_path):
     import cv2
     preview = cv2.imread(str(out / "char1_preview.png"))
     assert preview.shape[0] == 480 and preview.shape[1] > 3 * 300
-    # the .blend holds the posed armature, the body and the packed sketch
+    # the .blend holds the posed armature, the body, the packed sketch and the posed rig
     check = ("import bpy, sys; a = bpy.data.objects['Sketch2Pose Armature']; "
-             "print(len(a.data.bones), bpy.data.objects['Sketch2Pose Body'].type, "
+             "hero = bpy.data.objects['Hero']; "
+             "posed = sum(pb.matrix_basis.to_quaternion().angle > 0.05 for pb in hero.pose.bones); "
+             "print(posed > 10, len(a.data.bones), bpy.data.objects['Sketch2Pose Body'].type, "
              "bool(bpy.data.objects['Sketch2Pose Sketch'].data.packed_file))")
     proc = subprocess.run([sys.executable, "-c",
                            f"import bpy; bpy.ops.wm.open_mainfile(filepath={str(out / 'char1.blend')!r}); " + check],
                           capture_output=True, text=True, env=env, timeout=120)
-    assert proc.stdout.split()[-3:] == ["55", "MESH", "True"], proc.stdout + proc.stderr
+    assert proc.stdout.split()[-4:] == ["True", "55", "MESH", "True"], proc.stdout + proc.stderr
