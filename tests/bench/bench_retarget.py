@@ -172,6 +172,30 @@ def main():
             errors.append(max_direction_error(src, tgt, bone_map.mapping))
         rows.append((method, statistics.median(times), max(times), max(errors)))
     print(f"skinned mesh: {len(skin.data.vertices)} vertices")
+    # a real control rig: Blender's Rigify output (tests/data), driven through its FK controls
+    blend = ROOT / "tests" / "data" / "rigify_generated_rig.blend"
+    with bpy.data.libraries.load(str(blend), link=False) as (data_from, data_to):
+        data_to.objects = ["rig"]
+    rig = data_to.objects[0]
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.update()
+    rig_map = retarget.detect_bone_map(rig)
+    deform = {j: "DEF-" + b for j, b in retarget.detect_bone_map(rig).mapping.items()}
+    deform = {j: b for j, b in deform.items() if b in rig.data.bones}
+    for j, b in (("pelvis", "DEF-spine"), ("spine1", "DEF-spine.001"), ("spine2", "DEF-spine.002"),
+                 ("spine3", "DEF-spine.003"), ("neck", "DEF-spine.004"), ("head", "DEF-spine.006")):
+        deform[j] = b
+    times, errors = [], []
+    for r in range(max(3, args.repeats // 6)):
+        rotations, transl = poses[r % len(poses)]
+        pose_smplx(src, rotations, transl)
+        bpy.context.view_layer.update()
+        t0 = time.perf_counter()
+        retarget.retarget_pose(src, rig, rig_map)
+        times.append((time.perf_counter() - t0) * 1000)
+        errors.append(max_direction_error(src, rig, deform))
+    rows.append((f"Rigify rig ({len(rig.data.bones)} bones), DEF", statistics.median(times),
+                 max(times), max(errors)))
     detect_t = []
     for _ in range(10):
         t0 = time.perf_counter()

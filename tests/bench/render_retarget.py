@@ -28,16 +28,27 @@ CASES = (("mixamo", dict(rest_pose="T", prefix="mixamorig:", unit_scale=0.01), "
          ("ue5", dict(rest_pose="A", scale=1.1), "twist_reach"),
          ("rigify_metarig", dict(rest_pose="A", scale=0.9), "squat"),
          ("mpfb_default", dict(rest_pose="A"), "arms_up"),
-         ("ue4", dict(rest_pose="A", axes="imported", unit_scale=0.01, y_up=True), "lying"))
+         ("ue4", dict(rest_pose="A", axes="imported", unit_scale=0.01, y_up=True), "lying"),
+         ("rigify (real, DEF bones)", None, "walk"))
 PANEL = 300
 
 
-def segments(obj, rest=False):
-    """(parent head, head, side) per bone in world space; side from the bone name."""
+def segments(obj, rest=False, prefix=""):
+    """(parent head, head, side) per bone in world space; side from the bone name.
+    With ``prefix`` (a control rig's "DEF-") only those bones, each from its head to its tail."""
     bpy.context.view_layer.update()
     mw = obj.matrix_world
     out = []
     for pb in obj.pose.bones:
+        if prefix:
+            if not pb.name.startswith(prefix):
+                continue
+            if rest:
+                h, t = mw @ pb.bone.head_local, mw @ pb.bone.tail_local
+            else:
+                h, t = mw @ pb.head, mw @ pb.tail
+            out.append((np.array(h), np.array(t), _side(pb.name)))
+            continue
         if pb.parent is None:
             continue
         # parent's head to this head: the skeleton, whatever way the bones' tails point
@@ -45,15 +56,26 @@ def segments(obj, rest=False):
             h, t = mw @ pb.parent.bone.head_local, mw @ pb.bone.head_local
         else:
             h, t = mw @ pb.parent.head, mw @ pb.head
-        n = pb.name.lower()
-        if n.startswith("left") or n.endswith((".l", "_l")) or "left" in n or "_l_" in n:
-            side = "left"
-        elif n.startswith("right") or n.endswith((".r", "_r")) or "right" in n or "_r_" in n:
-            side = "right"
-        else:
-            side = "mid"
-        out.append((np.array(h), np.array(t), side))
+        out.append((np.array(h), np.array(t), _side(pb.name)))
     return out
+
+
+def _side(name):
+    n = name.lower()
+    if n.startswith("left") or n.endswith((".l", "_l")) or "left" in n or "_l_" in n:
+        return "left"
+    if n.startswith("right") or n.endswith((".r", "_r")) or "right" in n or "_r_" in n:
+        return "right"
+    return "mid"
+
+
+def load_real_rigify():
+    blend = ROOT / "tests" / "data" / "rigify_generated_rig.blend"
+    with bpy.data.libraries.load(str(blend), link=False) as (data_from, data_to):
+        data_to.objects = ["rig"]
+    rig = data_to.objects[0]
+    bpy.context.scene.collection.objects.link(rig)
+    return rig
 
 
 COLOURS = {"left": (200, 90, 30), "right": (40, 40, 220), "mid": (40, 160, 40)}
@@ -103,12 +125,13 @@ def main():
     src = build_smplx_source()
     rows = []
     for family, kw, pose_name in CASES:
-        tgt = build_rig(family, name=f"{family}_render", **kw)
-        rest_segs = segments(tgt, rest=True)
+        prefix = "DEF-" if kw is None else ""
+        tgt = load_real_rigify() if kw is None else build_rig(family, name=f"{family}_render", **kw)
+        rest_segs = segments(tgt, rest=True, prefix=prefix)
         pose_smplx(src, *HAND_WRITTEN_POSES[pose_name])
         bone_map = retarget.detect_bone_map(tgt)
         report = retarget.retarget_pose(src, tgt, bone_map)
-        s_segs, t_segs = segments(src), segments(tgt)
+        s_segs, t_segs = segments(src), segments(tgt, prefix=prefix)
         panels = []
         for segs, view in ((s_segs, "front"), (rest_segs, "front"), (t_segs, "front")):
             img = np.full((PANEL, PANEL, 3), 255, np.uint8)
@@ -119,7 +142,10 @@ def main():
         c, k = centre_and_scale(s_segs)
         draw(side, s_segs, "side", c, k, colour=(170, 170, 170), thickness=5)
         # the target over the source: hips on hips, scaled to the same leg length
-        c2, k2 = hips_and_scale(tgt, bone_map.mapping, src, c, k)
+        legs = bone_map.mapping if not prefix else {
+            f"{side}_{j}": f"DEF-{n}.{side[0].upper()}" for side in ("left", "right")
+            for j, n in (("hip", "thigh"), ("knee", "shin"), ("ankle", "foot"))}
+        c2, k2 = hips_and_scale(tgt, legs, src, c, k)
         draw(side, t_segs, "side", c2, k2, thickness=2)
         panels.append(side)
         for img, title in zip(panels, ("SMPL-X source: " + pose_name, f"{family} rest",
@@ -129,7 +155,7 @@ def main():
         cv2.putText(panels[2], f"{len(report.mapped)} bones, {report.seconds * 1000:.1f} ms",
                     (6, PANEL - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
         row = np.hstack(panels)
-        cv2.imwrite(str(out / f"retarget_{family}.png"), row)
+        cv2.imwrite(str(out / f"retarget_{family.split()[0]}.png"), row)
         rows.append(row)
     sheet = np.vstack(rows)
     cv2.imwrite(str(out / "retarget_families.png"), sheet)
