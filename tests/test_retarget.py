@@ -512,6 +512,12 @@ def test_bone_map_saves_as_editable_json_and_loads_back(fresh, source, tmp_path)
     pose_smplx(source, *HAND_WRITTEN_POSES["arms_up"])
     report = retarget.retarget_pose(source, tgt, path)
     assert report.mapped["left_elbow"] == "lowerarm_twist_01_l"
+    # a control rig's settings travel with its map
+    rigify = retarget.detect_bone_map(_rig(fresh, "rigify_generated", rest_pose="A"))
+    again = retarget.load_bone_map(retarget.save_bone_map(rigify, tmp_path / "rigify.json"))
+    assert again.root_bone == ["torso"] and again.segments["pelvis"][0] == "ORG-spine"
+    assert again.switches == rigify.switches and again.drive == "FK controls"
+    assert retarget.load_bone_map(path).followers["ik_hand_l"] == "left_wrist"
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"mapping": {"left_forearm": "x"}}))
     with pytest.raises(ValueError, match="left_forearm"):
