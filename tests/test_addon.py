@@ -331,6 +331,19 @@ def test_sketch_image_through_the_networks(posed, joints_file):
         assert _scene_snapshot() == before
 
 
+def test_sketch_from_an_image_in_the_blend(posed, joints_file):
+    image = bpy.data.images.load(str(SKETCH), check_existing=True)
+    n_images = len(bpy.data.images)
+    s = posed
+    s.image_source, s.image = "IMAGE", image
+    s.keypoints_path = str(joints_file)
+    try:
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    finally:
+        s.image_source = "FILE"
+    assert s.reference.data == image and len(bpy.data.images) == n_images
+
+
 # ------------------------------------------------------------------------------ exports
 def test_exports(posed, tmp_path):
     from sketch2pose_addon.core.result import read_result
@@ -349,3 +362,10 @@ def test_exports(posed, tmp_path):
     assert "ROOT pelvis" in text and "JOINT left_index1" in text
     assert bpy.ops.sketch2pose.export_fbx(filepath=str(tmp_path / "pose.fbx")) == {"FINISHED"}
     assert (tmp_path / "pose.fbx").stat().st_size > 100_000
+    assert bpy.ops.sketch2pose.keyframe_pose() == {"FINISHED"}
+    action = posed.armature.animation_data.action
+    curves = getattr(action, "fcurves", None)
+    if curves is None:          # Blender 4.4+: slotted actions
+        curves = [fc for layer in action.layers for strip in layer.strips
+                  for bag in strip.channelbags for fc in bag.fcurves]
+    assert len(curves) == 55 * 4 + 3
