@@ -38,8 +38,9 @@ _JOB = None                 # the one running job (PoseJob) or None
 _REST_CACHE = {}            # body key -> scene.RestBody
 
 
-def import_core():
-    """Import the heavy core modules (torch, onnxruntime, OpenCV) on the main thread.
+def import_core(networks=True, contacts=True):
+    """Import the heavy core modules (torch, onnxruntime, OpenCV) on the main thread, with
+    the networks' and the contact terms' modules when the run will use them.
 
     A torch build that carries triton crashes in torch.optim once an OpenGL context exists
     (always, in the GUI): keep triton out before torch is first imported.
@@ -54,36 +55,37 @@ def import_core():
             "torch, or set Extra Python Packages in the add-on preferences to a folder "
             "with torch") from None
     from .core import body_model, image_io, pipeline  # noqa: F401
-    global _WARM
-    if not _WARM:
-        _warm_up()
-        _WARM = True
+    wanted = {"fit"} | ({"networks"} if networks else set()) | ({"contacts"} if contacts else set())
+    for part in sorted(wanted - _WARM):
+        _warm_up(part)
+        _WARM.add(part)
     return pipeline
 
 
-_WARM = False
+_WARM = set()
+_WARM_MODULES = {
+    "networks": ("cv2", "onnxruntime", "{core}.keypoints"),
+    "contacts": ("scipy.spatial", "scipy.sparse.csgraph", "trimesh", "trimesh.ray",
+                 "{core}.contacts", "{core}.self_contact"),
+    "fit": ("{core}.prior", "{core}.rough_fit", "{core}.final_fit"),
+}
 
 
-def _warm_up():
+def _warm_up(part):
     """Import on the main thread what the worker would otherwise import lazily: imports
     hold the import lock and the GIL for long stretches (torch.optim's first step pulls in
     torch._dynamo), which would freeze the UI while the job runs."""
     import importlib
 
     import torch
-    p = torch.zeros(1, requires_grad=True)
-    opt = torch.optim.Adam([p], lr=1e-3)
-    (p * 2).sum().backward()
-    opt.step()
-    for name in ("cv2", "onnxruntime", "scipy.spatial", "scipy.sparse.csgraph", "trimesh",
-                 "trimesh.ray"):
+    if part == "fit":
+        p = torch.zeros(1, requires_grad=True)
+        opt = torch.optim.Adam([p], lr=1e-3)
+        (p * 2).sum().backward()
+        opt.step()
+    for name in _WARM_MODULES[part]:
         try:
-            importlib.import_module(name)
-        except ImportError:
-            pass
-    for name in ("keypoints", "contacts", "self_contact", "prior", "rough_fit", "final_fit"):
-        try:
-            importlib.import_module(f"{__package__}.core.{name}")
+            importlib.import_module(name.format(core=__package__ + ".core"))
         except ImportError:
             pass
     # Blender disables at quit every module in sys.modules whose ``__addon_enabled__`` is
@@ -145,7 +147,10 @@ def make_request(context) -> PoseRequest:
         if not settings.image_path:
             raise InputError("choose a sketch file")
         path = bpy.path.abspath(settings.image_path)
-    pipeline = import_core()
+    use_networks = not settings.keypoints_path
+    pipeline = import_core(networks=use_networks,
+                           contacts=use_networks and settings.use_contacts
+                           and settings.mode == "SKETCH2POSE")
     from .core import image_io
     img = image_io.load_image(path)           # refuses missing/corrupt/empty/huge images
     keypoints = None
