@@ -144,6 +144,12 @@ class SKETCH2POSE_PT_retarget(bpy.types.Panel):
         _retarget_box()(self.layout, context)
 
 
+def draw_object_menu(self, context):
+    """Object menu entry, so menu search (F3) finds "Pose from Sketch" too."""
+    self.layout.separator()
+    self.layout.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
+
+
 CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
            SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
 
@@ -151,8 +157,10 @@ CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    bpy.types.VIEW3D_MT_object.append(draw_object_menu)
 
 
 def unregister():
+    bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
