@@ -36,11 +36,12 @@ _FLEXION_DEG = {
                        "pinky": (76, 0, 0), "thumb": (15, 10, 0)},
 }
 
-# Flexion axis of the left hand's fingers in the body frame. The thumb's knuckle sits at the
-# front of the palm (+Z) and curls across it towards the little finger and down, so its axis
-# leans forward (body +X+Z towards -Y-Z: their cross product, normalised).
+# Flexion axis of the left hand's fingers in the body frame. The thumb leaves the palm at its
+# front edge pointing out, forward and a little down (thumb1 -> thumb3 of the free body's rest
+# pose: (0.66, -0.34, 0.66)) and curls under the palm towards the index and middle knuckles;
+# its axis is the cross product of those two directions, nearly vertical.
 _LEFT_FINGER_AXIS = np.array([0.0, 0.0, -1.0])
-_LEFT_THUMB_AXIS = np.array([0.36, 0.64, -0.48]) / np.linalg.norm([0.36, 0.64, -0.48])
+_LEFT_THUMB_AXIS = np.array([0.391, 0.917, 0.083]) / np.linalg.norm([0.391, 0.917, 0.083])
 
 # A reflection x -> -x maps an axis-angle (pseudo)vector (x, y, z) to (x, -y, -z).
 _MIRROR = np.array([1.0, -1.0, -1.0])
