@@ -161,7 +161,8 @@ def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, dro
         kp3d = distort(kp3d, gen, cartoon_p=1.0, head=head)
     vis = (torch.rand(B, 18, generator=gen) > drop_p).float()
     toe = [KEYPOINT_INDEX["left_toe"], KEYPOINT_INDEX["right_toe"]]
-    vis[:, toe] *= (torch.rand(B, 2, generator=gen) > 0.1).float()
+    if drop_p > 0:                                    # toes are often not drawn
+        vis[:, toe] *= (torch.rand(B, 2, generator=gen) > 0.1).float()
     vis[:, KEYPOINT_INDEX["pelvis"]] = 1.0
     kp2d, _, _ = P.normalize_keypoints_torch(kp3d[..., :2], vis)
     kp2d = (kp2d + torch.randn(kp2d.shape, generator=gen) * noise) * vis[..., None]

@@ -30,7 +30,8 @@ EFT-style use (the rough fit, paper Sec. 4.2 Eq. 1)::
     kp2d, vis, center, scale = prior.normalize_keypoints(keypoints_px)      # numpy
     kp = torch.as_tensor(kp2d)[None]; vis_t = torch.as_tensor(vis)[None]
     lifter = copy.deepcopy(prior.load_lifter())       # fine-tune a private copy per sketch
-    opt = torch.optim.Adam(lifter.parameters(), lr=1e-4)   # EFT: Adam, default betas
+    opt = torch.optim.Adam(lifter.parameters(), lr=1e-4, fused=True)  # EFT: Adam; fused =
+                                                       # same maths, ~3x faster step on CPU
     for it in range(150):
         out = lifter(kp, vis_t)
         _, joints = body.forward(out["global_orient"], out["body_pose"], return_verts=False)
@@ -291,7 +292,9 @@ class PoseLifter(nn.Module):
         nn.init.zeros_(self.out.bias)
         self.register_buffer("identity6d", torch.tensor([1.0, 0, 0, 0, 1.0, 0]).repeat(22))
 
-    def forward(self, kp2d: torch.Tensor, visible: torch.Tensor) -> Dict[str, torch.Tensor]:
+    def forward(self, kp2d: torch.Tensor, visible: torch.Tensor,
+                axis_angle: bool = True) -> Dict[str, torch.Tensor]:
+        """``axis_angle=False`` returns only ``rotmats`` (cheaper inside an EFT loop)."""
         B = kp2d.shape[0]
         v = visible.to(kp2d.dtype)
         x = torch.cat([(kp2d * v[..., None]).reshape(B, -1), v], dim=1)
@@ -300,6 +303,8 @@ class PoseLifter(nn.Module):
             h = h + nn.functional.gelu(lin(norm(h)))
         r6 = (self.out(h) + self.identity6d).reshape(B, 22, 6)
         R = rot6d_to_matrix(r6)
+        if not axis_angle:
+            return {"rotmats": R}
         aa = matrix_to_axis_angle(R)
         return {"global_orient": aa[:, 0], "body_pose": aa[:, 1:].reshape(B, 63),
                 "rotmats": R}
