@@ -264,12 +264,16 @@ def self_contacts(prims, threshold=0.01, max_points=24, shrink=0.9):
     Returns (M, 3) points (midway between the two surfaces) and the part pairs."""
     samples = [(_axis_samples(p), p[1]) for p in prims]
     samples = [((c, r * shrink), pid) for (c, r), pid in samples]
+    # bounding spheres: most part pairs are far apart and are skipped without sampling
+    bc = np.array([c.mean(axis=0) for (c, r), _ in samples])
+    br = np.array([np.max(np.linalg.norm(c - c.mean(axis=0), axis=1) + r) for (c, r), _ in samples])
+    far = np.linalg.norm(bc[:, None] - bc[None], axis=2) > br[:, None] + br[None] + threshold
     pts, pairs = [], []
     for i in range(len(samples)):
         (ci, ri), pi = samples[i]
         for j in range(i + 1, len(samples)):
             (cj, rj), pj = samples[j]
-            if not CONTACT_OK[pi, pj]:
+            if not CONTACT_OK[pi, pj] or far[i, j]:
                 continue
             if _alongside(prims[i], prims[j]):
                 continue
@@ -305,9 +309,35 @@ def self_contacts(prims, threshold=0.01, max_points=24, shrink=0.9):
 def build_creature(rng):
     """Primitives for a non-human figure (quadruped, insect, many-armed humanoid, snake/blob)
     reusing the same part ids so the same renderer draws it. Returns prims."""
-    kind = rng.choice(["quadruped", "insect", "manyarms", "blob", "bird"], p=[0.3, 0.2, 0.2, 0.15, 0.15])
+    kind = rng.choice(["quadruped", "insect", "manyarms", "blob", "bird", "blobman"],
+                      p=[0.25, 0.15, 0.2, 0.1, 0.1, 0.2])
     prims = []
     I3 = np.eye(3)
+    face = None
+    if kind == "blobman":
+        # an object with a face and stick arms and legs but no head (a vegetable, a bag):
+        # not a humanoid figure
+        c = np.array([0, 0.9, 0.0])
+        rad = np.array([rng.uniform(0.25, 0.45), rng.uniform(0.3, 0.55), rng.uniform(0.2, 0.35)])
+        prims.append(("ell", P_ID["chest"], c, np.diag(rad)))
+        face = (c + np.array([0, 0.1 * rad[1], rad[2]]), 0.5 * rad[0])
+        thin = rng.uniform(0.008, 0.02)
+        for sgn, part in ((1, "l_uarm"), (-1, "r_uarm")):
+            a = c + np.array([sgn * rad[0] * 0.95, rng.uniform(-0.2, 0.3) * rad[1], 0])
+            e = a + np.array([sgn * rng.uniform(0.15, 0.35), rng.uniform(-0.1, 0.35), 0])
+            prims.append(("cap", P_ID[part], a, e, thin, thin))
+            for k in range(3):   # three-pronged hand
+                d = np.array([sgn * 0.06, 0.06 * (k - 1) + 0.03, 0])
+                prims.append(("cap", P_ID[part.replace("uarm", "hand")], e, e + d, thin, thin))
+        for sgn, part in ((1, "l_thigh"), (-1, "r_thigh")):
+            a = c + np.array([sgn * rad[0] * 0.4, -rad[1] * 0.95, 0])
+            f = a + np.array([sgn * rng.uniform(0.0, 0.15), -rng.uniform(0.25, 0.5), 0])
+            prims.append(("cap", P_ID[part], a, f, thin, thin))
+            prims.append(("cap", P_ID[part.replace("thigh", "foot")], f, f + np.array([sgn * 0.08, 0, 0.02]), thin, thin))
+        if rng.random() < 0.5:
+            prims.append(("cap", P_ID["hair"], c + np.array([0, rad[1] * 0.9, 0]),
+                          c + np.array([0, rad[1] * 1.3, 0]), 0.08, 0.05))
+        return prims, face
     if kind == "quadruped":
         L = rng.uniform(0.5, 1.2)
         h = rng.uniform(0.3, 0.8)
@@ -360,4 +390,8 @@ def build_creature(rng):
             q = p + rng.normal(0, 0.25, size=3)
             prims.append(("cap", P_ID[PARTS[k % 17]], p, q, rng.uniform(0.05, 0.2), rng.uniform(0.05, 0.2)))
             p = q
-    return prims
+    if rng.random() < 0.4 and kind != "blob":     # a face on the creature's head
+        hd = [p for p in prims if p[1] == P_ID["head"]]
+        if hd:
+            face = (hd[0][2] + np.array([0, 0, np.linalg.norm(hd[0][3][:, 2])]), 0.6 * np.linalg.norm(hd[0][3][:, 0]))
+    return prims, face

@@ -152,7 +152,7 @@ def stylise_run(run, rng, st):
     if len(run) < 2:
         return []
     step = st["step"]
-    seg = np.linalg.norm(np.diff(run, axis=0), axis=1)
+    seg = np.sqrt(((run[1:] - run[:-1]) ** 2).sum(axis=1))
     s = np.concatenate([[0], np.cumsum(seg)])
     total = s[-1]
     if total < 3:
@@ -162,28 +162,31 @@ def stylise_run(run, rng, st):
     pts = np.stack([np.interp(t, s, run[:, 0]), np.interp(t, s, run[:, 1])], axis=1)
     if n >= 5:   # soften pixel staircase
         pts[1:-1] = 0.25 * pts[:-2] + 0.5 * pts[1:-1] + 0.25 * pts[2:]
+    # tangents, normals and a wobble along the whole run, computed once
+    tan = np.empty_like(pts)
+    tan[1:-1] = pts[2:] - pts[:-2]
+    tan[0] = pts[1] - pts[0]
+    tan[-1] = pts[-1] - pts[-2]
+    tan /= np.sqrt((tan ** 2).sum(axis=1, keepdims=True)) + 1e-6
+    nrm = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+    wob = _smooth_noise(n, rng, st["wobble_scale"] / step, st["wobble"])
+    pts = pts + nrm * wob[:, None]
     out = []
     i = 0
+    lo, hi = st["stroke_len"]
     while i < n - 1:
-        L = max(2, int(rng.uniform(*st["stroke_len"]) / step))
+        L = max(2, int(rng.uniform(lo, hi) / step))
         j = min(n, i + L)
-        sp = pts[i:j].copy()
+        sp = pts[i:j]
         if len(sp) >= 2:
-            m = len(sp)
-            tan = np.gradient(sp, axis=0)
-            tan /= np.linalg.norm(tan, axis=1, keepdims=True) + 1e-6
-            nrm = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
-            sp += nrm * _smooth_noise(m, rng, st["wobble_scale"] / step, st["wobble"])[:, None]
             if st["overshoot"] > 0:
-                a = rng.uniform(0, st["overshoot"])
-                b = rng.uniform(0, st["overshoot"])
-                sp = np.vstack([sp[:1] - tan[:1] * a, sp, sp[-1:] + tan[-1:] * b])
+                a, b = rng.uniform(0, st["overshoot"], size=2)
+                sp = np.vstack([sp[:1] - tan[i:i + 1] * a, sp, sp[-1:] + tan[j - 1:j] * b])
             out.append(sp)
-            if rng.random() < st["double"]:
-                sp2 = sp + rng.normal(0, st["double_off"], size=2) + \
-                    _smooth_noise(len(sp), rng, 10, st["wobble"] + 0.5)[:, None]
-                out.append(sp2)
-        if rng.random() < st["break_p"]:
+            if st["double"] > 0 and rng.random() < st["double"]:
+                out.append(sp + rng.normal(0, st["double_off"], size=2)
+                           + _smooth_noise(len(sp), rng, 10, st["wobble"] + 0.5)[:, None])
+        if st["break_p"] > 0 and rng.random() < st["break_p"]:
             i = min(n - 1, j + int(rng.uniform(1, st["gap"]) / step))
         else:
             i = j - 1
@@ -315,6 +318,23 @@ def light_and_camera(img, rng, kps_list):
         for k in kps_list:
             if len(k):
                 k[:] = cv2.perspectiveTransform(k.reshape(-1, 1, 2).astype(np.float64), Hm).reshape(-1, 2)
+    if rng.random() < 0.08:  # photo of a page: the table shows along one or two edges
+        table = rng.uniform(20, 140, size=3).astype(np.float32)
+        for side in rng.choice(4, size=rng.integers(1, 3), replace=False):
+            w = int(rng.uniform(0.02, 0.12) * (W if side < 2 else H))
+            edge = (w + _smooth_noise(H if side < 2 else W, rng, 40, 0.3 * w + 1)).astype(int)
+            edge = np.clip(edge, 0, (W if side < 2 else H) - 1)
+            for k, e in enumerate(edge):
+                if e <= 0:
+                    continue
+                if side == 0:
+                    img[k, :e] = table
+                elif side == 1:
+                    img[k, W - e:] = table
+                elif side == 2:
+                    img[:e, k] = table
+                else:
+                    img[H - e:, k] = table
     if rng.random() < 0.35:
         s = rng.uniform(0.3, 1.3)
         img = cv2.GaussianBlur(img, (0, 0), s)

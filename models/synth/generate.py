@@ -109,7 +109,7 @@ SKIN = [(180, 200, 240), (150, 180, 225), (100, 140, 190), (80, 110, 150), (200,
 
 
 class Generator:
-    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.08):
+    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12):
         self.poses, keys = load_poses(split)
         self.w = clip_weights(keys)
         self.cdf = np.cumsum(self.w)
@@ -133,8 +133,9 @@ class Generator:
         labels3d = None
         head = None
         if negative:
-            kind = rng.choice(["creature", "creature", "creature", "text", "empty", "scribble"])
-            prims = B.build_creature(rng) if kind == "creature" else []
+            kind = rng.choice(["creature"] * 5 + ["text", "empty", "scribble"])
+            cface = None
+            prims, cface = B.build_creature(rng) if kind == "creature" else ([], None)
             if style == "stick":
                 style = "contour"
         else:
@@ -232,6 +233,15 @@ class Generator:
                 D.scribble(layer, hair, rng, int(rng.integers(3, 15)), st["value"], max(1, st["width"] * 0.7))
             if head is not None and rng.random() < 0.85:
                 self._face(layer, img, label, head, proj, rng, st, style)
+            if negative and kind == "creature" and cface is not None and rng.random() < 0.8:
+                fc = proj.pts(cface[0])
+                fr = cface[1] * proj.s
+                for sgn in (-1, 1):
+                    e = fc[:2] + np.array([sgn * 0.35 * fr, -0.2 * fr])
+                    cv2.circle(layer, (int(e[0] * 16), int(e[1] * 16)), int(max(1.0, 0.12 * fr) * 16),
+                               int(st["value"]), -1, cv2.LINE_AA, shift=4)
+                D.ellipse(layer, fc[:2] + np.array([0, 0.3 * fr]), (0.35 * fr, 0.15 * fr), 0, st["value"],
+                          max(1, st["width"] * 0.8), rng, arc=(0, 180))
 
         a = (layer.astype(np.float32) / 255.0)[:, :, None]
         img = img * (1 - a) + ink * a
@@ -330,6 +340,8 @@ class Generator:
         if rng.random() < 0.25:  # one colour for everything (a silhouette / monochrome fill)
             cols[:n] = np.array(PALETTE[rng.integers(len(PALETTE))], np.float32)
         cols += rng.normal(0, 10, size=cols.shape).astype(np.float32)
+        if soft and rng.random() < 0.5:   # watercolour: pale washes, skin nearly paper-white
+            cols = 255 - (255 - cols) * rng.uniform(0.15, 0.6)
         lab = np.where(label < 0, n, label)
         fill = cols[lab]
         mask = (label >= 0).astype(np.float32)
