@@ -148,11 +148,11 @@ def stage(with_torch: bool) -> list[str]:
     return wheels + extra
 
 
-def build() -> Path:
+def build(suffix: str = "") -> Path:
     run(sys.executable, EXT_CLI, "validate", STAGE)
     DIST.mkdir(exist_ok=True)
     manifest = tomllib.loads(MANIFEST.read_text())
-    out = DIST / f"{manifest['id']}-{manifest['version']}.zip"
+    out = DIST / f"{manifest['id']}-{manifest['version']}{suffix}.zip"
     out.unlink(missing_ok=True)
     run(sys.executable, EXT_CLI, "build", "--source-dir", STAGE, "--output-filepath", out)
     run(sys.executable, EXT_CLI, "validate", out)
@@ -182,7 +182,12 @@ INSTALL_TEST = textwrap.dedent(r'''
     sys.path.remove(ext_site)
     sys.path.insert(0, ext_site)
     import cv2, onnxruntime, scipy, trimesh
-    from_ext = {m.__name__: m.__file__.startswith(user) for m in (cv2, onnxruntime, scipy, trimesh)}
+    mods = [cv2, onnxruntime, scipy, trimesh]
+    if os.environ.get("S2P_WITH_TORCH"):      # torch must come from the zip too
+        sys.modules.pop("torch", None)
+        import torch
+        mods.append(torch)
+    from_ext = {m.__name__: m.__file__.startswith(user) for m in mods}
     assert all(from_ext.values()), from_ext
     import_module(mod + ".retarget")          # the retarget package travels inside
     shipped = sorted(p.name for p in paths.models_dir().iterdir())
@@ -199,7 +204,7 @@ INSTALL_TEST = textwrap.dedent(r'''
 ''')
 
 
-def install_test(zip_path: Path) -> None:
+def install_test(zip_path: Path, with_torch: bool = False) -> None:
     sketch = ROOT / "examples" / "char1.png"
     # the hand-made joints: tests the install, not the networks' accuracy
     ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
@@ -211,6 +216,8 @@ def install_test(zip_path: Path) -> None:
     joints = str(joints_file)
     with tempfile.TemporaryDirectory(prefix="sketch2pose_user_") as user:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user, OMP_NUM_THREADS="1")
+        if with_torch:
+            env["S2P_WITH_TORCH"] = "1"
         env.pop("PYTHONPATH", None)        # the add-on must come from the installed zip
         script = Path(user) / "install_test.py"
         script.write_text(INSTALL_TEST)
@@ -233,9 +240,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-install-test", action="store_true")
     args = ap.parse_args(argv)
     stage(args.with_torch)
-    zip_path = build()
+    zip_path = build("-with-torch" if args.with_torch else "")
     if not args.no_install_test:
-        install_test(zip_path)
+        install_test(zip_path, args.with_torch)
     return 0
 
 
