@@ -344,6 +344,29 @@ def test_sketch_from_an_image_in_the_blend(posed, joints_file):
     assert s.reference.data == image and len(bpy.data.images) == n_images
 
 
+def test_a_users_smplx_model_file_rebuilds_the_result(posed, joints_file, tmp_path,
+                                                      monkeypatch):
+    """Preferences > Body = SMPL-X model file (here through $SKETCH2POSE_BODY, the add-on is
+    registered without being enabled): the armature and mesh are rebuilt for that body, the
+    joints still match the core's; back on the free body they are rebuilt again."""
+    from sketch2pose_addon import scene
+    from test_body import write_fake_smplx
+    path = tmp_path / "SMPLX_NEUTRAL.npz"
+    write_fake_smplx(path, np.random.default_rng(3))
+    names = sorted(o.name for o in bpy.data.objects)
+    monkeypatch.setenv("SKETCH2POSE_BODY", str(path))
+    assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    arm = posed.armature
+    assert arm[scene.PROP_BODY].startswith(str(path)) and len(posed.body.data.vertices) == 220
+    result = scene.result_from_prop(arm)
+    expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+    assert np.abs(scene.joints_world(arm) - expected).max() < 1e-3
+    monkeypatch.delenv("SKETCH2POSE_BODY")
+    assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    assert arm[scene.PROP_BODY] == "free" and len(posed.body.data.vertices) == 13718
+    assert sorted(o.name for o in bpy.data.objects) == names
+
+
 # ------------------------------------------------------------------------------ exports
 def test_exports(posed, tmp_path):
     from sketch2pose_addon.core.result import read_result
