@@ -478,6 +478,10 @@ def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
     """
     scene = context.scene
     coll = ensure_collection(scene)
+    for obj in (settings.armature, settings.body, settings.reference, settings.joints_2d):
+        # deleted in the outliner, the object lives on through our pointer: bring it back
+        if obj is not None and obj.name not in scene.objects:
+            coll.objects.link(obj)
     arm_obj = ensure_armature(context, coll, rest, settings.armature)
     settings.armature = arm_obj
     yield

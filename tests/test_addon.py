@@ -181,6 +181,8 @@ def test_reference_image_and_2d_joints_align_with_result(posed):
 def test_rerun_replaces_the_pose(posed, joints_file):
     names = sorted(o.name for o in bpy.data.objects)
     arm = posed.armature
+    for coll in list(posed.joints_2d.users_collection):     # "deleted" by the user
+        coll.objects.unlink(posed.joints_2d)
     posed.mode = "REPROJECTION"
     try:
         assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
@@ -188,6 +190,7 @@ def test_rerun_replaces_the_pose(posed, joints_file):
         posed.mode = "SKETCH2POSE"
     assert sorted(o.name for o in bpy.data.objects) == names
     assert posed.armature == arm and len(bpy.data.armatures) == 1
+    assert posed.joints_2d.name in bpy.context.scene.objects
 
 
 # ------------------------------------------------------------------------------ live sliders
