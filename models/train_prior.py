@@ -285,28 +285,30 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
                         "bone_angle_deg": ang.mean().item(), "n": n}
             log(f"lifter held-out {key:20s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
                 f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
-    # EFT-style fine-tuning (150 Adam iterations on E_2D) on a few held-out exact projections
-    import copy
-    gen = torch.Generator().manual_seed(8)
-    idx = ps.test_cmu[torch.randint(len(ps.test_cmu), (eft_n,), generator=gen).numpy()]
-    kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drop_p=0.0, mirror=False, drawn=False,
-                                 noise=0.0)
-    before, after, times = [], [], []
-    for i in range(eft_n):
-        k, v = kp2d[i:i + 1], vis[i:i + 1]
-        t = time.time()
-        jp0, jp = eft(net, sk, k, v)
-        times.append(time.time() - t)
-        before.append(pose_metrics(jp0, j[i:i + 1]))
-        after.append(pose_metrics(jp, j[i:i + 1]))
-    for label, lst in (("lifter", before), ("lifter+EFT150", after)):
-        m = np.mean([x[0].item() for x in lst])
-        pa = np.mean([x[1].item() for x in lst])
-        ang = np.mean([x[2].item() for x in lst])
-        res[f"eft/{label}"] = {"mpjpe_mm": m, "pa_mpjpe_mm": pa, "bone_angle_deg": ang,
-                               "n": eft_n}
-        log(f"held-out cmu/exact {label:14s} MPJPE {m:6.1f} mm  PA-MPJPE {pa:6.1f} mm  "
-            f"bone-direction error {ang:5.1f} deg  (n={eft_n})")
+    # EFT-style fine-tuning (150 Adam iterations on E_2D) on a few held-out projections
+    times = []
+    for variant in ("exact", "drawn"):
+        gen = torch.Generator().manual_seed(8)
+        idx = ps.test_cmu[torch.randint(len(ps.test_cmu), (eft_n,), generator=gen).numpy()]
+        kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drop_p=0.0, mirror=False,
+                                     drawn=(variant == "drawn"), head=0.3,
+                                     noise=0.0 if variant == "exact" else 0.01)
+        before, after = [], []
+        for i in range(eft_n):
+            k, v = kp2d[i:i + 1], vis[i:i + 1]
+            t = time.time()
+            jp0, jp = eft(net, sk, k, v)
+            times.append(time.time() - t)
+            before.append(pose_metrics(jp0, j[i:i + 1]))
+            after.append(pose_metrics(jp, j[i:i + 1]))
+        for label, lst in (("lifter", before), ("lifter+EFT150", after)):
+            m = np.mean([x[0].item() for x in lst])
+            pa = np.mean([x[1].item() for x in lst])
+            ang = np.mean([x[2].item() for x in lst])
+            res[f"eft/{variant}/{label}"] = {"mpjpe_mm": m, "pa_mpjpe_mm": pa,
+                                             "bone_angle_deg": ang, "n": eft_n}
+            log(f"held-out cmu/{variant} {label:14s} MPJPE {m:6.1f} mm  PA-MPJPE {pa:6.1f} mm  "
+                f"bone-direction error {ang:5.1f} deg  (n={eft_n})")
     res["eft/seconds_per_sketch_median"] = float(np.median(times))
     log(f"EFT 150 iterations: median {np.median(times):.3f} s per sketch (1 thread)")
     return res
@@ -319,7 +321,7 @@ def eft(net, sk, kp2d, vis, iters=150, lr=1e-4):
     with torch.no_grad():
         j0 = sk.joints(f(kp2d, vis)["rotmats"])
     for _ in range(iters):
-        R = f(kp2d, vis)["rotmats"]
+        R = f(kp2d, vis, axis_angle=False)["rotmats"]
         j2 = sk.joints(R)[:, P.KEYPOINT_IDX, :2]
         s, t = P.fit_scale_translation(j2, kp2d, vis)
         e = (vis[..., None] * (s[:, None, None] * j2 + t[:, None] - kp2d) ** 2).sum()

@@ -24,26 +24,32 @@ side, so visible joints lie in [-1, 1]. The viewer frame of ``interfaces.md`` (+
 EFT-style use (the rough fit, paper Sec. 4.2 Eq. 1)::
 
     import copy, torch
-    from sketch2pose_addon.core import prior
+    from sketch2pose_addon.core import lbs, prior
     from sketch2pose_addon.core.body_model import load_body
     body = load_body()
+    rest = body.joints_rest[:22]                        # pelvis + 21 body joints suffice
     kp2d, vis, center, scale = prior.normalize_keypoints(keypoints_px)      # numpy
     kp = torch.as_tensor(kp2d)[None]; vis_t = torch.as_tensor(vis)[None]
     lifter = copy.deepcopy(prior.load_lifter())       # fine-tune a private copy per sketch
+    lifter.train()                                    # (no dropout/batch-norm: same maths)
     opt = torch.optim.Adam(lifter.parameters(), lr=1e-4, fused=True)  # EFT: Adam; fused =
-                                                       # same maths, ~3x faster step on CPU
+                                                      # same maths, ~2x faster step on CPU
     for it in range(150):
-        out = lifter(kp, vis_t)
-        _, joints = body.forward(out["global_orient"], out["body_pose"], return_verts=False)
+        R = lifter(kp, vis_t, axis_angle=False)["rotmats"]          # (1, 22, 3, 3)
+        joints, _ = lbs.forward_kinematics(R, rest, prior.BODY_PARENTS)
         j2d = joints[:, prior.KEYPOINT_IDX, :2]                  # orthographic: drop z
         s, t = prior.fit_scale_translation(j2d, kp, vis_t)      # closed form, differentiable
         e2d = (vis_t[..., None] * (s[:, None, None] * j2d + t[:, None] - kp) ** 2).sum()
         opt.zero_grad(); e2d.backward(); opt.step()
-    # pixels of a model joint: denormalize_keypoints(s * j2d + t, center, scale)
+    out = lifter(kp, vis_t)          # global_orient (viewer frame), body_pose: axis-angle
+    # pixels of a model joint: denormalize_keypoints(s * j2d + t, center, scale);
+    # metres -> pixels: multiply by s * scale.
 
-150 iterations of that loop (batch 1, the 22-joint skeleton, no mesh) cost well under 0.5 s
-on one core (see models/README.md). ``PosePrior.neg_log_prob(out["body_pose"])`` and
-``joint_limit_penalty`` can be added to the loss as explicit terms.
+On held-out CMU clips this brings the lifter's 6.6 deg mean bone-direction error on exact
+projections down to 2.2 deg (models/README.md). Measured cost of the 150 iterations: 0.52 s
+CPU on one loaded core (tests/bench/bench_prior.py). ``PosePrior.neg_log_prob(body_pose)``
+can be added to the loss as an explicit term (its scale: about -65 for a typical held-out
+pose, > 80 with knees bent backwards).
 """
 from __future__ import annotations
 
