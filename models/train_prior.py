@@ -285,6 +285,23 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
                         "bone_angle_deg": ang.mean().item(), "n": n}
             log(f"lifter held-out {key:20s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
                 f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
+            if key != "cmu/drawn":
+                continue
+            # joints not drawn (re-normalised over the visible ones)
+            for miss in (["neck"], ["left_toe", "right_toe"], ["neck", "left_toe", "right_toe"],
+                         ["spine"], ["left_wrist"]):
+                v = vis.clone()
+                for name_ in miss:
+                    v[:, KEYPOINT_INDEX[name_]] = 0
+                k, _, _ = P.normalize_keypoints_torch(kp2d, v)
+                with torch.no_grad():
+                    jp = sk.joints(net(k, v)["rotmats"])
+                m, pa, ang = pose_metrics(jp, j)
+                mkey = f"cmu/drawn/missing {'+'.join(miss)}"
+                res[mkey] = {"mpjpe_mm": m.mean().item(), "pa_mpjpe_mm": pa.mean().item(),
+                             "bone_angle_deg": ang.mean().item(), "n": n}
+                log(f"lifter held-out {mkey:40s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
+                    f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
     # EFT-style fine-tuning (150 Adam iterations on E_2D) on a few held-out projections
     times = []
     for variant in ("exact", "drawn"):

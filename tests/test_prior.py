@@ -108,6 +108,10 @@ def test_rotation_conversions_round_trip():
     R = lbs.batch_rodrigues(aa)
     assert torch.allclose(P.matrix_to_axis_angle(R), aa, atol=1e-4)
     assert torch.allclose(P.rot6d_to_matrix(P.matrix_to_rot6d(R)), R, atol=1e-5)
+    # finite gradients at the identity (an untrained lifter outputs exactly the identity)
+    eye = torch.eye(3).repeat(3, 1, 1).requires_grad_(True)
+    P.matrix_to_axis_angle(eye).sum().backward()
+    assert torch.isfinite(eye.grad).all()
 
 
 def test_normalize_keypoints_round_trip():
