@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
-from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, SKETCH_BONE_INDICES  # noqa: E402
+from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,  # noqa: E402
+                                               mirror_name)
 from sketch2pose_addon.core.keypoints import (STRIDE, SketchNetworks,  # noqa: E402
-                                              decode_heatmaps)
+                                              decode_heatmaps, decode_structured)
 
 DATA = Path(os.environ.get("SKETCH2POSE_DATA", "/work/shared/data")) / "drawings"
 OUT = Path("/tmp/sketchnet_eval")
@@ -82,6 +83,7 @@ def eval_real(nets, flip, out_dir: Path):
     out_dir.mkdir(parents=True, exist_ok=True)
     ok, tot = np.zeros(18), np.zeros(18)
     per_fig = []
+    swaps = []
     tiles = []
     for name, path, mapping in real_sets():
         ann = json.load(open(str(path) + ".json"))["keypoints"]
@@ -98,6 +100,10 @@ def eval_real(nets, flip, out_dir: Path):
             ok[j] += hit
             tot[j] += 1
             good += hit
+        # diagnostic: would the figure score better with its left and right swapped?
+        sw = det.keypoints[[KI[mirror_name(n)] for n in KEYPOINT_NAMES]]
+        good_sw = sum(np.hypot(sw[KI[k], 0] - x, sw[KI[k], 1] - y) <= 0.1 * ref for k, (x, y) in gt.items())
+        swaps.append(good_sw > good)
         per_fig.append((name, good / len(gt), det.figure_confidence))
         ov = draw_overlay(img, det.keypoints, gt, f"{name} pck {good / len(gt):.2f} fig {det.figure_confidence:.2f}")
         cv2.imwrite(str(out_dir / f"{name}.png"), ov)
@@ -112,6 +118,7 @@ def eval_real(nets, flip, out_dir: Path):
         tiles.append(ov)
     grid = make_grid(tiles, 260)
     cv2.imwrite(str(out_dir / "all.png"), grid)
+    print(f"left/right-swapped figures (swapping sides would score better): {int(np.sum(swaps))} of {len(swaps)}")
     return ok, tot, per_fig
 
 
@@ -144,7 +151,7 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0):
         x = (val["image"][i:i + 32].astype(np.float32) / 255.0)[:, None]
         out = nets.run_crop(x)
         for hm in out["heatmaps"]:
-            kp = decode_heatmaps(hm)
+            kp = decode_structured(hm) if nets.structured else decode_heatmaps(hm)
             kp[:, :2] *= STRIDE
             preds.append(kp)
         figs.append(1 / (1 + np.exp(-out["figure"][:, 0])))
@@ -184,6 +191,7 @@ def main(argv=None):
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "sketch_keypoints.onnx")
     ap.add_argument("--no-flip", action="store_true", help="no flip-test averaging")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--decode", choices=["structured", "argmax"], default="structured")
     ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val")
     ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
     ap.add_argument("--out", type=Path, default=OUT)
@@ -191,6 +199,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     nets = SketchNetworks(model_path=a.model, threads=a.threads)
+    nets.structured = a.decode == "structured"
     ok, tot, per_fig = eval_real(nets, not a.no_flip, a.out)
     used = tot > 0
     print(f"Real drawings ({sum(1 for f in per_fig if f[1] is not None)} figures), PCK@0.1 "

@@ -154,6 +154,11 @@ def build_body(Q, prop, rng, cfg):
         bc = 0.5 * (chest_c + pel_c)
         h = 0.5 * np.linalg.norm(chest_c - pel_c) + 0.18
         prims.append(("ell", P_ID["extra"], bc, Fw @ np.diag([0.26 * tw, h, 0.2 * tw])))
+    if cfg.get("costume"):   # one big shape from above the head to the hips (a candy, a bag)
+        top = hc + HF[:, 1] * 0.12 * hs
+        bot = 0.5 * (Q[J["hip"]] + 0.5 * (Q[J["lShin"]] + Q[J["rShin"]]))
+        prims.append(("cap", P_ID["extra"], top, bot, rng.uniform(0.05, 0.12) * hs,
+                      rng.uniform(0.2, 0.32) * max(tw, 1.0)))
     if cfg.get("dress"):
         knees = 0.5 * (Q[J["lShin"]] + Q[J["rShin"]])
         top = Q[J["abdomen"]]

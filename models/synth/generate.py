@@ -150,6 +150,8 @@ class Generator:
                 cfg["dress"] = rng.uniform(0.35, 1.05)
             if rng.random() < (0.18 if cartoon else 0.03):
                 cfg["blob"] = True
+            if cartoon and rng.random() < 0.07:
+                cfg["costume"] = True
             if cartoon:
                 cfg["hand_s"] = rng.uniform(0.7, 2.0)
                 cfg["foot_s"] = rng.uniform(0.7, 2.0)
@@ -461,7 +463,7 @@ class Generator:
             return True
         x, y = int(round(p[0])), int(round(p[1]))
         H, W = label.shape
-        return 0 <= x < W and 0 <= y < H and label[y, x] in (B.P_ID["head"], B.P_ID["hair"])
+        return 0 <= x < W and 0 <= y < H and label[y, x] in (B.P_ID["head"], B.P_ID["hair"], B.P_ID["extra"])
 
     def _text(self, img, rng, n=3, margin_only=False, fig_box=None):
         H, W = img.shape[:2]

@@ -201,6 +201,71 @@ def decode_heatmaps(hm: np.ndarray):
     return out
 
 
+def _refine(h, x, y):
+    hh, ww = h.shape
+    v = float(h[y, x])
+    dx = dy = 0.0
+    if 0 < x < ww - 1:
+        den = 2 * v - h[y, x - 1] - h[y, x + 1]
+        if den > 1e-6:
+            dx = float(np.clip(0.5 * (h[y, x + 1] - h[y, x - 1]) / den, -0.5, 0.5))
+    if 0 < y < hh - 1:
+        den = 2 * v - h[y - 1, x] - h[y + 1, x]
+        if den > 1e-6:
+            dy = float(np.clip(0.5 * (h[y + 1, x] - h[y - 1, x]) / den, -0.5, 0.5))
+    return x + dx, y + dy, v
+
+
+def peaks(h: np.ndarray, k: int = 3, rel: float = 0.2):
+    """Up to k local maxima (x, y, value), strongest first, each >= rel x the strongest."""
+    cv2 = _cv2()
+    hf = h.astype(np.float32)
+    m = (hf >= cv2.dilate(hf, np.ones((3, 3), np.uint8))) & (hf >= rel * max(float(hf.max()), 1e-6))
+    ys, xs = np.nonzero(m)
+    if len(xs) == 0:
+        y, x = np.unravel_index(int(hf.argmax()), hf.shape)
+        return [_refine(hf, int(x), int(y))]
+    order = np.argsort(-hf[ys, xs])[:k]
+    return [_refine(hf, int(xs[i]), int(ys[i])) for i in order]
+
+
+_PAIRS = [("left_shoulder", "right_shoulder", "neck", "neck"),
+          ("left_elbow", "right_elbow", "left_shoulder", "right_shoulder"),
+          ("left_wrist", "right_wrist", "left_elbow", "right_elbow"),
+          ("left_hip", "right_hip", "pelvis", "pelvis"),
+          ("left_knee", "right_knee", "left_hip", "right_hip"),
+          ("left_ankle", "right_ankle", "left_knee", "right_knee"),
+          ("left_toe", "right_toe", "left_ankle", "right_ankle")]
+
+
+def decode_structured(hm: np.ndarray, link: float = 0.1):
+    """Decode (18, h, w) heatmaps limb by limb from the torso outward. For each left/right
+    pair the two joints are chosen together among each map's strongest peaks: two joints on
+    one spot count once (a wrist map firing on both hands no longer puts both wrists on the
+    same hand), and a joint far from its already-decoded parent costs ``link`` x distance /
+    map height. Returns (18, 3) x, y (cells), peak value."""
+    K = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+    out = decode_heatmaps(hm)
+    size = float(hm.shape[1])
+    for a, b, pa, pb in _PAIRS:
+        ia, ib = K[a], K[b]
+        ca, cb = peaks(hm[ia]), peaks(hm[ib])
+        A, B = out[K[pa], :2], out[K[pb], :2]
+        # the two sides' parents apart (a front or back view): their children rarely coincide
+        apart = pa != pb and np.hypot(*(A - B)) > 3.0
+        best, choice = -1e9, None
+        for xa, ya, va in ca:
+            for xb, yb, vb in cb:
+                sc = va + vb
+                if apart and np.hypot(xa - xb, ya - yb) < 1.5:
+                    sc -= min(va, vb)
+                sc -= link * (np.hypot(xa - A[0], ya - A[1]) + np.hypot(xb - B[0], yb - B[1])) / size
+                if sc > best:
+                    best, choice = sc, ((xa, ya, va), (xb, yb, vb))
+        out[ia], out[ib] = choice[0], choice[1]
+    return out
+
+
 # ----------------------------------------------------------------------------- sessions
 class SketchNetworks:
     """onnxruntime sessions for the sketch networks, created once and reused."""
@@ -225,6 +290,7 @@ class SketchNetworks:
         self.net_w = shape[3] if isinstance(shape[3], int) else NET_W
         self.threads = threads
         self.path = path
+        self.structured = True
         self._run_lock = threading.Lock()
 
     @classmethod
@@ -268,7 +334,7 @@ class SketchNetworks:
             figc = float(fig.mean())
         else:
             hm, con, figc = hm[0], con[0], float(fig[0])
-        kp = decode_heatmaps(hm)
+        kp = decode_structured(hm) if self.structured else decode_heatmaps(hm)
         stride_y = self.net_h / hm.shape[1]
         stride_x = self.net_w / hm.shape[2]
         inv = _cv2().invertAffineTransform(M)
