@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -166,9 +165,6 @@ def slerp_half(Ra, Rb):
 
 def rest_skeleton():
     """Rest joints (55, 3) of the free body (models/body_free.npz)."""
-    standin = os.environ.get("S2P_REST_STANDIN")    # development only: a stand-in skeleton
-    if standin:
-        return torch.as_tensor(np.load(standin)["joints_rest"], dtype=torch.float32)
     from sketch2pose_addon.core.body_model import load_body
     return load_body().joints_rest.float()
 
