@@ -89,6 +89,12 @@ def scale_skeleton(P, rng, cartoon: bool):
         seg[J[n]] = prop["head"]
     for n in ("lMid1", "rMid1", "lFoot_end", "rFoot_end"):
         seg[J[n]] = np.sqrt(prop["limb_r"]) * 0.5 + 0.5
+    # a wide body carries its limbs at its sides (children's drawings): hip and shoulder
+    # joints move out with the torso width
+    for n in ("lButtock", "rButtock"):
+        seg[J[n]] = prop["torso_w"] ** 0.8
+    for n in ("lShldr", "rShldr"):
+        seg[J[n]] = prop["torso_w"]
     Q = P.copy()
     for j in range(1, len(PARENTS)):
         p = PARENTS[j]
@@ -144,7 +150,7 @@ def build_body(Q, prop, rng, cfg):
     chest_c = 0.5 * (Q[J["chest"]] + Q[J["neck"]]) - Fc[:, 1] * 0.03
     shoulder_w = 0.5 * np.linalg.norm(lat)
     prims.append(("ell", P_ID["chest"], chest_c,
-                  Fc @ np.diag([max(shoulder_w * 0.95, 0.12) * tw, 0.17 * prop["torso"], 0.11 * tw])))
+                  Fc @ np.diag([max(shoulder_w * 0.95, 0.12 * tw), 0.17 * prop["torso"], 0.11 * tw])))
     Fw = _frame(Q[J["lThigh"]] - Q[J["rThigh"]], Q[J["chest"]] - Q[J["hip"]])
     prims.append(("ell", P_ID["waist"], Q[J["abdomen"]] + Fw[:, 1] * 0.02,
                   Fw @ np.diag([0.125 * tw, 0.13 * prop["torso"], 0.095 * tw])))
