@@ -186,6 +186,36 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0):
                 figure_acc=float(((figs >= 0.5) == isf).mean()))
 
 
+def eval_figure_rule(nets, val_dir: Path, neg_dir: Path):
+    """The product's is_figure rule (classifier x joint-confidence ramp, flip-averaged) on
+    held-out synthetic figures and non-figures (generate the latter with
+    ``python -m models.synth.generate --out models/work/sketchnet/calib_neg --split heldout
+    --seed 777 --shard-size 300 --max-shards 1 --neg-p 1.0``)."""
+    from models.train_sketchnet import load_folder
+    from sketch2pose_addon.core.keypoints import FIGURE_THRESHOLD, figure_confidence
+    perm = [KI[mirror_name(n)] for n in KEYPOINT_NAMES]
+    res = {}
+    for name, folder, want in (("figures", val_dir, 1), ("non-figures", neg_dir, 0)):
+        d = load_folder(folder) if folder.exists() else None
+        if d is None:
+            continue
+        sel = d["is_figure"] == want
+        imgs = d["image"][sel]
+        confs = []
+        for i in range(0, len(imgs), 32):
+            x = (imgs[i:i + 32].astype(np.float32) / 255.0)[:, None]
+            m = len(x)
+            out = nets.run_crop(np.ascontiguousarray(np.concatenate([x, x[:, :, :, ::-1]])))
+            f = 1 / (1 + np.exp(-out["figure"][:, 0]))
+            hm = 0.5 * (out["heatmaps"][:m] + out["heatmaps"][m:][:, perm][:, :, :, ::-1])
+            for b in range(m):
+                confs.append(figure_confidence(0.5 * (f[b] + f[m + b]), hm[b].max(axis=(1, 2))))
+        confs = np.array(confs)
+        res[name] = float(((confs >= FIGURE_THRESHOLD) == bool(want)).mean())
+        res[name + "_n"] = int(len(confs))
+    return res
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--model", type=Path, default=ROOT / "models" / "sketch_keypoints.onnx")
@@ -220,6 +250,12 @@ def main(argv=None):
               f"{m['contact_pixel_r']:.2f}, region P {m['contact_region_p']:.2f} R {m['contact_region_r']:.2f}; "
               f"figure classifier accuracy {m['figure_acc']:.3f}")
         res["synthetic"] = m
+        fr = eval_figure_rule(nets, a.val, a.val.parent / "calib_neg")
+        if fr:
+            print(f"is_figure rule on held-out synthetic: {fr.get('figures', float('nan')):.3f} of "
+                  f"{fr.get('figures_n', 0)} figures accepted, {fr.get('non-figures', float('nan')):.3f} of "
+                  f"{fr.get('non-figures_n', 0)} non-figures rejected")
+            res["figure_rule"] = fr
     print(f"overlays in {a.out}/")
     if a.json:
         a.json.write_text(json.dumps(res, indent=1))

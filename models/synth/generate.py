@@ -484,9 +484,10 @@ class Generator:
 
 
 # ----------------------------------------------------------------------------- CLI
-def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None):
+def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None,
+                 neg_p: float = 0.12):
     out.mkdir(parents=True, exist_ok=True)
-    gen = Generator(split=split, seed=seed)
+    gen = Generator(split=split, seed=seed, neg_p=neg_p)
     k = 0
     while max_shards is None or k < max_shards:
         name = out / f"shard_{split}_{seed:04d}_{k:05d}.npz"
@@ -540,6 +541,7 @@ def main(argv=None):
     ap.add_argument("--preview")
     ap.add_argument("--n", type=int, default=24)
     ap.add_argument("--bench", type=int)
+    ap.add_argument("--neg-p", type=float, default=0.12, help="fraction of non-figure samples")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
@@ -553,7 +555,7 @@ def main(argv=None):
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
     if a.out:
-        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards)
+        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p)
 
 
 if __name__ == "__main__":

@@ -267,6 +267,19 @@ def decode_structured(hm: np.ndarray, link: float = 0.1):
 
 
 # ----------------------------------------------------------------------------- sessions
+# "One humanoid figure" = the classifier head's probability times a ramp on how sure the
+# joints are (mean of the 12 strongest joint peaks). Chosen on held-out synthetic drawings
+# (555 figures, 300 non-figures: animals, insects, many-armed and headless creatures, text,
+# scribbles, empty pages) for the best balanced accuracy; never tuned on real drawings.
+JOINT_RAMP = (0.05, 0.30)
+
+
+def figure_confidence(classifier_prob: float, joint_conf: np.ndarray) -> float:
+    lo, hi = JOINT_RAMP
+    jc = float(np.mean(np.sort(np.asarray(joint_conf, np.float64))[-12:]))
+    return float(np.clip(classifier_prob * np.clip((jc - lo) / (hi - lo), 0.0, 1.0), 0.0, 1.0))
+
+
 class SketchNetworks:
     """onnxruntime sessions for the sketch networks, created once and reused."""
 
@@ -347,9 +360,7 @@ class SketchNetworks:
         cm = cv2.resize(con[0], (self.net_w, self.net_h), interpolation=cv2.INTER_LINEAR)
         contact = cv2.warpAffine(cm, inv, (w, h), flags=cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-        # one humanoid figure: the classifier, tempered by how sure the joints are
-        joint_term = float(np.mean(np.sort(conf)[-12:]))
-        figure_conf = float(np.clip(min(figc, 0.5 + joint_term), 0.0, 1.0))
+        figure_conf = figure_confidence(figc, conf)
         return Detection(keypoints=keypoints, contact_heatmap=contact.astype(np.float32),
                          figure_box=tuple(float(v) for v in box), figure_confidence=figure_conf,
                          is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h))

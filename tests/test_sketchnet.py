@@ -1,0 +1,163 @@
+"""Sketch networks: synthetic labels, the committed ONNX network on a real drawing, figure
+framing on a big page, image loading errors, and "no figure" on a blank page."""
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from sketch2pose_addon.core.errors import InputError
+from sketch2pose_addon.core.image_io import load_image
+from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
+from sketch2pose_addon.core.keypoints import (NET_H, NET_W, SketchNetworks, find_figure_box,
+                                              letterbox_transform)
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "char1.png"
+MODEL = ROOT / "models" / "sketch_keypoints.onnx"
+MOCAP = Path("/work/shared/data/mocap/cmu_poses.npz")
+KI = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
+EVAL = ["head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist", "right_shoulder",
+        "right_elbow", "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip",
+        "right_knee", "right_ankle"]
+
+
+@pytest.fixture(scope="module")
+def nets():
+    cv2.setNumThreads(1)
+    return SketchNetworks.shared(threads=1)
+
+
+def _annotation():
+    kp = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    return {k: np.array(kp[k], float) for k in EVAL}
+
+
+def _pck(pred, gt, thr=0.1):
+    pts = np.array(list(gt.values()))
+    ref = max(np.ptp(pts[:, 0]), np.ptp(pts[:, 1]))
+    hits = [np.hypot(*(pred[KI[k], :2] - v)) <= thr * ref for k, v in gt.items()]
+    return float(np.mean(hits))
+
+
+@pytest.mark.skipif(not MOCAP.exists(), reason="mocap data not available")
+def test_generator_labels_lie_on_the_drawn_figure():
+    from models.synth.generate import Generator
+    g = Generator(split="heldout", seed=7, neg_p=0.0)
+    checked = 0
+    near = []
+    for _ in range(12):
+        s = g.sample()
+        img, kps = s["image"], s["kps"]
+        assert img.shape == (NET_H, NET_W) and img.dtype == np.uint8
+        ink = img > 60
+        ys, xs = np.nonzero(ink)
+        assert len(xs) > 50, "a figure sample must contain ink"
+        drawn = kps[:, 2] > 0
+        if drawn.sum() < 6:
+            continue
+        checked += 1
+        x0, x1, y0, y1 = xs.min(), xs.max(), ys.min(), ys.max()
+        m = 0.06 * max(x1 - x0, y1 - y0) + 2
+        # every drawn joint lies within the drawing's extent ...
+        assert np.all(kps[drawn, 0] >= x0 - m) and np.all(kps[drawn, 0] <= x1 + m)
+        assert np.all(kps[drawn, 1] >= y0 - m) and np.all(kps[drawn, 1] <= y1 + m)
+        # ... and has ink close by (inside a limb outline, on a stick)
+        r = 0.12 * max(x1 - x0, y1 - y0)
+        dist = cv2.distanceTransform((~ink).astype(np.uint8), cv2.DIST_L2, 3)
+        for x, y, f in kps[drawn]:
+            xi, yi = int(np.clip(x, 0, NET_W - 1)), int(np.clip(y, 0, NET_H - 1))
+            near.append(dist[yi, xi] <= r)
+        for x, y in s["contacts"][:s["ncontacts"]]:
+            assert x0 - m <= x <= x1 + m and y0 - m <= y <= y1 + m
+    assert checked >= 6
+    assert np.mean(near) > 0.95
+
+
+@pytest.mark.skipif(not MOCAP.exists(), reason="mocap data not available")
+def test_generator_negatives_have_no_joints():
+    from models.synth.generate import Generator
+    g = Generator(split="heldout", seed=3, neg_p=1.0)
+    for _ in range(4):
+        s = g.sample()
+        assert s["is_figure"] == 0 and np.all(s["kps"][:, 2] == 0) and s["ncontacts"] == 0
+
+
+def test_onnx_network_on_bundled_example(nets):
+    det = nets.detect(EXAMPLE)
+    img = load_image(EXAMPLE)
+    assert det.keypoints.shape == (18, 3)
+    assert det.image_size == (img.shape[1], img.shape[0])
+    assert det.contact_heatmap.shape == img.shape[:2]
+    assert det.is_figure and det.figure_confidence >= 0.5
+    assert _pck(det.keypoints, _annotation()) >= 0.6
+
+
+def test_framing_maps_back_to_original_pixels(nets):
+    img = load_image(EXAMPLE)
+    s = 0.45
+    small = cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    page = np.full((1800, 2400, 3), 250, np.uint8)
+    ox, oy = 1500, 900
+    page[oy:oy + small.shape[0], ox:ox + small.shape[1]] = small
+    box, _ = find_figure_box(page)
+    x0, y0, x1, y1 = box
+    h, w = small.shape[:2]
+    assert x0 <= ox + 0.1 * w and y0 <= oy + 0.1 * h
+    assert x1 >= ox + 0.9 * w and y1 >= oy + 0.9 * h
+    assert (x1 - x0) * (y1 - y0) < 1.5 * w * h
+    det = nets.detect(page)
+    gt = {k: v * s + (ox, oy) for k, v in _annotation().items()}
+    assert _pck(det.keypoints, gt) >= 0.6
+    assert det.is_figure
+    # the letterbox maps the box centre to the input centre and keeps the aspect ratio
+    M = letterbox_transform(box)
+    c = M @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 1.0])
+    assert np.allclose(c, (NET_W / 2, NET_H / 2)) and abs(M[0, 0] - M[1, 1]) < 1e-9
+
+
+def test_bad_images_raise_input_error(tmp_path):
+    with pytest.raises(InputError, match="no such file"):
+        load_image(tmp_path / "missing.png")
+    empty = tmp_path / "empty.png"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        load_image(empty)
+    corrupt = tmp_path / "corrupt.png"
+    corrupt.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)) * 8)
+    with pytest.raises(InputError, match="not a readable image"):
+        load_image(corrupt)
+    flat = tmp_path / "flat.png"
+    cv2.imwrite(str(flat), np.full((300, 200, 3), 255, np.uint8))
+    with pytest.raises(InputError, match="empty"):
+        load_image(flat)
+    # a PNG whose header claims 20000 x 20000 pixels is refused before decoding
+    ok, buf = cv2.imencode(".png", np.zeros((32, 32), np.uint8))
+    data = bytearray(buf.tobytes())
+    data[16:20] = (20000).to_bytes(4, "big")
+    data[20:24] = (20000).to_bytes(4, "big")
+    huge = tmp_path / "huge.png"
+    huge.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="too large"):
+        load_image(huge)
+
+
+def test_transparent_png_is_composited_on_white(tmp_path):
+    rgba = np.zeros((64, 64, 4), np.uint8)
+    rgba[20:40, 20:40] = (0, 0, 0, 255)
+    p = tmp_path / "alpha.png"
+    cv2.imwrite(str(p), rgba)
+    img = load_image(p)
+    assert img.shape == (64, 64, 3)
+    assert img[0, 0].tolist() == [255, 255, 255] and img[30, 30].tolist() == [0, 0, 0]
+
+
+def test_blank_page_is_not_a_figure(nets):
+    rng = np.random.default_rng(0)
+    page = np.full((900, 700, 3), 238, np.float32)
+    page += rng.normal(0, 3, size=page.shape)
+    yy = np.arange(900, dtype=np.float32)[:, None, None]
+    page *= 1 - 0.08 * yy / 900            # uneven light of a photographed page
+    det = nets.detect(np.clip(page, 0, 255).astype(np.uint8))
+    assert not det.is_figure and det.figure_confidence < 0.5
