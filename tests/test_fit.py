@@ -179,9 +179,10 @@ def known_pose():
     return gt - gt[KEYPOINT_INDEX["pelvis"]], _project(gt - gt[KEYPOINT_INDEX["pelvis"]])
 
 
-# Measured (free body, 1 thread): reprojection ~12 deg, full ~13 deg mean bone-direction error
-# on this pose; the thresholds leave margin. A fit from a T-pose start scores ~60 deg.
-@pytest.mark.parametrize("mode,limit", [("reprojection", 30.0), ("sketch2pose", 30.0)])
+# Measured (free body, installed lifter and prior): reprojection 12.7 deg, full 8.9 deg mean
+# bone-direction error on this pose (the lifter's own guess 9.4; a T-pose 45); the thresholds
+# leave margin.
+@pytest.mark.parametrize("mode,limit", [("reprojection", 20.0), ("sketch2pose", 14.0)])
 def test_fit_recovers_a_known_pose(known_pose, mode, limit):
     gt, kp = known_pose
     r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(mode=mode))
@@ -225,6 +226,10 @@ def test_every_term_can_be_switched_off(known_pose):
         use_regularity=False, rough_iterations=20, final_iterations=5))
     assert {"parallel", "foreshortening"} <= set(r.extras["energies"])
     assert "regularity" not in r.extras["energies"]
+    # without the learned lifter: T-pose starts and the paper's cubic foreshortening
+    r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(
+        use_lifter=False, rough_iterations=20, final_iterations=5))
+    assert r.extras["foreshortening"] == "paper" and r.extras["naturalness"] == "pose prior"
 
 
 def test_progress_and_cancel(known_pose):

@@ -31,7 +31,14 @@ class FinalTerms:
     lambda_f: float = 10.0
     lambda_reg: float = 1.0
     prior_weight: float = 1.0
-    regularity_scope: str = "related"     # "related" (losses.RELATED_PAIRS) or "all"
+    foreshortening_transform: bool = True  # f(beta); off: phi = cos(beta')
+    subtract_min: bool = True              # beta' = beta - min over each half of the body
+    regularity_scope: str = "related"     # losses.PAIR_SCOPES key, or "all"
+    regularity_feet: bool = True          # flat drawn feet stay on the floor
+    start: str = "rough"                  # "rough" fit | the "lifter" prediction (direct mode)
+    phi_source: str = "rough"             # bone-screen angles of the "rough" fit | "lifter"
+    regularity_gate_deg: float | None = 15.0  # tie a pair only if the rough fit's 3D bones
+    #                                           are this close already (None: always)
 
 
 def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
@@ -66,13 +73,30 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     drawn = drawn_bones_viewer(kp, parents)
     rough_j = rough.joints_viewer[list(KP_IDX)]
     rough_bones = rough_j[BONE_CHILDREN.numpy()] - rough_j[parents]
+    lifter_pose = rough.extras.get("lifter_pose")
+    if lifter_pose is not None:
+        with torch.no_grad():
+            lj = body_joints(body, *lifter_pose)[0, KP_IDX].numpy()
+        lifter_bones = lj[BONE_CHILDREN.numpy()] - lj[parents]
     lengths = np.linalg.norm(rough_bones, axis=-1)
-    phi = target_foreshortening(rough_bones, valid)
+    phi_bones = lifter_bones if terms.phi_source == "lifter" and lifter_pose is not None \
+        else rough_bones
+    phi = target_foreshortening(phi_bones, valid, terms.foreshortening_transform,
+                                terms.subtract_min)
     pairs, signs, feet = regularity_targets(drawn * rough.scale, valid,
-                                            min_length=0.02, scope=terms.regularity_scope)  # < 2 cm: unreliable
+                                            min_length=0.02, scope=terms.regularity_scope,
+                                            feet=terms.regularity_feet)  # < 2 cm: unreliable
+    if terms.regularity_gate_deg is not None and len(pairs):
+        u = rough_bones / np.maximum(np.linalg.norm(rough_bones, axis=-1, keepdims=True), 1e-9)
+        c = (u[pairs[:, 0]] * u[pairs[:, 1]]).sum(-1) * signs.numpy()
+        keep = torch.as_tensor(c >= np.cos(np.radians(terms.regularity_gate_deg)))
+        pairs, signs = pairs[keep], signs[keep]
     use_contacts = terms.contacts and contacts is not None and not contacts.empty
 
     pose_model = rough.pose_model
+    if terms.start == "lifter" and lifter_pose is not None and hasattr(pose_model, "body_pose"):
+        from .rough_fit import DirectPose
+        pose_model = DirectPose(*lifter_pose)
     if pose_model is None:
         from .rough_fit import DirectPose
         pose_model = DirectPose(rough.params["global_orient"], rough.params["body_pose"])

@@ -34,21 +34,24 @@ def bone_screen_angles(bones_3d) -> np.ndarray:
     return np.arctan2(np.abs(b[..., 2]), np.maximum(planar, 1e-12)) * (length > 1e-12)
 
 
-def target_foreshortening(bones_3d, valid=None) -> np.ndarray:
+def target_foreshortening(bones_3d, valid=None, transform: bool = True,
+                          subtract_min: bool = True) -> np.ndarray:
     """phi_i = cos f(beta_i - min over the bone's half of the body), for the 17 sketch bones.
 
     bones_3d (17, 3): rough-fit bones in the viewer frame (z toward the viewer), in the order
     of ``joint_names.SKETCH_BONES``. ``valid`` (17,) bool marks drawn bones; the minimum is
     taken over drawn bones only (undrawn ones get phi = 1 and are unused downstream).
+    ``transform`` / ``subtract_min`` switch the two steps off (for ablations).
     """
     beta = bone_screen_angles(bones_3d)
     valid = np.ones(len(beta), bool) if valid is None else np.asarray(valid, bool)
     beta_n = beta.copy()
     for mask in (UPPER_MASK, LOWER_MASK):
         sel = mask & valid
-        if sel.any():
+        if sel.any() and subtract_min:
             beta_n[mask] = beta[mask] - beta[sel].min()
-    phi = np.cos(transform_angle(np.clip(beta_n, 0.0, np.pi / 2)))
+    beta_n = np.clip(beta_n, 0.0, np.pi / 2)
+    phi = np.cos(transform_angle(beta_n) if transform else beta_n)
     phi[~valid] = 1.0
     return phi
 

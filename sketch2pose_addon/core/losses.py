@@ -83,29 +83,33 @@ def _related_pairs():
     and consecutive bones of one chain (a straight drawn limb or spine stays straight)."""
     from .joint_names import mirror_name
     names = [f"{a}>{b}" for a, b in SKETCH_BONES]
-    out = set()
+    symmetric, chain = set(), set()
     for i, (a, b) in enumerate(SKETCH_BONES):
         m = f"{mirror_name(a)}>{mirror_name(b)}"
         if m != names[i] and m in names:
-            out.add(tuple(sorted((i, names.index(m)))))
+            symmetric.add(tuple(sorted((i, names.index(m)))))
         for j, (c, d) in enumerate(SKETCH_BONES):
             if c == b and not (a == "pelvis" and "hip" in b):
-                out.add(tuple(sorted((i, j))))
-    return out
+                chain.add(tuple(sorted((i, j))))
+    return symmetric, chain
 
 
-RELATED_PAIRS = _related_pairs()
+SYMMETRIC_PAIRS, CHAIN_PAIRS = _related_pairs()
+RELATED_PAIRS = SYMMETRIC_PAIRS | CHAIN_PAIRS
+PAIR_SCOPES = {"related": RELATED_PAIRS, "symmetric": SYMMETRIC_PAIRS, "chain": CHAIN_PAIRS,
+               "none": set()}
 
 
 def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_ANGLE,
-                       scope: str = "related"):
+                       scope: str = "related", feet: bool = True):
     """Which drawn bones the regularity term ties together (paper Sec. 5, "Regularity").
 
     Returns (pairs (P, 2) long, signs (P,) +1 parallel / -1 anti-parallel, feet (F,) long):
     pairs of drawn bones whose 2D lines are within ``angle`` of each other, and foot bones
     (ankle -> toe) within ``angle`` of the horizontal (the floor). Bones shorter than
     ``min_length`` (2D, same units as the input) have unreliable directions and are skipped.
-    ``scope``: "all" pairs of bones, or only "related" ones (``RELATED_PAIRS``).
+    ``scope``: "all" pairs of bones, or only "related" ones (``RELATED_PAIRS``), or only
+    "symmetric" / "chain" ones, or "none"; ``feet``: include the floor rule.
     """
     d = np.asarray(drawn_bones2d, float)
     length = np.linalg.norm(d, axis=-1)
@@ -115,12 +119,12 @@ def regularity_targets(drawn_bones2d, valid, min_length=0.0, angle=REGULARITY_AN
     cos_thr = math.cos(angle)
     for i in range(len(d)):
         for j in range(i + 1, len(d)):
-            if ok[i] and ok[j] and (scope == "all" or (i, j) in RELATED_PAIRS):
+            if ok[i] and ok[j] and (scope == "all" or (i, j) in PAIR_SCOPES[scope]):
                 c = float(u[i] @ u[j])
                 if abs(c) >= cos_thr:
                     pairs.append((i, j))
                     signs.append(1.0 if c > 0 else -1.0)
-    feet = [i for i in FOOT_BONES if ok[i] and abs(u[i, 1]) <= math.sin(angle)]
+    feet = [i for i in FOOT_BONES if feet and ok[i] and abs(u[i, 1]) <= math.sin(angle)]
     return (torch.tensor(pairs, dtype=torch.long).reshape(-1, 2),
             torch.tensor(signs, dtype=torch.float32), torch.tensor(feet, dtype=torch.long))
 

@@ -44,6 +44,9 @@ class FitOptions:
     use_regularity: bool = True
     use_naturalness: bool = True
     use_lifter: bool = True               # start from / fine-tune the learned 2D->3D lifter
+    foreshortening: str = "lifter"        # target bone-screen angles: "lifter" (the learned
+    #   lifter's prediction, trained on distorted proportions; needs the lifter) or "paper"
+    #   (the rough fit's angles through the paper's normalisation and cubic f, Sec. 4.4)
     eft: bool | None = None               # fine-tune the lifter's weights (None: from quality)
     rough_iterations: int | None = None   # None: from ``quality``
     final_iterations: int | None = None
@@ -52,6 +55,9 @@ class FitOptions:
     def check(self) -> "FitOptions":
         if self.mode not in ("sketch2pose", "reprojection"):
             raise InputError(f"unknown mode {self.mode!r} (use 'sketch2pose' or 'reprojection')")
+        if self.foreshortening not in ("lifter", "paper"):
+            raise InputError(f"unknown foreshortening {self.foreshortening!r} "
+                             "(use 'lifter' or 'paper')")
         if self.quality not in QUALITY:
             raise InputError(f"unknown quality {self.quality!r} (use 'fast' or 'paper')")
         if not np.isfinite(self.lambda_f) or self.lambda_f < 0:
@@ -178,6 +184,10 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                            regularity=options.use_regularity,
                            naturalness=options.use_naturalness,
                            contacts=options.use_contacts, lambda_f=options.lambda_f)
+        if options.foreshortening == "lifter" and lifter is not None:
+            # the lifter's angles are already calibrated to drawn proportions: no cubic f
+            terms.start = terms.phi_source = "lifter"
+            terms.foreshortening_transform = terms.subtract_min = False
         go, bp, fit_info = final_fit(kp, body, rough, terms, prior=prior,
                                      contacts=contact_terms, iterations=n_final,
                                      fast=fast_mesh, progress=stage("final fit", 0.65, 1.0),
@@ -194,6 +204,8 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t_start
     smplx = {k: v.detach().numpy().reshape(-1).astype(np.float32) for k, v in params.items()}
     extras = {"mode": options.mode, "quality": options.quality,
+              "foreshortening": (options.foreshortening if lifter is not None else "paper")
+              if not reproj else None,
               "camera": {"metres_per_pixel": float(scale),
                          "origin_px": [float(center[0]), float(center[1])]},
               "naturalness": ("lifter (EFT)" if eft else "lifter start + pose prior")

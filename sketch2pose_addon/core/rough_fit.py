@@ -141,6 +141,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     prior: a ``PosePrior`` (``neg_log_prob(body_pose)``) or None (``losses.angle_prior``).
     """
     kp = np.asarray(keypoints, float)
+    lifter_pose = None
     valid = kp[:, 2] > 0
     w = torch.tensor(np.where(valid, kp[:, 2], 0.0), dtype=torch.float32)
     size_px = keypoint_scale(kp, valid)
@@ -158,10 +159,10 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
         pose_model = LifterPose(lifter, torch.as_tensor(kp2d).float()[None],
                                 torch.as_tensor(vis).float()[None])
         B = 1
+        with torch.no_grad():
+            lifter_pose = tuple(t.detach().clone() for t in pose_model())
         if not eft:
-            with torch.no_grad():
-                go, bp = pose_model()
-            pose_model = DirectPose(go, bp)
+            pose_model = DirectPose(*lifter_pose)
     else:
         yaws = [0.0, math.pi / 2, math.pi, -math.pi / 2]
         B = len(yaws)
@@ -218,7 +219,8 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     s = float(torch.exp(log_s.detach()[best]))
     t = txy.detach()[best].numpy()
     return finish_rough_fit(body, go.detach(), bp.detach(), s, center, t, float(e[best]),
-                            pose_model, compute_vertices, extras={"e2d": float(e2d[best])})
+                            pose_model, compute_vertices,
+                            extras={"e2d": float(e2d[best]), "lifter_pose": lifter_pose})
 
 
 def smplx_params(global_orient, body_pose, transl) -> dict:

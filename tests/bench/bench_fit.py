@@ -113,6 +113,11 @@ def main():
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_fit"))
     ap.add_argument("--variants", default="exact,drawn")
     ap.add_argument("--no-lifter", action="store_true")
+    ap.add_argument("--shard", default="0/1", help="k/n: fit every n-th pose from the k-th "
+                    "(run n processes, then --merge)")
+    ap.add_argument("--merge", type=int, default=0, help="print the table of n shards")
+    ap.add_argument("--paper-f-every", type=int, default=4,
+                    help="also fit every k-th pose with the paper's cubic f (0: never)")
     ap.add_argument("--lifter", help="lifter weights other than the installed ones")
     ap.add_argument("--prior", help="pose prior weights other than the installed ones")
     args = ap.parse_args()
@@ -141,8 +146,12 @@ def main():
         j = j - j[KEYPOINT_INDEX["pelvis"]]
         cases.append({"gt": j, "exact": project(j), "drawn": project(draw_skeleton(j, rng))})
 
+    if args.merge:
+        return print_table(merge(out, args.merge), args)
     methods = {
         "full": pipeline.FitOptions(use_lifter=not args.no_lifter, quality=args.quality),
+        "full-paper-f": pipeline.FitOptions(use_lifter=not args.no_lifter, quality=args.quality,
+                                            foreshortening="paper"),
         "reprojection": pipeline.FitOptions(mode="reprojection", use_lifter=not args.no_lifter,
                                             quality=args.quality),
     }
@@ -152,9 +161,14 @@ def main():
     pipeline.pose_from_keypoints(cases[0]["exact"], IMAGE, methods["full"])   # warm up
     t_all = time.perf_counter()
     from sketch2pose_addon.core.preview import write_preview
+    k, n = map(int, args.shard.split("/"))
     for i, case in enumerate(cases):
+        if i % n != k:
+            continue
         for v in variants:
             for m, opt in methods.items():
+                if m == "full-paper-f" and (not args.paper_f_every or i % args.paper_f_every):
+                    continue
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = pipeline.pose_from_keypoints(case[v], IMAGE, opt)
                 dt = time.perf_counter() - t0
@@ -171,22 +185,44 @@ def main():
             print(f"  {i + 1}/{len(cases)} poses, {time.perf_counter() - t_all:.0f} s",
                   flush=True)
 
-    print(f"\n{len(cases)} held-out CMU poses ({args.data}), random views, "
-          f"{args.threads} threads, naturalness: {r.extras['naturalness']}")
-    print(f"{'variant':8s} {'method':13s} {'bone angle (deg)':>17s} {'median':>7s} "
+    import json
+    (out / f"stats_{k}.json").write_text(json.dumps(
+        {f"{v}|{m}": st for (v, m), st in stats.items()}))
+    print_table(stats, args, r.extras["naturalness"])
+    if args.speed:
+        speed(body, cases[:args.speed], args)
+
+
+def merge(out: Path, n: int) -> dict:
+    import json
+    stats = {}
+    for k in range(n):
+        for key, st in json.loads((out / f"stats_{k}.json").read_text()).items():
+            v, m = key.split("|")
+            agg = stats.setdefault((v, m), {q: [] for q in st})
+            for q in st:
+                agg[q] += st[q]
+    return stats
+
+
+def print_table(stats, args, naturalness="lifter start + pose prior"):
+    n = max(len(st["angle"]) for st in stats.values())
+    print(f"\n{n} held-out CMU poses ({args.data}), random views, "
+          f"{args.threads} threads, naturalness: {naturalness}")
+    print(f"{'variant':8s} {'method':13s} {'n':>4s} {'bone angle (deg)':>17s} {'median':>7s} "
           f"{'PA-MPJPE (mm)':>14s} {'s/fit':>6s} {'cpu s/fit':>9s}")
     for (v, m), st in stats.items():
         a = np.array(st["angle"])
-        print(f"{v:8s} {m:13s} {a.mean():17.1f} {np.median(a):7.1f} "
+        if not len(a):
+            continue
+        print(f"{v:8s} {m:13s} {len(a):4d} {a.mean():17.1f} {np.median(a):7.1f} "
               f"{np.mean(st['pampjpe']):14.1f} {np.mean(st['time']):6.2f} "
               f"{np.mean(st['cpu']):9.2f}")
-    for v in variants:
+    for v in sorted({v for v, _ in stats}):
         a = np.array(stats[(v, 'full')]["angle"])
         b = np.array(stats[(v, 'reprojection')]["angle"])
-        print(f"{v}: full better than reprojection on {np.mean(a < b) * 100:.0f}% of poses")
-
-    if args.speed:
-        speed(body, cases[:args.speed], args)
+        print(f"{v} (n={len(a)}): full better than reprojection on "
+              f"{np.mean(a < b) * 100:.0f}% of poses")
 
 
 def synthetic_contact_heatmap(kp: np.ndarray) -> np.ndarray:
