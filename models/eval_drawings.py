@@ -7,8 +7,9 @@
    annotated joints), on the joints each set annotates; overlays of every prediction in
    /tmp/sketchnet_eval/. Non-human drawings (char5, char6, garlic.png) must not give a
    confident figure.
-2. Held-out synthetic drawings (poses from held-out mocap clips; models/work/sketchnet/val, or
-   generated with --synth N): PCK@0.1, PCK@0.05, self-contact pixel precision / recall at 0.5,
+2. Held-out synthetic drawings (poses from held-out mocap clips; models/work/sketchnet/val_v2
+   made by ``python -m models.synth.generate --out models/work/sketchnet/val_v2 --split heldout
+   --seed 999 --shard-size 600 --max-shards 1``, or generated with --synth N): PCK@0.1, PCK@0.05, self-contact pixel precision / recall at 0.5,
    figure-classifier accuracy.
 """
 from __future__ import annotations
@@ -189,7 +190,7 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0):
 def eval_figure_rule(nets, val_dir: Path, neg_dir: Path):
     """The product's is_figure rule (classifier x joint-confidence ramp, flip-averaged) on
     held-out synthetic figures and non-figures (generate the latter with
-    ``python -m models.synth.generate --out models/work/sketchnet/calib_neg --split heldout
+    ``python -m models.synth.generate --out models/work/sketchnet/calib_neg_v2 --split heldout
     --seed 777 --shard-size 300 --max-shards 1 --neg-p 1.0``)."""
     from models.train_sketchnet import load_folder
     from sketch2pose_addon.core.keypoints import FIGURE_THRESHOLD, figure_confidence
@@ -222,7 +223,7 @@ def main(argv=None):
     ap.add_argument("--no-flip", action="store_true", help="no flip-test averaging")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--decode", choices=["structured", "argmax"], default="structured")
-    ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val")
+    ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val_v2")
     ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--json", type=Path)
@@ -250,7 +251,7 @@ def main(argv=None):
               f"{m['contact_pixel_r']:.2f}, region P {m['contact_region_p']:.2f} R {m['contact_region_r']:.2f}; "
               f"figure classifier accuracy {m['figure_acc']:.3f}")
         res["synthetic"] = m
-        fr = eval_figure_rule(nets, a.val, a.val.parent / "calib_neg")
+        fr = eval_figure_rule(nets, a.val, a.val.parent / ("calib_neg" + a.val.name[3:]))
         if fr:
             print(f"is_figure rule on held-out synthetic: {fr.get('figures', float('nan')):.3f} of "
                   f"{fr.get('figures_n', 0)} figures accepted, {fr.get('non-figures', float('nan')):.3f} of "

@@ -150,7 +150,8 @@ def paper_colour(image_bgr: np.ndarray) -> tuple:
 
 def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
                      out_w: int = NET_W) -> np.ndarray:
-    """Warp into the network frame and normalise: float32 (out_h, out_w), ink 1, paper 0."""
+    """Warp into the network frame and normalise: float32 (out_h, out_w), ink 1, paper 0
+    (grey = the darkest of the three channels)."""
     cv2 = _cv2()
     s = M[0, 0]
     src = image_bgr
@@ -159,7 +160,9 @@ def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
         src = cv2.resize(image_bgr, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
         M = M.copy()
         M[:, :2] /= f
-    gray = cv2.cvtColor(src, cv2.COLOR_BGR2GRAY) if src.ndim == 3 else src
+    # darkest channel, not luminance: yellow, pink and light-skin washes on white keep their
+    # contrast (luminance makes a yellow arm nearly paper-white); black ink is unchanged
+    gray = cv2.min(cv2.min(src[:, :, 0], src[:, :, 1]), src[:, :, 2]) if src.ndim == 3 else src
     pad = int(np.median(np.concatenate([gray[0], gray[-1], gray[:, 0], gray[:, -1]])))
     crop = cv2.warpAffine(gray, M, (out_w, out_h), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=pad)
