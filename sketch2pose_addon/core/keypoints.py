@@ -48,14 +48,18 @@ class Detection:
 
 
 # ----------------------------------------------------------------------------- framing
-def ink_mask(image_bgr: np.ndarray, max_side: int = 512):
+def ink_mask(image_bgr: np.ndarray, max_side: int = 384):
     """Binary mask of drawn marks (dark or coloured against the local paper colour), computed
     on a reduced copy. Returns (mask uint8 0/1 at reduced size, scale reduced/original)."""
     cv2 = _cv2()
     h, w = image_bgr.shape[:2]
     s = min(1.0, max_side / max(h, w))
-    small = cv2.resize(image_bgr, (max(1, round(w * s)), max(1, round(h * s))),
-                       interpolation=cv2.INTER_AREA) if s < 1.0 else image_bgr
+    if s < 1.0:
+        # area averaging only where it matters (it is slow at non-integer ratios)
+        small = cv2.resize(image_bgr, (max(1, round(w * s)), max(1, round(h * s))),
+                           interpolation=cv2.INTER_AREA if s < 0.5 else cv2.INTER_LINEAR)
+    else:
+        small = image_bgr
     if small.ndim == 2:
         small = cv2.cvtColor(small, cv2.COLOR_GRAY2BGR)
     # paper estimate: the brightest colour nearby (strokes and fills are darker than paper)
@@ -121,7 +125,9 @@ def find_figure_box(image_bgr: np.ndarray, margin: float = FRAME_MARGIN):
                 used.add(i)
                 changed = True
     # the box of the ink itself (the joined mask is fatter by the joining radius)
-    sel = np.isin(lab, list(used)) & (mask > 0)
+    keep = np.zeros(n, bool)
+    keep[list(used)] = True
+    sel = keep[lab] & (mask > 0)
     ys, xs = np.nonzero(sel)
     if len(xs):
         box = [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
