@@ -234,7 +234,7 @@ def start_generators(work: Path, n: int, first_seed: int):
         seed = first_seed + i
         logf = open(work / f"gen_{seed}.log", "a")
         cmd = [sys.executable, "-m", "models.synth.generate", "--out", str(work / "shards"),
-               "--split", "train", "--seed", str(seed), "--shard-size", "500"]
+               "--split", "train", "--seed", str(seed), "--shard-size", "500", "--keep", "200"]
         procs.append(subprocess.Popen(cmd, cwd=str(ROOT), stdout=logf, stderr=subprocess.STDOUT,
                                       env=dict(os.environ, OMP_NUM_THREADS="1")))
     return procs

@@ -485,7 +485,7 @@ class Generator:
 
 # ----------------------------------------------------------------------------- CLI
 def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None,
-                 neg_p: float = 0.12):
+                 neg_p: float = 0.12, keep: int | None = None):
     out.mkdir(parents=True, exist_ok=True)
     gen = Generator(split=split, seed=seed, neg_p=neg_p)
     k = 0
@@ -504,6 +504,10 @@ def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: 
         print(f"{time.strftime('%H:%M:%S')} wrote {name.name}: {shard_size} samples in {dt:.1f}s "
               f"({shard_size / dt:.1f}/s)", flush=True)
         k += 1
+        if keep:   # bounded disk use for a generator left running: drop the oldest shards
+            files = sorted(out.glob("shard_*.npz"), key=os.path.getmtime)
+            for f in files[:max(0, len(files) - keep)]:
+                f.unlink(missing_ok=True)
 
 
 def preview(path: str, n: int, seed: int, split: str):
@@ -542,6 +546,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=24)
     ap.add_argument("--bench", type=int)
     ap.add_argument("--neg-p", type=float, default=0.12, help="fraction of non-figure samples")
+    ap.add_argument("--keep", type=int, help="keep only the newest N shards in --out")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
@@ -555,7 +560,7 @@ def main(argv=None):
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
     if a.out:
-        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p)
+        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep)
 
 
 if __name__ == "__main__":
