@@ -362,15 +362,20 @@ class Generator:
     def _stick(self, layer, kp2, head, proj, rng, st, drawn):
         w = max(1.0, st["width"] * rng.uniform(0.8, 1.6))
         v = st["value"]
-        variant = rng.random()
+        if rng.random() < 0.4:
+            # children's stick figure: arms start on the neck line and legs at the pelvis, no
+            # shoulder or hip bar; the shoulders / hips are then marked where the lines start
+            for sh, el, root in (("left_shoulder", "left_elbow", "neck"), ("right_shoulder", "right_elbow", "neck"),
+                                 ("left_hip", "left_knee", "pelvis"), ("right_hip", "right_knee", "pelvis")):
+                r0 = kp2[KP[root]] + (rng.uniform(0.0, 0.3) * (kp2[KP["pelvis"]] - kp2[KP["neck"]])
+                                      if root == "neck" else 0.0)
+                kp2[KP[sh]] = r0 + 0.12 * (kp2[KP[el]] - r0)
         for a, b in SKETCH_BONE_INDICES:
             if not (drawn[a] and drawn[b]):
                 continue
             name_b = KEYPOINT_NAMES[b]
             if name_b == "head":
                 continue
-            if variant < 0.4 and name_b in ("left_shoulder", "right_shoulder", "left_hip", "right_hip", "spine"):
-                pass
             pts = np.array([kp2[a], kp2[b]], np.float32)
             pts += rng.normal(0, 0.8 * st["wobble"] + 0.2, size=pts.shape)
             if st["overshoot"] > 0:
