@@ -5,6 +5,9 @@
     .venv/bin/python models/train_prior.py                   # both; ~20 min on 1 thread
     .venv/bin/python models/train_prior.py --only prior      # just the GMM (~2 min)
     .venv/bin/python models/train_prior.py --eval-only       # re-evaluate the committed files
+    .venv/bin/python models/train_prior.py --only lifter --finetune-proportions \
+        --steps 7000 --lr 3e-4 --max-minutes 14 --no-eft     # drawn-proportion fine-tune (~6 min)
+    .venv/bin/python models/train_prior.py --drawings-check models/pose_lifter.pt [OTHER.pt]
 
 Writes ``models/pose_lifter.pt`` and ``models/pose_prior.pt`` (committed), logs and checkpoints
 in ``models/work/`` (``train_prior.log``, ``lifter_ckpt.pt``), and the evaluation table in
@@ -139,8 +142,52 @@ def distort(kp3d, gen, sigma=0.15, cartoon_p=0.5, head=None):
     return out
 
 
+# Whole-group proportion ranges of drawn figures (children's drawings, cartoons: short legs,
+# wide shoulders, big heads). Each group's bones get one common scale (log-uniform in the range).
+GROUPS = {
+    "legs": ([("left_hip", "left_knee"), ("left_knee", "left_ankle"),
+              ("right_hip", "right_knee"), ("right_knee", "right_ankle")], (0.45, 1.25)),
+    "torso": ([("pelvis", "spine"), ("spine", "neck")], (0.6, 1.3)),
+    "arms": ([("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+              ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist")], (0.6, 1.3)),
+    "shoulders": ([("neck", "left_shoulder"), ("neck", "right_shoulder")], (0.8, 1.7)),
+    "hips": ([("pelvis", "left_hip"), ("pelvis", "right_hip")], (0.8, 1.7)),
+    "head": ([("neck", "head")], (1.0, 2.5)),
+}
+# a fixed "cartoon" figure for the evaluation: short legs and torso, wide shoulders, big head
+CARTOON = {"legs": 0.55, "torso": 0.8, "arms": 0.85, "shoulders": 1.4, "hips": 1.3, "head": 2.0}
+
+
+def distort_groups(kp3d, gen, sigma=0.08, fixed=None):
+    """Group proportion distortion of the 3D skeleton (B, 18, 3): legs, torso, arms, shoulder
+    and hip widths, head scaled as wholes (``fixed``: {group: scale} instead of random), then a
+    small per-bone log-normal (``sigma``). Applied to the 3D bone vectors before projection, so
+    the label stays the natural pose while the drawn proportions vary."""
+    B = kp3d.shape[0]
+    bone_i = {b: i for i, b in enumerate(SKETCH_BONES)}
+    logs = torch.randn(B, len(SKETCH_BONES), generator=gen) * sigma
+    for g, (bones, (lo, hi)) in GROUPS.items():
+        if fixed is not None:
+            common = torch.full((B,), math.log(fixed[g]))
+        else:
+            common = math.log(lo) + torch.rand(B, generator=gen) * (math.log(hi) - math.log(lo))
+        for a, b in bones:
+            side = torch.randn(B, generator=gen) * (0.03 if fixed is None else 0.0)
+            logs[:, bone_i[(a, b)]] += common + side
+        if g == "legs" and fixed is None:             # sometimes the two legs differ
+            odd = torch.rand(B, generator=gen) < 0.1
+            extra = torch.randn(B, generator=gen) * 0.2 * odd
+            for a, b in bones[:2]:
+                logs[:, bone_i[(a, b)]] += extra
+    s = torch.exp(logs)
+    out = kp3d.clone()
+    for i, (a, b) in enumerate(SKETCH_BONE_INDICES):     # parents come first
+        out[:, b] = out[:, a] + s[:, i, None] * (kp3d[:, b] - kp3d[:, a])
+    return out
+
+
 def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, drop_p=0.03,
-               mirror=True, views=None, drawn=None, head=None):
+               mirror=True, views=None, drawn=None, head=None, group_p=0.0):
     """Synthetic lifter inputs/targets for the poses idx."""
     B = len(idx)
     go, bp = ps.go[idx], ps.bp[idx]
@@ -155,8 +202,16 @@ def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, dro
     joints = sk.joints(R)
     kp3d = joints[:, P.KEYPOINT_IDX]
     if drawn is None:
-        use = torch.rand(B, generator=gen) < drawn_p
-        kp3d = torch.where(use[:, None, None], distort(kp3d, gen), kp3d)
+        u = torch.rand(B, generator=gen)
+        use = u < drawn_p
+        kp3d_d = distort(kp3d, gen)
+        if group_p > 0:                               # the first group_p share: group scales
+            kp3d_d = torch.where((u < group_p)[:, None, None], distort_groups(kp3d, gen), kp3d_d)
+        kp3d = torch.where(use[:, None, None], kp3d_d, kp3d)
+    elif drawn == "cartoon":
+        kp3d = distort_groups(kp3d, gen, sigma=0.0, fixed=CARTOON)
+    elif drawn == "groups":
+        kp3d = distort_groups(kp3d, gen)
     elif drawn:
         kp3d = distort(kp3d, gen, cartoon_p=1.0, head=head)
     vis = (torch.rand(B, 18, generator=gen) > drop_p).float()
@@ -259,6 +314,46 @@ def train_lifter(ps, sk, args):
     return net
 
 
+def finetune_lifter(ps, sk, args, start_path):
+    """Fine-tune an existing lifter with group proportion augmentation (``--finetune-proportions``):
+    per batch ~25 % exact projections, ~25 % per-bone log-normal drawn, ~50 % group scales."""
+    gen = torch.Generator().manual_seed(11)
+    net = P.load_lifter(start_path)
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    steps = args.steps
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=steps,
+                                                pct_start=0.05, final_div_factor=20)
+    vgen = torch.Generator().manual_seed(123)
+    vidx = ps.test_cmu[torch.randint(len(ps.test_cmu), (1024,), generator=vgen).numpy()]
+    vb_drawn = make_batch(ps, sk, vidx, vgen, drop_p=0.0)
+    vb_cart = make_batch(ps, sk, vidx, vgen, drop_p=0.0, drawn="cartoon")
+    t0 = time.time()
+    run = 0.0
+    for step in range(steps):
+        net.train()
+        idx = ps.train[torch.multinomial(ps.weights, args.batch, replacement=True,
+                                         generator=gen).numpy()]
+        kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drawn_p=0.75, group_p=0.5)
+        loss, _, _ = lifter_loss(net, sk, kp2d, vis, R, j)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        run = 0.98 * run + 0.02 * loss.item() if step else loss.item()
+        el = time.time() - t0
+        if (step + 1) % 250 == 0 or step + 1 == steps:
+            net.eval()
+            with torch.no_grad():
+                _, _, vj = lifter_loss(net, sk, *vb_drawn)
+                _, _, vc = lifter_loss(net, sk, *vb_cart)
+            log(f"finetune step {step + 1}/{steps} loss {run:.4f} | val joints drawn "
+                f"{vj * 1000:.1f} mm cartoon {vc * 1000:.1f} mm | {el:.0f} s")
+        if args.max_minutes and el > args.max_minutes * 60:
+            log(f"finetune: time budget reached at step {step + 1}")
+            break
+    return net
+
+
 def save_lifter(net, path):
     torch.save({"config": {"hidden": net.hidden, "blocks": net.blocks},
                 "state_dict": {k: v.detach().clone() for k, v in net.state_dict().items()},
@@ -271,11 +366,12 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
     res = {}
     net.eval()
     for name, idxs in (("cmu", ps.test_cmu), ("augmented", ps.test_aug)):
-        for variant in ("exact", "drawn"):
+        for variant in ("exact", "drawn", "cartoon", "groups"):
             gen = torch.Generator().manual_seed(7)
             idx = idxs[torch.randint(len(idxs), (n,), generator=gen).numpy()]
+            drawn = {"exact": False, "drawn": True}.get(variant, variant)
             kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drop_p=0.0, mirror=False,
-                                         drawn=(variant == "drawn"), head=0.3,
+                                         drawn=drawn, head=0.3,
                                          noise=0.0 if variant == "exact" else 0.01)
             with torch.no_grad():
                 jp = sk.joints(net(kp2d, vis)["rotmats"])
@@ -302,6 +398,8 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
                              "bone_angle_deg": ang.mean().item(), "n": n}
                 log(f"lifter held-out {mkey:40s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
                     f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
+    if not eft_n:
+        return res
     # EFT-style fine-tuning (150 Adam iterations on E_2D) on a few held-out projections
     times = []
     for variant in ("exact", "drawn"):
@@ -348,6 +446,53 @@ def eft(net, sk, kp2d, vis, iters=150, lr=1e-4):
     with torch.no_grad():
         j1 = sk.joints(f(kp2d, vis)["rotmats"])
     return j0, j1
+
+
+DRAWINGS = ROOT.parent / "shared" / "data" / "drawings"
+
+
+def drawing_keypoints():
+    """The annotated real drawings (validation only, never training) as (name, (18, 3) px+conf):
+    animated_drawings char1-char4 (json names = ours; feet = ankles, so toes are left out) and
+    the watercolour lady frames ("torso" = spine, no neck)."""
+    from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
+    files = [DRAWINGS / "animated_drawings" / f"char{i}" / "texture.png.json" for i in range(1, 5)]
+    files += sorted((DRAWINGS / "charactergan_lady").glob("*.png.json"))
+    out = []
+    for f in files:
+        if not f.exists():
+            continue
+        k = dict(json.loads(f.read_text())["keypoints"])
+        if "torso" in k:
+            k["spine"] = k.pop("torso")
+        kp = np.zeros((18, 3))
+        for i, n in enumerate(KEYPOINT_NAMES):
+            if n in k and not n.endswith("toe"):
+                kp[i] = [k[n][0], k[n][1], 1.0]
+        name = f.parent.name if f.parent.name.startswith("char") and "lady" not in str(f) \
+            else "lady/" + f.name.split(".")[0]
+        out.append((name, kp))
+    return out
+
+
+def drawing_tilts(net, sk):
+    """Out-of-image-plane angle (deg, + toward the viewer) of the lifter's torso (pelvis->neck)
+    and legs (hip->ankle, mean of both) on each real drawing: upright figures drawn frontally
+    or in profile should be near 0; "leaning back" shows as a large torso angle."""
+    from sketch2pose_addon.core.joint_names import SMPLX_JOINT_NAMES as N
+    res = {}
+    for name, kp in drawing_keypoints():
+        k, v, _, _ = P.normalize_keypoints(kp)
+        with torch.no_grad():
+            j = sk.joints(net(torch.as_tensor(k)[None], torch.as_tensor(v)[None])["rotmats"])[0]
+
+        def ang(a, b):
+            d = j[N.index(b)] - j[N.index(a)]
+            return math.degrees(math.asin(float(d[2] / d.norm())))
+        torso = ang("pelvis", "neck")
+        legs = 0.5 * (ang("left_hip", "left_ankle") + ang("right_hip", "right_ankle"))
+        res[name] = {"torso_deg": torso, "legs_deg": legs}
+    return res
 
 
 # ---------------------------------------------------------------------------------------------
@@ -466,9 +611,31 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--data", default=str(DATA))
+    ap.add_argument("--finetune-proportions", action="store_true",
+                    help="fine-tune the committed lifter with group proportion augmentation "
+                         "(use with --only lifter --steps 6000 --lr 2e-4 --max-minutes 14)")
+    ap.add_argument("--max-minutes", type=float, default=0.0)
+    ap.add_argument("--drawings-check", nargs="+", metavar="LIFTER",
+                    help="print the torso/leg depth tilts of these lifter files on the real "
+                         "drawings (validation only) and exit")
+    ap.add_argument("--no-eft", action="store_true", help="skip the EFT part of the evaluation")
     ap.add_argument("--out-dir", default=str(ROOT / "models"))
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.drawings_check:
+        sk = Skeleton()
+        tab = {p_: drawing_tilts(P.load_lifter(p_), sk) for p_ in args.drawings_check}
+        names = list(next(iter(tab.values())))
+        print("drawing " + "".join(f"| {Path(p_).parent.name}/{Path(p_).name}: torso, legs "
+                                   for p_ in tab))
+        for n in names:
+            print(f"{n:10s} " + "".join(
+                f"| {tab[p_][n]['torso_deg']:6.1f} {tab[p_][n]['legs_deg']:6.1f} " for p_ in tab))
+        for p_ in tab:
+            t = np.array([abs(x["torso_deg"]) for x in tab[p_].values()])
+            lg = np.array([abs(x["legs_deg"]) for x in tab[p_].values()])
+            print(f"{p_}: mean |torso| {t.mean():.1f} deg, mean |legs| {lg.mean():.1f} deg")
+        return
     WORK.mkdir(parents=True, exist_ok=True)
     LOG = open(WORK / "train_prior.log", "a")
     log(f"=== train_prior {' '.join(sys.argv[1:])}  ({time.strftime('%Y-%m-%d %H:%M')})")
@@ -477,7 +644,8 @@ def main():
     log(f"{len(ps.train)} training poses, {len(ps.test_cmu)} held-out CMU poses, "
         f"{len(ps.test_aug)} held-out augmented")
     results = {}
-    eval_path = WORK / "prior_eval.json"
+    eval_path = (WORK / "prior_eval.json" if Path(args.out_dir) == ROOT / "models"
+                 else Path(args.out_dir) / "prior_eval.json")
     if eval_path.exists():
         results = json.loads(eval_path.read_text())
     lifter_path = Path(args.out_dir) / P.LIFTER_FILE
@@ -503,10 +671,15 @@ def main():
 
     if args.only in (None, "lifter"):
         if not args.eval_only:
-            net = train_lifter(ps, sk, args)
+            if args.finetune_proportions:
+                start = lifter_path if lifter_path.exists() else ROOT / "models" / P.LIFTER_FILE
+                net = finetune_lifter(ps, sk, args, start)
+            else:
+                net = train_lifter(ps, sk, args)
             save_lifter(net, lifter_path)
             log(f"lifter written to {lifter_path}")
-        results["lifter"] = eval_lifter(P.load_lifter(lifter_path), ps, sk)
+        results["lifter"] = eval_lifter(P.load_lifter(lifter_path), ps, sk,
+                                        eft_n=0 if args.no_eft else 40)
     eval_path.write_text(json.dumps(results, indent=1))
     log(f"evaluation in {eval_path}")
 

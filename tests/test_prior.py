@@ -262,3 +262,35 @@ LIFTER_PA_MM = 70.0
 LIFTER_BONE_DEG = 20.0
 LIFTER_MEAN_PA_MM = 45.0
 LIFTER_MEAN_BONE_DEG = 11.0
+
+
+# examples/char1.png (a child's drawing: legs x0.7, shoulders x1.8, hips x2.2, head x3.8 the
+# torso-relative lengths of the body), its annotated joints in pixels. Drawn frontally, standing.
+CHAR1 = {"head": (231, 119), "neck": (247, 232), "pelvis": (264, 397),
+         "left_shoulder": (343, 218), "left_elbow": (396, 245), "left_wrist": (449, 278),
+         "right_shoulder": (151, 245), "right_elbow": (99, 278), "right_wrist": (46, 311),
+         "left_hip": (337, 390), "left_knee": (376, 456), "left_ankle": (409, 549),
+         "right_hip": (191, 404), "right_knee": (165, 476), "right_ankle": (138, 556)}
+
+
+def depth_tilts(j):
+    """Out-of-image-plane angles (deg, + toward the viewer) of the torso (pelvis->neck) and the
+    legs (hip->ankle), joints (22, 3) in the viewer frame."""
+    def tilt(a, b):
+        d = j[SMPLX_INDEX[b]] - j[SMPLX_INDEX[a]]
+        return math.degrees(math.asin(float(d[2] / d.norm())))
+    return np.array([tilt("pelvis", "neck"), tilt("left_hip", "left_ankle"),
+                     tilt("right_hip", "right_ankle")])
+
+
+def test_lifter_keeps_a_figure_with_child_proportions_upright(body, lifter):
+    # Short legs and wide shoulders must not read as foreshortening (the figure lying back with
+    # its legs toward the viewer). Committed lifter (proportion fine-tune): torso -6.5 deg, legs
+    # +3.5 deg on average; the lifter before that fine-tune: torso -11.3, legs +32.9.
+    from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
+    kp = np.array([[*CHAR1[n], 1.0] if n in CHAR1 else [0, 0, 0] for n in KEYPOINT_NAMES])
+    kp2d, vis, _, _ = P.normalize_keypoints(kp)
+    with torch.no_grad():
+        o = lifter(torch.as_tensor(kp2d)[None], torch.as_tensor(vis)[None])
+    torso, left, right = depth_tilts(skeleton_joints(body, o["global_orient"], o["body_pose"])[0])
+    assert abs(torso) < 10.0 and abs(left + right) / 2 < 12.0, (torso, left, right)
