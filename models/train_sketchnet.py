@@ -257,6 +257,9 @@ def main(argv=None):
     ap.add_argument("--ckpt-min", type=float, default=5.0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--val", type=Path, help="validation shards (default <work>/val)")
+    ap.add_argument("--reset-best", action="store_true", help="on resume, forget the best score "
+                    "(the validation set changed)")
     ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU)")
     a = ap.parse_args(argv)
 
@@ -286,11 +289,13 @@ def main(argv=None):
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["opt"])
         step, best, seen = ck["step"], ck.get("best", -1.0), ck.get("seen", 0)
+        if a.reset_best:
+            best = -1.0
         log(f"resumed from {last} at step {step} ({seen} images seen, best {best:.3f})")
     log(f"params {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M, device {device}, "
         f"threads {a.threads}, batch {a.batch}")
 
-    val = load_folder(work / "val")
+    val = load_folder(a.val or (work / "val"))
     if val is None:
         log("no validation shards in <work>/val: validation skipped")
     pool = Pool(work / "shards", a.pool)
