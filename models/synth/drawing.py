@@ -8,7 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .body import ADJ, N_PARTS, P_ID
+from .body import ADJ, N_PARTS
 
 INK_COLOURS = [(20, 20, 20), (40, 40, 40), (90, 90, 90), (120, 60, 20), (30, 30, 140),
                (20, 80, 20), (150, 60, 120), (60, 60, 60), (10, 10, 10), (160, 40, 40)]

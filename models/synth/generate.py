@@ -444,17 +444,15 @@ class Generator:
                     D.draw_polyline(layer, np.array([n[:2], n[:2] - 0.15 * r * up[:2]], np.float32), w, v)
         elif fwd[2] > -0.35:
             e = c + r * (0.7 * fwd + 0.2 * up)
-            side = np.sign(fwd[0]) if abs(fwd[0]) > 1e-3 else 1.0
             cv2.circle(layer, (int(round(e[0] * 16)), int(round(e[1] * 16))), int(dot * 16), int(v), -1,
                        cv2.LINE_AA, shift=4)
             tip = c + r * (1.12 * fwd)
             D.draw_polyline(layer, np.array([c[:2] + r * (0.95 * fwd[:2] + 0.1 * up[:2]), tip[:2],
                                              c[:2] + r * (0.95 * fwd[:2] - 0.15 * up[:2])], np.float32), w, v)
-            del side
         else:
             if label is not None:
                 m = label == B.P_ID["head"]
-                if label is not None and (label == B.P_ID["hair"]).any():
+                if (label == B.P_ID["hair"]).any():
                     m = m | (label == B.P_ID["hair"])
             else:
                 yy, xx = np.mgrid[0:layer.shape[0], 0:layer.shape[1]]
