@@ -115,6 +115,7 @@ def main():
     ap.add_argument("--no-lifter", action="store_true")
     ap.add_argument("--shard", default="0/1", help="k/n: fit every n-th pose from the k-th "
                     "(run n processes, then --merge)")
+    ap.add_argument("--speed-only", action="store_true", help="only the fast/paper timing")
     ap.add_argument("--merge", type=int, default=0, help="print the table of n shards")
     ap.add_argument("--paper-f-every", type=int, default=4,
                     help="also fit every k-th pose with the paper's cubic f (0: never)")
@@ -148,6 +149,8 @@ def main():
 
     if args.merge:
         return print_table(merge(out, args.merge), args)
+    if args.speed_only:
+        return speed(body, cases[:args.speed], args)
     methods = {
         "full": pipeline.FitOptions(use_lifter=not args.no_lifter, quality=args.quality),
         "full-paper-f": pipeline.FitOptions(use_lifter=not args.no_lifter, quality=args.quality,
