@@ -99,7 +99,12 @@ def parse_args(argv=None):
                     help="also write DIR/<stem>_preview.png (fit over sketch, body front/side)")
     ap.add_argument("--no-contacts", action="store_true", help="switch off the contact terms")
     ap.add_argument("--lambda-f", type=float, default=10.0, help="foreshortening weight")
-    ap.add_argument("--quality", choices=("fast", "paper"), default="fast")
+    ap.add_argument("--quality", choices=("fast", "paper"), default="fast",
+                    help="fast: lifter start + pose prior, decimated contact mesh; paper: the "
+                         "paper's way (EFT, full mesh, cubic foreshortening transform f)")
+    ap.add_argument("--foreshortening", choices=("lifter", "paper"), default=None,
+                    help="where the target bone foreshortening comes from: the learned lifter, "
+                         "or the rough fit through the paper's cubic f (default: from --quality)")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     args = ap.parse_args(argv)
     if args.keypoints and len(args.keypoints) not in (1, len(args.images)):
@@ -142,7 +147,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(max(1, args.threads))
     from .core.pipeline import FitOptions
     options = FitOptions(mode=args.mode, lambda_f=args.lambda_f,
-                         use_contacts=not args.no_contacts, quality=args.quality)
+                         use_contacts=not args.no_contacts, quality=args.quality,
+                         foreshortening=args.foreshortening)
     out_dir = Path(args.out)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -70,8 +70,10 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
         default=True)
     quality: EnumProperty(
         name="Quality", description="Speed of the fit",
-        items=[("FAST", "Fast", "Fewer iterations on the decimated contact mesh: a second or two"),
-               ("PAPER", "Paper", "The paper's iteration counts on the full mesh: slower")],
+        items=[("FAST", "Fast", "The learned lifter starts the fit and sets the foreshortening; "
+                 "contacts on the decimated contact mesh: a second or two"),
+               ("PAPER", "Paper-faithful", "The paper's way: the lifter fine-tuned per sketch "
+                 "(EFT), the cubic foreshortening transform f, contacts on the full mesh: slower")],
         default="FAST")
 
     left_hand_preset: EnumProperty(name="Left Hand", items=_HAND_ITEMS, default="FITTED",

@@ -25,10 +25,14 @@ MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
 # Per quality level. "paper": the paper's way — EFT (the lifter's weights optimised, 150 rough
 # + 60 final iterations), the full mesh skinned for the contact terms. "fast": the lifter's
 # prediction starts a direct pose optimisation under the learned prior (same iteration
-# counts), contact terms on the decimated contact mesh. Costs: tests/bench/README.md.
+# counts), contact terms on the decimated contact mesh, foreshortening targets from the lifter.
+# "paper" also takes its foreshortening targets through the paper's cubic f (Sec. 4.4).
+# Costs and accuracy of both: tests/bench/README.md.
 QUALITY = {
-    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True, "eft": False},
-    "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False, "eft": True},
+    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True, "eft": False,
+             "foreshortening": "lifter"},
+    "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False, "eft": True,
+              "foreshortening": "paper"},
 }
 
 
@@ -44,9 +48,10 @@ class FitOptions:
     use_regularity: bool = True
     use_naturalness: bool = True
     use_lifter: bool = True               # start from / fine-tune the learned 2D->3D lifter
-    foreshortening: str = "lifter"        # target bone-screen angles: "lifter" (the learned
+    foreshortening: str | None = None     # target bone-screen angles: "lifter" (the learned
     #   lifter's prediction, trained on distorted proportions; needs the lifter) or "paper"
-    #   (the rough fit's angles through the paper's normalisation and cubic f, Sec. 4.4)
+    #   (the rough fit's angles through the paper's normalisation and cubic f, Sec. 4.4);
+    #   None: from ``quality``
     eft: bool | None = None               # fine-tune the lifter's weights (None: from quality)
     rough_iterations: int | None = None   # None: from ``quality``
     final_iterations: int | None = None
@@ -55,7 +60,7 @@ class FitOptions:
     def check(self) -> "FitOptions":
         if self.mode not in ("sketch2pose", "reprojection"):
             raise InputError(f"unknown mode {self.mode!r} (use 'sketch2pose' or 'reprojection')")
-        if self.foreshortening not in ("lifter", "paper"):
+        if self.foreshortening not in (None, "lifter", "paper"):
             raise InputError(f"unknown foreshortening {self.foreshortening!r} "
                              "(use 'lifter' or 'paper')")
         if self.quality not in QUALITY:
@@ -63,6 +68,11 @@ class FitOptions:
         if not np.isfinite(self.lambda_f) or self.lambda_f < 0:
             raise InputError(f"lambda_f must be a non-negative number, not {self.lambda_f}")
         return self
+
+    def foreshortening_source(self) -> str:
+        if self.foreshortening is not None:
+            return self.foreshortening
+        return QUALITY[self.quality]["foreshortening"]
 
     def iterations(self) -> tuple[int, int]:
         q = QUALITY[self.quality]
@@ -184,7 +194,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                            regularity=options.use_regularity,
                            naturalness=options.use_naturalness,
                            contacts=options.use_contacts, lambda_f=options.lambda_f)
-        if options.foreshortening == "lifter" and lifter is not None:
+        if options.foreshortening_source() == "lifter" and lifter is not None:
             # the lifter's angles are already calibrated to drawn proportions: no cubic f
             terms.start = terms.phi_source = "lifter"
             terms.foreshortening_transform = terms.subtract_min = False
@@ -204,7 +214,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t_start
     smplx = {k: v.detach().numpy().reshape(-1).astype(np.float32) for k, v in params.items()}
     extras = {"mode": options.mode, "quality": options.quality,
-              "foreshortening": (options.foreshortening if lifter is not None else "paper")
+              "foreshortening": (options.foreshortening_source() if lifter is not None else "paper")
               if not reproj else None,
               "camera": {"metres_per_pixel": float(scale),
                          "origin_px": [float(center[0]), float(center[1])]},
