@@ -19,7 +19,7 @@ from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SMPLX_INDEX,  # 
                                                 SMPLX_JOINT_NAMES, SMPLX_PARENTS)
 
 ROOT = Path(__file__).resolve().parent.parent
-SKETCH = ROOT / "examples" / "char1.png"
+SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 
 
 def networks_installed():
@@ -30,7 +30,7 @@ def networks_installed():
 def joints_file(tmp_path_factory):
     """char1's hand-made joints as an 18-name joints file (the annotation's AnimatedDrawings
     names map one to one; it has no chest and no toes, which count as not drawn)."""
-    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
           if n in ann and not n.endswith("_toe")}
     path = tmp_path_factory.mktemp("joints") / "char1_joints.json"

@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("bpy")
 
 ROOT = Path(__file__).resolve().parent.parent
-SKETCH = ROOT / "examples" / "char1.png"
+SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 
 
 def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
@@ -23,7 +23,7 @@ def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
     (images / "torn.png").write_bytes(SKETCH.read_bytes()[:3000])
     args = [str(p) for p in sorted(images.iterdir())]
     # the hand-made joints: batch behaviour, not the networks' accuracy
-    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
           if n in ann and not n.endswith("_toe")}
     joints = tmp_path / "char1_joints.json"

@@ -12,9 +12,9 @@ from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SMPLX_JOINT_NAME
                                                 SMPLX_PARAM_SIZES)
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "examples" / "char1.png"
+EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 
-# char1's drawn joints (examples/char1.annotation.json), in the 18-keypoint names
+# char1's drawn joints (sketch2pose_addon/examples/char1.annotation.json), in the 18-keypoint names
 CHAR1 = {"head": [231, 119], "neck": [247, 232], "pelvis": [264, 397],
          "left_shoulder": [343, 218], "left_elbow": [396, 245], "left_wrist": [449, 278],
          "right_shoulder": [151, 245], "right_elbow": [99, 278], "right_wrist": [46, 311],

@@ -264,7 +264,7 @@ LIFTER_MEAN_PA_MM = 45.0
 LIFTER_MEAN_BONE_DEG = 11.0
 
 
-# examples/char1.png (a child's drawing: legs x0.7, shoulders x1.8, hips x2.2, head x3.8 the
+# sketch2pose_addon/examples/char1.png (a child's drawing: legs x0.7, shoulders x1.8, hips x2.2, head x3.8 the
 # torso-relative lengths of the body), its annotated joints in pixels. Drawn frontally, standing.
 CHAR1 = {"head": (231, 119), "neck": (247, 232), "pelvis": (264, 397),
          "left_shoulder": (343, 218), "left_elbow": (396, 245), "left_wrist": (449, 278),

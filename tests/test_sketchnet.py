@@ -14,7 +14,7 @@ from sketch2pose_addon.core.keypoints import (NET_H, NET_W, SketchNetworks, find
                                               letterbox_transform)
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "examples" / "char1.png"
+EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 MODEL = ROOT / "models" / "sketch_keypoints.onnx"
 MOCAP = Path("/work/shared/data/mocap/cmu_poses.npz")
 KI = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
@@ -30,7 +30,7 @@ def nets():
 
 
 def _annotation():
-    kp = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    kp = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     return {k: np.array(kp[k], float) for k in EVAL}
 
 

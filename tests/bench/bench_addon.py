@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent.parent
-SKETCH = ROOT / "examples" / "char1.png"
+SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 NETWORKS = False
 NAMES = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
          "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
@@ -39,7 +39,7 @@ def joints_file(tmp: Path) -> str:
     """The hand-made joints of char1 (``--networks``: '' = let the networks read the sketch)."""
     if NETWORKS:
         return ""
-    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     path = tmp / "char1_joints.json"
     path.write_text(json.dumps({"keypoints": {n: ann[n] for n in NAMES}}))
     return str(path)

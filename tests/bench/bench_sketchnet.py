@@ -43,7 +43,7 @@ def main():
     t = time.perf_counter()
     nets = SketchNetworks(threads=a.threads)
     print(f"session creation: {1000 * (time.perf_counter() - t):.0f} ms (once per process)")
-    img = load_image(ROOT / "examples" / "char1.png")
+    img = load_image(ROOT / "sketch2pose_addon" / "examples" / "char1.png")
     rows = []
     for flip in (True, False):
         med, p90 = timeit(lambda: nets.detect(img, flip_test=flip), a.n)

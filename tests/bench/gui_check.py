@@ -8,7 +8,7 @@ Run by hand (Debian's Blender 3.4 as a legacy add-on, under Xvfb):
         -s "-screen 0 1600x900x24" blender --factory-startup --enable-event-simulate \\
         --python tests/bench/gui_check.py
 
-It enables the add-on, presses "Pose from Sketch" on examples/char1.png through the event
+It enables the add-on, presses "Pose from Sketch" on sketch2pose_addon/examples/char1.png through the event
 loop, measures how late a 10 ms main-thread timer gets while the job runs (the longest the UI
 is blocked), checks one undo step removes the whole result and redo brings it back, sets a
 hand preset and a head turn, and writes to $S2P_OUT: gui_panel.png (screenshot of the window
@@ -27,12 +27,12 @@ import bpy
 ROOT = Path(__file__).resolve().parent.parent.parent
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui"))
 OUT.mkdir(parents=True, exist_ok=True)
-SKETCH = ROOT / "examples" / "char1.png"
+SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 report = {"blender": bpy.app.version_string, "python": sys.version.split()[0]}
 
 
 def joints_file():
-    ann = json.loads((ROOT / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
              "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
              "left_ankle", "right_hip", "right_knee", "right_ankle")
