@@ -6,18 +6,9 @@ from . import operators
 
 def _retarget_box():
     """The retarget package's panel box, when it is installed beside the add-on."""
-    try:
-        from . import retarget as rt               # bundled inside the extension
-    except ImportError:
-        try:
-            import retarget as rt                  # a checkout: the repo's retarget/
-        except ImportError:
-            return None
-    try:
-        from importlib import import_module
-        return getattr(import_module(rt.__name__ + ".blender_ui"), "draw_retarget_box", None)
-    except ImportError:
-        return None
+    from . import _retarget_ui
+    ui = _retarget_ui()
+    return getattr(ui, "draw_retarget_box", None) if ui is not None else None
 
 
 def draw_progress(layout, status, text=None):
