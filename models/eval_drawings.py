@@ -138,8 +138,8 @@ def make_grid(tiles, h, cols=6):
     return np.vstack([np.hstack(rs[i:i + cols]) for i in range(0, len(rs), cols)])
 
 
-def eval_synth(nets, val_dir: Path, n_generate: int = 0):
-    from models.train_sketchnet import contact_maps, load_folder, pck
+def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
+    from models.train_sketchnet import contact_maps, contact_region_pr, load_folder, pck
     if n_generate:
         from models.synth.generate import Generator
         g = Generator(split="heldout", seed=4242)
@@ -149,14 +149,14 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0):
         val = load_folder(val_dir)
     preds, figs, cps = [], [], []
     for i in range(0, len(val["image"]), 32):
-        x = (val["image"][i:i + 32].astype(np.float32) / 255.0)[:, None]
-        out = nets.run_crop(x)
-        for hm in out["heatmaps"]:
+        x = val["image"][i:i + 32].astype(np.float32) / 255.0
+        hms, con, fig = nets.infer(x, flip)
+        for hm in hms:
             kp = decode_structured(hm) if nets.structured else decode_heatmaps(hm)
             kp[:, :2] *= STRIDE
             preds.append(kp)
-        figs.append(1 / (1 + np.exp(-out["figure"][:, 0])))
-        cps.append(out["contacts"][:, 0])
+        figs.append(fig)
+        cps.append(con[:, 0])
     preds, figs, cps = np.array(preds), np.concatenate(figs), np.concatenate(cps)
     isf = val["is_figure"].astype(bool)
     ok1, tot = pck(preds[isf], val["kps"][isf], 0.1)
@@ -165,25 +165,13 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0):
     tgt = contact_maps(val["contacts"], val["ncontacts"], hm_h, hm_w) >= 0.5
     pr = cps >= 0.5
     tp = float((pr & tgt).sum())
-    # region level: a predicted region (connected component) is right when it overlaps a
-    # true one; a true region is found when a predicted one overlaps it
-    rp, rpt, rr, rrt = 0, 0, 0, 0
-    for b in range(len(pr)):
-        if not isf[b]:
-            continue
-        n, lab = cv2.connectedComponents(pr[b].astype(np.uint8))
-        for i in range(1, n):
-            rpt += 1
-            rp += bool(tgt[b][lab == i].any())
-        n, lab = cv2.connectedComponents(tgt[b].astype(np.uint8))
-        for i in range(1, n):
-            rrt += 1
-            rr += bool(pr[b][lab == i].any())
+    # region level (figures only): see train_sketchnet.contact_region_pr
+    rp, rr, _, _ = contact_region_pr(pr[isf], tgt[isf])
     return dict(n=int(isf.sum()), n_neg=int((~isf).sum()),
                 pck10=float(ok1.sum() / tot.sum()), pck05=float(ok05.sum() / tot.sum()),
                 per_joint=dict(zip(KEYPOINT_NAMES, (ok1 / np.maximum(tot, 1)).round(3).tolist())),
                 contact_pixel_p=tp / max(float(pr.sum()), 1), contact_pixel_r=tp / max(float(tgt.sum()), 1),
-                contact_region_p=rp / max(rpt, 1), contact_region_r=rr / max(rrt, 1),
+                contact_region_p=rp, contact_region_r=rr,
                 figure_acc=float(((figs >= 0.5) == isf).mean()))
 
 
@@ -194,7 +182,6 @@ def eval_figure_rule(nets, val_dir: Path, neg_dir: Path):
     --seed 777 --shard-size 300 --max-shards 1 --neg-p 1.0``)."""
     from models.train_sketchnet import load_folder
     from sketch2pose_addon.core.keypoints import FIGURE_THRESHOLD, figure_confidence
-    perm = [KI[mirror_name(n)] for n in KEYPOINT_NAMES]
     res = {}
     for name, folder, want in (("figures", val_dir, 1), ("non-figures", neg_dir, 0)):
         d = load_folder(folder) if folder.exists() else None
@@ -204,13 +191,9 @@ def eval_figure_rule(nets, val_dir: Path, neg_dir: Path):
         imgs = d["image"][sel]
         confs = []
         for i in range(0, len(imgs), 32):
-            x = (imgs[i:i + 32].astype(np.float32) / 255.0)[:, None]
-            m = len(x)
-            out = nets.run_crop(np.ascontiguousarray(np.concatenate([x, x[:, :, :, ::-1]])))
-            f = 1 / (1 + np.exp(-out["figure"][:, 0]))
-            hm = 0.5 * (out["heatmaps"][:m] + out["heatmaps"][m:][:, perm][:, :, :, ::-1])
-            for b in range(m):
-                confs.append(figure_confidence(0.5 * (f[b] + f[m + b]), hm[b].max(axis=(1, 2))))
+            hm, _, f = nets.infer(imgs[i:i + 32].astype(np.float32) / 255.0)
+            for b in range(len(hm)):
+                confs.append(figure_confidence(f[b], hm[b].max(axis=(1, 2))))
         confs = np.array(confs)
         res[name] = float(((confs >= FIGURE_THRESHOLD) == bool(want)).mean())
         res[name + "_n"] = int(len(confs))
@@ -223,6 +206,8 @@ def main(argv=None):
     ap.add_argument("--no-flip", action="store_true", help="no flip-test averaging")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--decode", choices=["structured", "argmax"], default="structured")
+    ap.add_argument("--zooms", default=None, help="test-time zooms, e.g. '1' or '0.85,1,1.15' "
+                    "(default: the product's keypoints.TEST_ZOOMS)")
     ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val_v2")
     ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
     ap.add_argument("--out", type=Path, default=OUT)
@@ -231,6 +216,8 @@ def main(argv=None):
     cv2.setNumThreads(1)
     nets = SketchNetworks(model_path=a.model, threads=a.threads)
     nets.structured = a.decode == "structured"
+    if a.zooms:
+        nets.zooms = tuple(float(z) for z in a.zooms.split(","))
     ok, tot, per_fig = eval_real(nets, not a.no_flip, a.out)
     used = tot > 0
     print(f"Real drawings ({sum(1 for f in per_fig if f[1] is not None)} figures), PCK@0.1 "
@@ -245,7 +232,7 @@ def main(argv=None):
                real_per_joint={KEYPOINT_NAMES[j]: float(ok[j] / tot[j]) for j in np.flatnonzero(used)},
                per_figure=per_fig)
     if a.synth or a.val.exists():
-        m = eval_synth(nets, a.val, a.synth)
+        m = eval_synth(nets, a.val, a.synth, not a.no_flip)
         print(f"Held-out synthetic ({m['n']} figures + {m['n_neg']} negatives): PCK@0.1 {m['pck10']:.3f} "
               f"PCK@0.05 {m['pck05']:.3f}; contacts pixel P {m['contact_pixel_p']:.2f} R "
               f"{m['contact_pixel_r']:.2f}, region P {m['contact_region_p']:.2f} R {m['contact_region_r']:.2f}; "

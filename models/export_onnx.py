@@ -34,7 +34,7 @@ def pick_checkpoint(which: str) -> Path:
 
 def export(ckpt: Path, out: Path, weights: str = "ema") -> dict:
     ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    net = SketchNet(ck.get("width", 1.0))
+    net = SketchNet(ck.get("width", 1.0), contact_refiner=ck.get("contact_refiner", False))
     net.load_state_dict(ck[weights])
     net.eval()
     h, w = ck.get("net_h", 160), ck.get("net_w", 128)

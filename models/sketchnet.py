@@ -42,10 +42,32 @@ class GlobalContext(nn.Module):
         return F.relu(x + g[:, :, None, None]), g
 
 
+class ContactRefiner(nn.Module):
+    """Second-stage self-contact head (``models/train_contact_head.py``): reads the decoder
+    features together with the 18 joint heatmaps and the first contact logit, with growing
+    dilation for context (a contact is a hand *on* a far body part: where the joints are
+    matters). Trained with the rest of the network frozen, so the keypoints do not change."""
+
+    def __init__(self, cin, c=48):
+        super().__init__()
+        layers, prev = [], cin + N_JOINTS + 1
+        for d in (1, 2, 4):
+            layers += [nn.Conv2d(prev, c, 3, padding=d, dilation=d, bias=False),
+                       nn.BatchNorm2d(c), nn.ReLU(inplace=True)]
+            prev = c
+        self.body = nn.Sequential(*layers)
+        self.out = nn.Conv2d(c, 1, 1)
+        with torch.no_grad():
+            self.out.bias.fill_(-4.0)
+
+    def forward(self, y, heat, contact):
+        return self.out(self.body(torch.cat([y, heat, contact], 1)))
+
+
 class SketchNet(nn.Module):
     """~1 M parameters, ~0.2 GMAC at 160x128: sized for training on two shared CPU cores."""
 
-    def __init__(self, width=1.0):
+    def __init__(self, width=1.0, contact_refiner=False):
         super().__init__()
         c = [int(round(v * width)) for v in (16, 32, 64, 128)]
         self.stem = nn.Sequential(nn.Conv2d(1, c[0], 3, 2, 1, bias=False), nn.BatchNorm2d(c[0]),
@@ -69,8 +91,11 @@ class SketchNet(nn.Module):
         self.fig = nn.Sequential(nn.Linear(c[3] * 2, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
         with torch.no_grad():
             self.contact[-1].bias.fill_(-4.0)
+        self.refiner = ContactRefiner(c[1]) if contact_refiner else None
 
-    def forward(self, x):
+    def trunk(self, x):
+        """Decoder features (N, c1, H/4, W/4), joint heatmaps, first-stage contact logit,
+        figure logit."""
         f1 = self.d1(self.stem(x))
         f2 = self.d2(f1)
         f3 = self.d3(f2)
@@ -82,6 +107,12 @@ class SketchNet(nn.Module):
         heat = self.hm(y)
         contact = self.contact(y)
         fig = self.fig(torch.cat([g, f3.amax(dim=(2, 3))], 1))
+        return y, heat, contact, fig
+
+    def forward(self, x):
+        y, heat, contact, fig = self.trunk(x)
+        if self.refiner is not None:
+            contact = self.refiner(y, heat, contact)
         return heat, contact, fig
 
 

@@ -216,6 +216,23 @@ def evaluate(net, val, device, batch=64):
                 contact_p=prec, contact_r=rec)
 
 
+def contact_region_pr(pred, tgt):
+    """Region-level self-contact precision / recall over (B, h, w) bool maps: a predicted
+    region (8-connected component) is right when it overlaps a true one; a true region is
+    found when a predicted one overlaps it. Returns (precision, recall, n predicted, n true)."""
+    rp = rpt = rr = rrt = 0
+    for b in range(len(pred)):
+        n, lab = cv2.connectedComponents(pred[b].astype(np.uint8))
+        for i in range(1, n):
+            rpt += 1
+            rp += bool(tgt[b][lab == i].any())
+        n, lab = cv2.connectedComponents(tgt[b].astype(np.uint8))
+        for i in range(1, n):
+            rrt += 1
+            rr += bool(pred[b][lab == i].any())
+    return rp / max(rpt, 1), rr / max(rrt, 1), rpt, rrt
+
+
 # ----------------------------------------------------------------------------- training
 def losses(out, hm_t, kp_flag, con_t, fig_t, is_fig):
     heat, contact, fig = out

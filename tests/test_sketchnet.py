@@ -94,6 +94,20 @@ def test_onnx_network_on_bundled_example(nets):
     assert _pck(det.keypoints, _annotation()) >= 0.6
 
 
+def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
+    # each zoomed pass is warped back into the unzoomed crop's heatmap cells: the joints it
+    # finds land where the plain pass finds them (a wrong warp shifts them by ~4 cells)
+    from sketch2pose_addon.core.keypoints import decode_heatmaps, to_network_input
+    img = load_image(EXAMPLE)
+    x = to_network_input(img, letterbox_transform(find_figure_box(img)[0]))[None]
+    ref = decode_heatmaps(nets.infer(x, False, (1.0,))[0][0])
+    for z in (0.85, 1.15):
+        hm, con, fig = nets.infer(x, False, (z,))
+        assert hm.shape[1:] == (18, NET_H // 4, NET_W // 4) and con.shape[1] == 1
+        d = np.hypot(*(decode_heatmaps(hm[0])[:, :2] - ref[:, :2]).T)
+        assert np.median(d) < 1.0, (z, d)
+
+
 def test_framing_maps_back_to_original_pixels(nets):
     img = load_image(EXAMPLE)
     s = 0.45

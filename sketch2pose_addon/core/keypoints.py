@@ -25,6 +25,9 @@ MODEL_NAME = "sketch_keypoints.onnx"
 FRAME_MARGIN = 0.08          # crop margin around the ink, fraction of the box's longer side
 FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
 CONTACT_THRESHOLD = 0.5      # the paper's conservative self-contact threshold
+# Test-time zooms of the crop (with the mirrored crop: 6 network passes, one batch), chosen on
+# held-out synthetic drawings (models/README.md), never on the real ones.
+TEST_ZOOMS = (0.85, 1.0, 1.15)
 
 
 def _cv2():
@@ -313,6 +316,7 @@ class SketchNetworks:
         self.threads = threads
         self.path = path
         self.structured = True
+        self.zooms = TEST_ZOOMS
         self._run_lock = threading.Lock()
 
     @classmethod
@@ -329,6 +333,52 @@ class SketchNetworks:
             outs = self.session.run(None, {self.input_name: x.astype(np.float32)})
         return dict(zip(self.output_names, outs))
 
+    def infer(self, crops: np.ndarray, flip_test: bool = True, zooms=None):
+        """Network outputs for prepared crops (N, H, W) float32 ink maps, averaged over the
+        test-time variants: the mirrored crop (left/right channels swapped back) and the crop
+        zoomed about its centre by each factor in ``zooms`` (outputs warped back).
+        Returns heatmaps (N, 18, h, w), contact probability (N, 1, h, w), figure probability
+        (N,)."""
+        cv2 = _cv2()
+        zooms = tuple(self.zooms if zooms is None else zooms)
+        n, H, W = crops.shape
+        views = []
+        for z in zooms:
+            if z == 1.0:
+                views.append(crops)
+                continue
+            M = np.array([[z, 0, (1 - z) * W / 2], [0, z, (1 - z) * H / 2]], np.float64)
+            views.append(np.stack([cv2.warpAffine(c, M, (W, H), flags=cv2.INTER_LINEAR,
+                                                  borderValue=0.0) for c in crops]))
+        x = np.concatenate(views)[:, None]
+        if flip_test:
+            x = np.concatenate([x, x[:, :, :, ::-1]])
+        out = self.run_crop(np.ascontiguousarray(x, dtype=np.float32))
+        hm = out["heatmaps"].astype(np.float32)
+        con = out["contacts"].astype(np.float32)
+        fig = 1.0 / (1.0 + np.exp(-out["figure"].astype(np.float32).reshape(-1)))
+        if flip_test:
+            from .joint_names import mirror_name
+            perm = [KEYPOINT_NAMES.index(mirror_name(k)) for k in KEYPOINT_NAMES]
+            m = len(hm) // 2
+            hm = 0.5 * (hm[:m] + hm[m:][:, perm][:, :, :, ::-1])
+            con = 0.5 * (con[:m] + con[m:][:, :, :, ::-1])
+            fig = 0.5 * (fig[:m] + fig[m:])
+        h, w = hm.shape[2:]
+        hm_acc, con_acc = 0.0, 0.0
+        for i, z in enumerate(zooms):
+            hz, cz = hm[i * n:(i + 1) * n], con[i * n:(i + 1) * n]
+            if z != 1.0:                       # back to the unzoomed crop's cells
+                Mc = np.array([[z, 0, (1 - z) * w / 2], [0, z, (1 - z) * h / 2]], np.float64)
+                back = lambda a: cv2.warpAffine(a, Mc, (w, h), borderValue=0.0,  # noqa: E731
+                                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+                hz = np.stack([np.stack([back(c) for c in s]) for s in hz])
+                cz = np.stack([np.stack([back(c) for c in s]) for s in cz])
+            hm_acc = hm_acc + hz
+            con_acc = con_acc + cz
+        fig = fig.reshape(len(zooms), n).mean(0)
+        return hm_acc / len(zooms), con_acc / len(zooms), fig
+
     def detect(self, image, box=None, flip_test: bool = True) -> Detection:
         """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
         or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing."""
@@ -341,21 +391,9 @@ class SketchNetworks:
         if box is None:
             box, _ = find_figure_box(img)
         M = letterbox_transform(box, self.net_h, self.net_w)
-        x = to_network_input(img, M, self.net_h, self.net_w)[None, None]
-        if flip_test:
-            x = np.concatenate([x, x[:, :, :, ::-1]], axis=0)
-        out = self.run_crop(np.ascontiguousarray(x))
-        hm = out["heatmaps"].astype(np.float32)
-        con = out["contacts"].astype(np.float32)
-        fig = 1.0 / (1.0 + np.exp(-out["figure"].astype(np.float32).reshape(-1)))
-        if flip_test:
-            from .joint_names import mirror_name
-            perm = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
-            hm = 0.5 * (hm[0] + hm[1][perm][:, :, ::-1])
-            con = 0.5 * (con[0] + con[1][:, :, ::-1])
-            figc = float(fig.mean())
-        else:
-            hm, con, figc = hm[0], con[0], float(fig[0])
+        x = to_network_input(img, M, self.net_h, self.net_w)[None]
+        hm, con, fig = self.infer(x, flip_test)
+        hm, con, figc = hm[0], con[0], float(fig[0])
         kp = decode_structured(hm) if self.structured else decode_heatmaps(hm)
         stride_y = self.net_h / hm.shape[1]
         stride_x = self.net_w / hm.shape[2]
