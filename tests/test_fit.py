@@ -215,6 +215,23 @@ def test_missing_joints_are_dropped(known_pose):
     assert np.isfinite(r.joints_3d).all()
 
 
+def test_unsure_joints_are_not_fitted(known_pose):
+    # a wrist the network is unsure of, put far off: fitted as not drawn, reported as detected
+    gt, kp = known_pose
+    kp = kp.copy()
+    w = KEYPOINT_INDEX["right_wrist"]
+    kp[w] = [kp[w, 0] + 150.0, kp[w, 1] - 150.0, 0.5 * pipeline.MIN_CONFIDENCE]
+    opt = pipeline.FitOptions(final_iterations=30)
+    r = pipeline.pose_from_keypoints(kp, IMAGE, opt)
+    assert r.extras["joints_not_fitted"] == ["right_wrist"]
+    assert r.keypoints[w, 2] == pytest.approx(0.5 * pipeline.MIN_CONFIDENCE)
+    kp[w, 2] = 1.0                                         # the same point, sure: it pulls
+    r_sure = pipeline.pose_from_keypoints(kp, IMAGE, opt)
+    assert r_sure.extras["joints_not_fitted"] == []
+    err = {k: _bone_error_deg(x.joints_3d[list(KP_IDX)], gt) for k, x in (("unsure", r), ("sure", r_sure))}
+    assert err["unsure"] < err["sure"], err
+
+
 def test_every_term_can_be_switched_off(known_pose):
     _, kp = known_pose
     opt = pipeline.FitOptions(use_parallel=False, use_foreshortening=False,

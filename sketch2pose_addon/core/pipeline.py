@@ -21,6 +21,10 @@ from .result import PoseResult
 from .rough_fit import rough_fit
 
 MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
+# Joints the keypoint network is this unsure of are fitted as not drawn (the lifter and the
+# prior place them): on held-out synthetic drawings only 13-26 % of the joints below it are
+# within PCK@0.1, against 92 % above 0.5 (models/README.md). Results keep the detected value.
+MIN_CONFIDENCE = 0.15
 
 # Per quality level. "paper": the paper's way — EFT (the lifter's weights optimised, 150 rough
 # + 60 final iterations), the full mesh skinned for the contact terms. "fast": the lifter's
@@ -107,7 +111,9 @@ def get_prior():
 
 
 def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
-    """Validate (18, 3) joints (x, y pixels, confidence); raises InputError with the reason."""
+    """Validate (18, 3) joints (x, y pixels, confidence); raises InputError with the reason.
+    Returns the joints as the fit uses them: confidence clipped to [0, 1], and 0 (not drawn)
+    below ``MIN_CONFIDENCE``."""
     try:
         kp = np.asarray(keypoints, dtype=float)
     except (TypeError, ValueError):
@@ -120,6 +126,7 @@ def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
         raise InputError(f"{name}: joint coordinates are not finite numbers ({', '.join(bad)})")
     kp = kp.copy()
     kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
+    kp[kp[:, 2] < MIN_CONFIDENCE, 2] = 0.0
     n = int((kp[:, 2] > 0).sum())
     if n < MIN_JOINTS:
         raise InputError(f"{name}: only {n} of {len(KEYPOINT_NAMES)} joints are drawn; "
@@ -150,6 +157,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     t_start = time.perf_counter()
     timings = dict(timings or {})
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
+    detected = np.asarray(keypoints, dtype=float)
     if image_size is None:
         vis = kp[:, 2] > 0
         image_size = tuple(int(np.ceil(v)) + 1 for v in kp[vis, :2].max(0))
@@ -221,8 +229,12 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
               "naturalness": ("lifter (EFT)" if eft else "lifter start + pose prior")
               if lifter is not None else ("pose prior" if prior is not None else "angle prior"),
               "energies": {k: v for k, v in info.items() if v is not None}}
+    extras["joints_not_fitted"] = [n for n, c0, c in zip(KEYPOINT_NAMES, detected[:, 2], kp[:, 2])
+                                   if c0 > 0 and c == 0]
+    out_kp = kp.copy()
+    out_kp[:, 2] = np.clip(detected[:, 2], 0.0, 1.0)
     return PoseResult(image_path=str(image_path), image_size=tuple(int(v) for v in image_size),
-                      keypoints=kp, smplx=smplx, joints_3d=joints[0].numpy().astype(float),
+                      keypoints=out_kp, smplx=smplx, joints_3d=joints[0].numpy().astype(float),
                       contacts=regions, timings_s=timings, extras=extras)
 
 
