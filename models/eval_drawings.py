@@ -9,8 +9,10 @@
    confident figure.
 2. Held-out synthetic drawings (poses from held-out mocap clips; models/work/sketchnet/val_v2
    made by ``python -m models.synth.generate --out models/work/sketchnet/val_v2 --split heldout
-   --seed 999 --shard-size 600 --max-shards 1``, or generated with --synth N): PCK@0.1, PCK@0.05, self-contact pixel precision / recall at 0.5,
-   figure-classifier accuracy.
+   --seed 999 --shard-size 600 --max-shards 1``, or generated with --synth N): PCK@0.1,
+   PCK@0.05, figure-classifier accuracy; and on ``--contact-val`` (val_v3, the same command
+   with the generator that labels only the contacts a drawing shows) self-contact pixel and
+   region precision / recall at 0.5.
 """
 from __future__ import annotations
 
@@ -167,11 +169,13 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
     tp = float((pr & tgt).sum())
     # region level (figures only): see train_sketchnet.contact_region_pr
     rp, rr, _, _ = contact_region_pr(pr[isf], tgt[isf])
+    rp2, rr2, _, _ = contact_region_pr(pr[isf], tgt[isf], tolerance=2)   # within 2 cells (8 px)
     return dict(n=int(isf.sum()), n_neg=int((~isf).sum()),
                 pck10=float(ok1.sum() / tot.sum()), pck05=float(ok05.sum() / tot.sum()),
                 per_joint=dict(zip(KEYPOINT_NAMES, (ok1 / np.maximum(tot, 1)).round(3).tolist())),
                 contact_pixel_p=tp / max(float(pr.sum()), 1), contact_pixel_r=tp / max(float(tgt.sum()), 1),
                 contact_region_p=rp, contact_region_r=rr,
+                contact_region_p_2cells=rp2, contact_region_r_2cells=rr2,
                 figure_acc=float(((figs >= 0.5) == isf).mean()))
 
 
@@ -209,6 +213,10 @@ def main(argv=None):
     ap.add_argument("--zooms", default=None, help="test-time zooms, e.g. '1' or '0.85,1,1.15' "
                     "(default: the product's keypoints.TEST_ZOOMS)")
     ap.add_argument("--val", type=Path, default=ROOT / "models" / "work" / "sketchnet" / "val_v2")
+    ap.add_argument("--contact-val", type=Path,
+                    default=ROOT / "models" / "work" / "sketchnet" / "val_v3",
+                    help="held-out synthetic set whose contact labels are the visible contacts "
+                         "(the generator since val_v3); its contact numbers are the ones reported")
     ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--json", type=Path)
@@ -231,13 +239,17 @@ def main(argv=None):
     res = dict(real_pck10=float(ok.sum() / tot.sum()),
                real_per_joint={KEYPOINT_NAMES[j]: float(ok[j] / tot[j]) for j in np.flatnonzero(used)},
                per_figure=per_fig)
+    sets = [("keypoints", a.val)] + ([("contacts", a.contact_val)] if a.contact_val.exists() else [])
     if a.synth or a.val.exists():
-        m = eval_synth(nets, a.val, a.synth, not a.no_flip)
-        print(f"Held-out synthetic ({m['n']} figures + {m['n_neg']} negatives): PCK@0.1 {m['pck10']:.3f} "
-              f"PCK@0.05 {m['pck05']:.3f}; contacts pixel P {m['contact_pixel_p']:.2f} R "
-              f"{m['contact_pixel_r']:.2f}, region P {m['contact_region_p']:.2f} R {m['contact_region_r']:.2f}; "
-              f"figure classifier accuracy {m['figure_acc']:.3f}")
-        res["synthetic"] = m
+        for what, folder in sets:
+            m = eval_synth(nets, folder, a.synth if what == "keypoints" else 0, not a.no_flip)
+            print(f"Held-out synthetic {folder.name} ({m['n']} figures + {m['n_neg']} negatives): "
+                  f"PCK@0.1 {m['pck10']:.3f} PCK@0.05 {m['pck05']:.3f}; contacts pixel P "
+                  f"{m['contact_pixel_p']:.2f} R {m['contact_pixel_r']:.2f}, region P "
+                  f"{m['contact_region_p']:.2f} R {m['contact_region_r']:.2f} (within 2 cells: P "
+                  f"{m['contact_region_p_2cells']:.2f} R {m['contact_region_r_2cells']:.2f}); "
+                  f"figure classifier accuracy {m['figure_acc']:.3f}")
+            res["synthetic" if what == "keypoints" else "synthetic_contacts"] = m
         fr = eval_figure_rule(nets, a.val, a.val.parent / ("calib_neg" + a.val.name[3:]))
         if fr:
             print(f"is_figure rule on held-out synthetic: {fr.get('figures', float('nan')):.3f} of "

@@ -57,10 +57,12 @@ def contact_scores(net, data, threshold=0.5, batch=64):
     tp = float((pr & tgt).sum())
     rp, rr, n_pred, n_true = contact_region_pr(pr, tgt)
     f1 = 2 * rp * rr / max(rp + rr, 1e-9)
+    rp2, rr2, _, _ = contact_region_pr(pr, tgt, tolerance=2)
     has = data["ncontacts"][isf] > 0
     false_img = float(pr[~has].reshape(int((~has).sum()), -1).any(1).mean()) if (~has).any() else 0.0
     return dict(pixel_p=tp / max(float(pr.sum()), 1.0), pixel_r=tp / max(float(tgt.sum()), 1.0),
                 region_p=rp, region_r=rr, region_f1=f1, n_pred=n_pred, n_true=n_true,
+                region_p_2cells=rp2, region_r_2cells=rr2,
                 images_without_contact_with_a_region=false_img)
 
 
@@ -73,8 +75,8 @@ def main(argv=None):
     ap.add_argument("--minutes", type=float, default=25.0)
     ap.add_argument("--steps", type=int, default=100000)
     ap.add_argument("--batch", type=int, default=32)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--pos-weight", type=float, default=3.0)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--pos-weight", type=float, default=10.0)
     ap.add_argument("--eval-every", type=int, default=300)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--pool", type=int, default=40000)
@@ -90,6 +92,8 @@ def main(argv=None):
     for name, p in net.named_parameters():
         p.requires_grad_(name.startswith("refiner."))
     params = [p for p in net.parameters() if p.requires_grad]
+    import copy
+    ema = copy.deepcopy(net)            # evaluated and saved: EMA of the refiner's weights
     opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=1e-4)
     log(f"contact refiner on {a.ckpt} (step {ck.get('step')}): {sum(p.numel() for p in params)} "
         f"trainable parameters, pos weight {a.pos_weight}, batch {a.batch}, threads {a.threads}")
@@ -124,6 +128,12 @@ def main(argv=None):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        d = min(0.995, (1 + step) / (10 + step))
+        with torch.no_grad():
+            for pe, pn in zip(ema.refiner.parameters(), net.refiner.parameters()):
+                pe.mul_(d).add_(pn.detach(), alpha=1 - d)
+            for be, bn in zip(ema.refiner.buffers(), net.refiner.buffers()):
+                be.copy_(bn)
         step += 1
         run = loss.item() if run is None else 0.98 * run + 0.02 * loss.item()
         if time.time() - t_log > 60:
@@ -131,14 +141,14 @@ def main(argv=None):
             t_log = time.time()
             pool.refresh()
         if sel is not None and (step % a.eval_every == 0):
-            m = contact_scores(net, sel)
+            m = contact_scores(ema, sel)
             log(f"select step {step}: region P {m['region_p']:.3f} R {m['region_r']:.3f} "
                 f"F1 {m['region_f1']:.3f} pixel P {m['pixel_p']:.3f} R {m['pixel_r']:.3f} "
                 f"contact-free drawings with a region {m['images_without_contact_with_a_region']:.2f}")
             if m["region_f1"] > best:
                 best = m["region_f1"]
                 out = dict(ck)
-                out.update(ema=net.state_dict(), contact_refiner=True, opt=None,
+                out.update(ema=ema.state_dict(), contact_refiner=True, opt=None,
                            contact_stage=dict(step=step, select=m, pos_weight=a.pos_weight,
                                               source=str(a.ckpt)))
                 torch.save(out, str(a.out) + ".tmp")

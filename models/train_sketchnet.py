@@ -216,20 +216,24 @@ def evaluate(net, val, device, batch=64):
                 contact_p=prec, contact_r=rec)
 
 
-def contact_region_pr(pred, tgt):
+def contact_region_pr(pred, tgt, tolerance: int = 0):
     """Region-level self-contact precision / recall over (B, h, w) bool maps: a predicted
-    region (8-connected component) is right when it overlaps a true one; a true region is
-    found when a predicted one overlaps it. Returns (precision, recall, n predicted, n true)."""
+    region (8-connected component) is right when it overlaps a true one (grown by
+    ``tolerance`` cells); a true region is found when a predicted one (grown the same) overlaps
+    it. Returns (precision, recall, n predicted, n true)."""
     rp = rpt = rr = rrt = 0
+    k = np.ones((2 * tolerance + 1, 2 * tolerance + 1), np.uint8)
+    grow = (lambda m: cv2.dilate(m.astype(np.uint8), k) > 0) if tolerance else (lambda m: m)
     for b in range(len(pred)):
+        tb, pb = grow(tgt[b]), grow(pred[b])
         n, lab = cv2.connectedComponents(pred[b].astype(np.uint8))
         for i in range(1, n):
             rpt += 1
-            rp += bool(tgt[b][lab == i].any())
+            rp += bool(tb[lab == i].any())
         n, lab = cv2.connectedComponents(tgt[b].astype(np.uint8))
         for i in range(1, n):
             rrt += 1
-            rr += bool(pred[b][lab == i].any())
+            rr += bool(pb[lab == i].any())
     return rp / max(rpt, 1), rr / max(rrt, 1), rpt, rrt
 
 

@@ -294,6 +294,9 @@ class Generator:
         if len(con2):
             cc = con2 @ M[:, :2].T + M[:, 2]
             ok = (cc[:, 0] >= 0) & (cc[:, 0] < NET_W) & (cc[:, 1] >= 0) & (cc[:, 1] < NET_H)
+            # only contacts the drawing shows: a hand on the hip behind the torso is not
+            # perceivable (same depth test as the joints' visibility flag)
+            ok &= self._visibility(proj.pts(contacts3d), depth, label, s)
             cc = cc[ok][:MAX_CONTACTS]
             nc = len(cc)
             cons[:nc] = cc
