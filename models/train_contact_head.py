@@ -12,9 +12,9 @@ sees the decoder features, the 18 joint heatmaps and the first head's logit, wit
 convolutions for context. Data: the same synthetic shards and augmentation as the keypoint
 training. Loss: BCE on the Gaussian contact targets, positives weighted ``--pos-weight``.
 Selection: region F1 at the paper's 0.5 threshold on a held-out synthetic set of its own
-(``--select``, default models/work/sketchnet/val_c, generated with ``python -m
-models.synth.generate --out models/work/sketchnet/val_c --split heldout --seed 1001
---shard-size 600 --max-shards 1``), so the numbers reported on val_v2 are not the ones it was
+(``--select``, default models/work/sketchnet/val_c2, generated with ``python -m
+models.synth.generate --out models/work/sketchnet/val_c2 --split heldout --seed 1001
+--shard-size 600 --max-shards 1``), so the numbers reported on val_v3 are not the ones it was
 chosen on. Output: <work>/sketchnet_contact.pt (the full network's EMA weights + refiner).
 """
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main(argv=None):
     ap.add_argument("--ckpt", type=Path, default=WORK / "sketchnet_best.pt")
     ap.add_argument("--work", type=Path, default=WORK)
     ap.add_argument("--out", type=Path, default=WORK / "sketchnet_contact.pt")
-    ap.add_argument("--select", type=Path, default=WORK / "val_c")
+    ap.add_argument("--select", type=Path, default=WORK / "val_c2")
     ap.add_argument("--minutes", type=float, default=25.0)
     ap.add_argument("--steps", type=int, default=100000)
     ap.add_argument("--batch", type=int, default=32)
