@@ -175,3 +175,23 @@ def test_blank_page_is_not_a_figure(nets):
     page *= 1 - 0.08 * yy / 900            # uneven light of a photographed page
     det = nets.detect(np.clip(page, 0, 255).astype(np.uint8))
     assert not det.is_figure and det.figure_confidence < 0.5
+
+
+def test_contact_refiner_leaves_the_keypoints_alone():
+    # the second-stage contact head only replaces the contact map: same trunk weights give
+    # the same joint heatmaps and figure logit with and without it
+    import torch
+    from models.sketchnet import SketchNet
+    torch.manual_seed(0)
+    torch.set_num_threads(1)
+    plain = SketchNet(width=0.5).eval()
+    refined = SketchNet(width=0.5, contact_refiner=True).eval()
+    missing, unexpected = refined.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("refiner.") for k in missing)
+    x = torch.rand(2, 1, NET_H, NET_W)
+    with torch.no_grad():
+        h0, c0, f0 = plain(x)
+        h1, c1, f1 = refined(x)
+    assert torch.equal(h0, h1) and torch.equal(f0, f1)
+    assert c1.shape == c0.shape == (2, 1, NET_H // 4, NET_W // 4)
+    assert not torch.allclose(c0, c1)
