@@ -284,7 +284,10 @@ class PoseJob:
                 done = scene.run_steps(self.steps, budget_s)
             if done:
                 t = self.result.timings_s.get("total")
-                self._finish("finished", "Posed" + (f" in {t:.1f} s" if t else ""))
+                unsure = self.result.extras.get("joints_not_fitted") or []
+                self._finish("finished", "Posed" + (f" in {t:.1f} s" if t else "") + (
+                    "; not fitted (unsure): " + ", ".join(n.replace("_", " ") for n in unsure)
+                    if unsure else ""))
         shown = (status.stage, round(status.progress, 2), self.outcome, self.steps is None)
         if shown != getattr(self, "_shown", None):
             self._shown = shown
