@@ -36,8 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from models.sketchnet import SketchNet  # noqa: E402
-from models.train_sketchnet import (HM_H, HM_W, Pool, augment_batch, contact_maps,  # noqa: E402
-                                    contact_region_pr, load_folder, log)
+from models.train_sketchnet import (HM_H, HM_W, Pool, contact_maps,  # noqa: E402
+                                    contact_region_pr, draw_batch, load_folder, log)
 
 WORK = ROOT / "models" / "work" / "sketchnet"
 
@@ -112,11 +112,8 @@ def main(argv=None):
         lr = a.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * frac)))   # cosine over the time budget
         for g in opt.param_groups:
             g["lr"] = lr
-        idx = rng.integers(0, pool.n, size=a.batch)
-        A = pool.arr
-        x, kps, cons = augment_batch(A["image"][idx], A["kps"][idx], A["contacts"][idx],
-                                     A["ncontacts"][idx], rng)
-        con_t = torch.from_numpy(contact_maps(cons, A["ncontacts"][idx], HM_H, HM_W))
+        _, x, _, con_t = draw_batch(pool, a.batch, rng)
+        con_t = torch.from_numpy(con_t)
         xb = torch.from_numpy(x)[:, None]
         net.eval()                      # frozen trunk: batch-norm statistics stay as trained
         with torch.no_grad():

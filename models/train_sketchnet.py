@@ -120,6 +120,16 @@ def contact_maps(cons, ncon, hm_h, hm_w, sigma=1.2):
     return out
 
 
+def draw_batch(pool, batch, rng):
+    """A training batch drawn with replacement from the pool, freshly augmented: (indices,
+    images (B, H, W) float32, keypoints (B, 18, 3) crop px, contact target maps (B, h, w))."""
+    idx = rng.integers(0, pool.n, size=batch)
+    A = pool.arr
+    x, kps, cons = augment_batch(A["image"][idx], A["kps"][idx], A["contacts"][idx],
+                                 A["ncontacts"][idx], rng)
+    return idx, x, kps, contact_maps(cons, A["ncontacts"][idx], HM_H, HM_W)
+
+
 def augment_batch(img, kps, cons, ncon, rng, strong=True):
     """Random affine (about the crop centre), horizontal flip with left/right swap, contrast,
     blur and erasing, on uint8 ink maps (0 = paper)."""
@@ -354,12 +364,9 @@ def main(argv=None):
                 lr = a.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
             for g in opt.param_groups:
                 g["lr"] = lr
-            idx = rng.integers(0, pool.n, size=a.batch)
+            idx, x, kps, con_t = draw_batch(pool, a.batch, rng)
             A = pool.arr
-            x, kps, cons = augment_batch(A["image"][idx], A["kps"][idx], A["contacts"][idx],
-                                         A["ncontacts"][idx], rng)
             hm_t = gaussian_maps(kps, HM_H, HM_W)
-            con_t = contact_maps(cons, A["ncontacts"][idx], HM_H, HM_W)
             xb = torch.from_numpy(x)[:, None].to(device)
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=a.amp):
                 out = net(xb)
