@@ -321,7 +321,7 @@ def build_creature(rng):
     """Primitives for a non-human figure (quadruped, insect, many-armed humanoid, snake/blob)
     reusing the same part ids so the same renderer draws it. Returns prims."""
     kind = rng.choice(["quadruped", "insect", "manyarms", "blob", "bird", "blobman"],
-                      p=[0.25, 0.15, 0.2, 0.1, 0.1, 0.2])
+                      p=[0.35, 0.13, 0.17, 0.08, 0.09, 0.18])
     prims = []
     I3 = np.eye(3)
     face = None
@@ -350,19 +350,30 @@ def build_creature(rng):
                           c + np.array([0, rad[1] * 1.3, 0]), 0.08, 0.05))
         return prims, face
     if kind == "quadruped":
-        L = rng.uniform(0.5, 1.2)
-        h = rng.uniform(0.3, 0.8)
-        c = np.array([0, h + 0.2, 0.0])
-        prims.append(("ell", P_ID["chest"], c, np.diag([0.2, 0.2, L / 2]) * rng.uniform(0.8, 1.3)))
-        hc = c + np.array([0, 0.15, L / 2 + 0.12])
-        prims.append(("ell", P_ID["head"], hc, I3 * rng.uniform(0.12, 0.22)))
+        # slim (dog, horse) or stout (pig, sheep, cow as children draw them: a big oval body
+        # on four stubby legs, the head at the front at body height)
+        stout = rng.random() < 0.5
+        L = rng.uniform(0.5, 1.2) if not stout else rng.uniform(0.7, 1.3)
+        h = rng.uniform(0.3, 0.8) if not stout else rng.uniform(0.12, 0.35)
+        r = 0.2 if not stout else rng.uniform(0.25, 0.45)
+        c = np.array([0, h + r, 0.0])
+        prims.append(("ell", P_ID["chest"], c, np.diag([r, r, L / 2]) * rng.uniform(0.8, 1.3)))
+        hc = c + (np.array([0, 0.15, L / 2 + 0.12]) if not stout else
+                  np.array([0, rng.uniform(-0.05, 0.25), L / 2 + rng.uniform(0.0, 0.1)]))
+        head_r = rng.uniform(0.12, 0.22) if not stout else rng.uniform(0.15, 0.28)
+        prims.append(("ell", P_ID["head"], hc, I3 * head_r))
+        if stout and rng.random() < 0.6:         # ears
+            for sgn in (1, -1):
+                prims.append(("ell", P_ID["hair"], hc + np.array([sgn * 0.6, 0.8, -0.2]) * head_r,
+                              np.diag([0.35, 0.45, 0.2]) * head_r))
+        leg_r = (0.07, 0.05) if not stout else (rng.uniform(0.06, 0.1),) * 2
         for k, (x, z) in enumerate([(0.12, L / 2.5), (-0.12, L / 2.5), (0.12, -L / 2.5), (-0.12, -L / 2.5)]):
-            top = c + np.array([x, -0.05, z])
+            top = c + np.array([x * (r / 0.2) ** 0.5, -0.05 - (r - 0.2), z])
             knee = top + np.array([0, -h / 2, rng.normal(0, 0.08)])
             foot = top + np.array([0, -h - 0.1, rng.normal(0, 0.1)])
             part = ["l_thigh", "r_thigh", "l_uarm", "r_uarm"][k]
-            prims.append(("cap", P_ID[part], top, knee, 0.07, 0.05))
-            prims.append(("cap", P_ID[part.replace("thigh", "shin").replace("uarm", "farm")], knee, foot, 0.05, 0.045))
+            prims.append(("cap", P_ID[part], top, knee, leg_r[0], leg_r[1]))
+            prims.append(("cap", P_ID[part.replace("thigh", "shin").replace("uarm", "farm")], knee, foot, leg_r[1], 0.9 * leg_r[1]))
         prims.append(("cap", P_ID["extra"], c - np.array([0, -0.05, L / 2]),
                       c - np.array([0, rng.uniform(-0.3, 0.2), L / 2 + rng.uniform(0.1, 0.4)]), 0.03, 0.015))
     elif kind in ("insect", "manyarms"):
