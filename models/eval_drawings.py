@@ -250,12 +250,15 @@ def main(argv=None):
                   f"{m['contact_region_p_2cells']:.2f} R {m['contact_region_r_2cells']:.2f}); "
                   f"figure classifier accuracy {m['figure_acc']:.3f}")
             res["synthetic" if what == "keypoints" else "synthetic_contacts"] = m
-        fr = eval_figure_rule(nets, a.val, a.val.parent / ("calib_neg" + a.val.name[3:]))
-        if fr:
-            print(f"is_figure rule on held-out synthetic: {fr.get('figures', float('nan')):.3f} of "
-                  f"{fr.get('figures_n', 0)} figures accepted, {fr.get('non-figures', float('nan')):.3f} of "
-                  f"{fr.get('non-figures_n', 0)} non-figures rejected")
-            res["figure_rule"] = fr
+        # non-figures: calib_neg_v2 (the negatives the rule was chosen on) and calib_neg_v3
+        # (the generator's later negatives, with stout quadrupeds)
+        for neg in ("calib_neg_v2", "calib_neg_v3"):
+            fr = eval_figure_rule(nets, a.val, a.val.parent / neg)
+            if fr:
+                print(f"is_figure rule on held-out synthetic: {fr.get('figures', float('nan')):.3f} of "
+                      f"{fr.get('figures_n', 0)} figures accepted, {fr.get('non-figures', float('nan')):.3f} of "
+                      f"{fr.get('non-figures_n', 0)} non-figures ({neg}) rejected")
+                res["figure_rule_" + neg] = fr
     print(f"overlays in {a.out}/")
     if a.json:
         a.json.write_text(json.dumps(res, indent=1))
