@@ -45,9 +45,13 @@ def main():
     print(f"session creation: {1000 * (time.perf_counter() - t):.0f} ms (once per process)")
     img = load_image(ROOT / "sketch2pose_addon" / "examples" / "char1.png")
     rows = []
-    for flip in (True, False):
+    zooms = nets.zooms
+    for flip, z in ((True, zooms), (True, (1.0,)), (False, (1.0,))):
+        nets.zooms = z
         med, p90 = timeit(lambda: nets.detect(img, flip_test=flip), a.n)
-        rows.append((f"detect, char1 {img.shape[1]}x{img.shape[0]}, flip-test={flip}", med, p90))
+        rows.append((f"detect, char1 {img.shape[1]}x{img.shape[0]}, flip-test={flip}, "
+                     f"zooms={','.join(str(v) for v in z)}", med, p90))
+    nets.zooms = zooms
     box, _ = find_figure_box(img)
     x = to_network_input(img, letterbox_transform(box))[None, None]
     rows.append(("network only (1 crop)", *timeit(lambda: nets.run_crop(x), a.n)))
