@@ -129,8 +129,8 @@ def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
     kp[kp[:, 2] < MIN_CONFIDENCE, 2] = 0.0
     n = int((kp[:, 2] > 0).sum())
     if n < MIN_JOINTS:
-        raise InputError(f"{name}: only {n} of {len(KEYPOINT_NAMES)} joints are drawn; "
-                         f"at least {MIN_JOINTS} are needed")
+        raise InputError(f"{name}: only {n} of {len(KEYPOINT_NAMES)} joints are drawn "
+                         f"(confidence {MIN_CONFIDENCE} or more); at least {MIN_JOINTS} are needed")
     vis = kp[:, 2] > 0
     if not any(vis[a] and vis[b] for a, b in SKETCH_BONE_INDICES):
         raise InputError(f"{name}: no bone has both of its joints drawn")
