@@ -20,6 +20,7 @@ chosen on. Output: <work>/sketchnet_contact.pt (the full network's EMA weights +
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
 import time
@@ -92,7 +93,6 @@ def main(argv=None):
     for name, p in net.named_parameters():
         p.requires_grad_(name.startswith("refiner."))
     params = [p for p in net.parameters() if p.requires_grad]
-    import copy
     ema = copy.deepcopy(net)            # evaluated and saved: EMA of the refiner's weights
     opt = torch.optim.AdamW(params, lr=a.lr, weight_decay=1e-4)
     log(f"contact refiner on {a.ckpt} (step {ck.get('step')}): {sum(p.numel() for p in params)} "

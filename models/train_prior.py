@@ -365,6 +365,16 @@ def save_lifter(net, path):
 def eval_lifter(net, ps, sk, n=2000, eft_n=40):
     res = {}
     net.eval()
+
+    def record(key, kp2d, vis, j, width):
+        """The lifter's errors on one held-out input set, into ``res`` and the log."""
+        with torch.no_grad():
+            jp = sk.joints(net(kp2d, vis)["rotmats"])
+        m, pa, ang = pose_metrics(jp, j)
+        res[key] = {"mpjpe_mm": m.mean().item(), "pa_mpjpe_mm": pa.mean().item(),
+                    "bone_angle_deg": ang.mean().item(), "n": n}
+        log(f"lifter held-out {key:{width}s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
+            f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
     for name, idxs in (("cmu", ps.test_cmu), ("augmented", ps.test_aug)):
         for variant in ("exact", "drawn", "cartoon", "groups"):
             gen = torch.Generator().manual_seed(7)
@@ -373,14 +383,8 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
             kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drop_p=0.0, mirror=False,
                                          drawn=drawn, head=0.3,
                                          noise=0.0 if variant == "exact" else 0.01)
-            with torch.no_grad():
-                jp = sk.joints(net(kp2d, vis)["rotmats"])
-            m, pa, ang = pose_metrics(jp, j)
             key = f"{name}/{variant}"
-            res[key] = {"mpjpe_mm": m.mean().item(), "pa_mpjpe_mm": pa.mean().item(),
-                        "bone_angle_deg": ang.mean().item(), "n": n}
-            log(f"lifter held-out {key:20s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
-                f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
+            record(key, kp2d, vis, j, 20)
             if key != "cmu/drawn":
                 continue
             # joints not drawn (re-normalised over the visible ones)
@@ -390,14 +394,7 @@ def eval_lifter(net, ps, sk, n=2000, eft_n=40):
                 for name_ in miss:
                     v[:, KEYPOINT_INDEX[name_]] = 0
                 k, _, _ = P.normalize_keypoints_torch(kp2d, v)
-                with torch.no_grad():
-                    jp = sk.joints(net(k, v)["rotmats"])
-                m, pa, ang = pose_metrics(jp, j)
-                mkey = f"cmu/drawn/missing {'+'.join(miss)}"
-                res[mkey] = {"mpjpe_mm": m.mean().item(), "pa_mpjpe_mm": pa.mean().item(),
-                             "bone_angle_deg": ang.mean().item(), "n": n}
-                log(f"lifter held-out {mkey:40s} MPJPE {m.mean():6.1f} mm  PA-MPJPE "
-                    f"{pa.mean():6.1f} mm  bone-direction error {ang.mean():5.1f} deg")
+                record(f"cmu/drawn/missing {'+'.join(miss)}", k, v, j, 40)
     if not eft_n:
         return res
     # EFT-style fine-tuning (150 Adam iterations on E_2D) on a few held-out projections
