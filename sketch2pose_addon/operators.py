@@ -155,8 +155,9 @@ def make_request(context) -> PoseRequest:
     img = image_io.load_image(path)           # refuses missing/corrupt/empty/huge images
     keypoints = None
     if settings.keypoints_path:
-        from .cli import load_keypoints_file
-        keypoints, _ = load_keypoints_file(bpy.path.abspath(settings.keypoints_path))
+        from .core.joints_file import joints_for_image     # the CLI's and batch's reader
+        keypoints = joints_for_image(bpy.path.abspath(settings.keypoints_path),
+                                     (img.shape[1], img.shape[0]))
     body_path = preferences.body_path(context)
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from sketch2pose_addon import cli
+from sketch2pose_addon.core.errors import InputError
+from sketch2pose_addon.core.joints_file import load_joints_file
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SMPLX_JOINT_NAMES,
                                                 SMPLX_PARAM_SIZES)
 
@@ -115,14 +117,14 @@ def test_keypoints_file_loader(tmp_path):
     f = _write(tmp_path / "k.json", {"image": {"width": 100, "height": 80},
                                      "keypoints": {"head": [1, 2], "neck": [3, 4, 0.5],
                                                    "pelvis": None}})
-    kp, size = cli.load_keypoints_file(f)
+    kp, size = load_joints_file(f)
     assert size == (100, 80) and kp.shape == (18, 3)
     assert kp[0].tolist() == [1, 2, 1] and kp[1].tolist() == [3, 4, 0.5]
     assert kp[3].tolist() == [0, 0, 0] and kp[2].tolist() == [0, 0, 0]
     for text, reason in [("{", "not a JSON"), ('{"points": {}}', "no 'keypoints'"),
                          ('{"keypoints": {"head": [1]}}', "must be"),
                          ('{"keypoints": {"head": ["a", 2]}}', "must be")]:
-        with pytest.raises(cli.InputError, match=reason):
-            cli.load_keypoints_file(_write(tmp_path / "b.json", text))
-    with pytest.raises(cli.InputError, match="no such"):
-        cli.load_keypoints_file(tmp_path / "missing.json")
+        with pytest.raises(InputError, match=reason):
+            load_joints_file(_write(tmp_path / "b.json", text))
+    with pytest.raises(InputError, match="no such"):
+        load_joints_file(tmp_path / "missing.json")

@@ -91,9 +91,9 @@ import bpy                      # Blender is up; the core's imports and fit are 
 t0 = time.perf_counter()
 sys.modules.setdefault("triton", None)
 from sketch2pose_addon.core import pipeline
-from sketch2pose_addon.cli import load_keypoints_file
+from sketch2pose_addon.core.joints_file import load_joints_file
 if sys.argv[2]:
-    kp, _ = load_keypoints_file(sys.argv[2])
+    kp, _ = load_joints_file(sys.argv[2])
     res = pipeline.pose_from_keypoints(kp, (508, 602), image_path=sys.argv[1])
 else:
     res = pipeline.pose_from_image(sys.argv[1])
