@@ -6,10 +6,10 @@
 
 Per image ``<stem>``: ``DIR/<stem>.blend`` (SMPL-X armature, skinned body, the sketch packed as
 the reference image, and the retargeted rig when ``--rig`` is given), ``DIR/<stem>.json`` and
-``DIR/<stem>.npz`` (interfaces.md) and ``DIR/<stem>_preview.png`` (the sketch with its 2D
-joints, the pose over the sketch, and the pose from the side). A bad image is reported on
-stderr and the others go on; the exit code is 0 when every image was posed, 1 otherwise,
-2 for bad usage.
+``DIR/<stem>.npz`` (interfaces.md) and ``DIR/<stem>_preview.png`` (the command line's
+``--preview`` picture). The fit options and the output names (``_`` appended to a stem taken
+by an earlier image) are the command line's. A bad image is reported on stderr and the others
+go on; the exit code is 0 when every image was posed, 1 otherwise, 2 for bad usage.
 """
 from __future__ import annotations
 
@@ -28,38 +28,25 @@ if __package__ in (None, ""):            # run as a script by ``blender --python
     __package__ = "sketch2pose_addon"     # noqa: A001  (relative imports below)
 
 import bpy  # noqa: E402
-import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
-from . import operators, scene  # noqa: E402
+from . import cli, operators  # noqa: E402
 from .core.errors import InputError  # noqa: E402
-from .core.joint_names import KEYPOINT_INDEX, SKETCH_BONES  # noqa: E402
-
-PREVIEW_HEIGHT = 480
 
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(
         prog="sketch2pose batch",
         description="Pose SMPL-X (and optionally your rig) from sketches, one .blend per image.")
-    ap.add_argument("images", nargs="+", help="sketch images (PNG, JPEG, ...)")
-    ap.add_argument("--out", required=True, help="output folder")
-    ap.add_argument("--keypoints", metavar="FILE.json", action="append",
-                    help="fit to these joints instead of detecting them: once for all "
-                         "images, or once per image in order")
+    cli.add_fit_arguments(ap)                # the command line's options, the same meaning
     ap.add_argument("--rig", metavar="FILE.blend", help="a .blend holding your rigged character")
     ap.add_argument("--rig-object", metavar="NAME", help="the armature object in --rig")
-    ap.add_argument("--mode", choices=("sketch2pose", "reprojection"), default="sketch2pose")
-    ap.add_argument("--quality", choices=("fast", "paper"), default="fast")
-    ap.add_argument("--lambda-f", type=float, default=10.0)
-    ap.add_argument("--no-contacts", action="store_true")
     ap.add_argument("--body", metavar="SMPLX_NEUTRAL.npz", help="a user's SMPL-X model file")
     ap.add_argument("--no-preview", action="store_true")
     args = ap.parse_args(argv)
+    cli.check_fit_arguments(ap, args)
     if bool(args.rig) != bool(args.rig_object):
         ap.error("--rig and --rig-object go together")
-    if args.keypoints and len(args.keypoints) not in (1, len(args.images)):
-        ap.error(f"give --keypoints once, or once per image ({len(args.images)} images, "
-                 f"{len(args.keypoints)} joints files)")
     return args
 
 
@@ -116,84 +103,8 @@ def _retarget(source, target):
     return report
 
 
-# ---------------------------------------------------------------------------------- preview
-def _render(sc, cam_obj, path, res_x, res_y, transparent):
-    sc.camera = cam_obj
-    r = sc.render
-    r.engine = "BLENDER_WORKBENCH"
-    r.resolution_x, r.resolution_y, r.resolution_percentage = int(res_x), int(res_y), 100
-    r.film_transparent = transparent
-    r.image_settings.file_format = "PNG"
-    r.image_settings.color_mode = "RGBA"
-    r.filepath = str(path)
-    sc.display.shading.light = "STUDIO"
-    sc.display.shading.color_type = "SINGLE"
-    sc.display.shading.single_color = (0.8, 0.72, 0.62)
-    bpy.ops.render.render(write_still=True)
-
-
-def write_preview(context, result, path):
-    """Sketch + 2D joints | pose over the sketch (front, the sketch's camera) | side view."""
-    import cv2
-    settings = context.scene.sketch2pose
-    sc = context.scene
-    hidden = [o for o in (settings.joints_2d, settings.reference) if o is not None]
-    for o in hidden:
-        o.hide_render = True
-    s, bx, by = scene.image_similarity(result)
-    w, h = result.image_size
-    k = PREVIEW_HEIGHT / h
-    pw, ph = max(int(round(w * k)), 8), PREVIEW_HEIGHT
-    cam_data = bpy.data.cameras.new("Sketch2Pose Preview")
-    cam_data.type = "ORTHO"
-    cam = bpy.data.objects.new("Sketch2Pose Preview", cam_data)
-    sc.collection.objects.link(cam)
-    tmp = Path(path).with_suffix("")
-    try:
-        # front: the sketch's own frame, so the render lies on the sketch pixel for pixel
-        cam_data.ortho_scale = s * max(w, h)
-        centre = np.array([s * w / 2 + bx, -s * h / 2 + by, 10.0])
-        cam.location = scene.to_blender(centre)
-        cam.rotation_euler = (np.pi / 2, 0, 0)
-        cam_data.clip_end = 100
-        _render(sc, cam, f"{tmp}_front.png", pw, ph, True)
-        # side: from the character's left (Blender Right view, looking along -X)
-        j = scene.to_blender(result.joints_3d)
-        lo, hi = j.min(0) - 0.15, j.max(0) + 0.15
-        cam_data.ortho_scale = float(max(hi[1] - lo[1], hi[2] - lo[2]) * 1.1)
-        cam.location = (hi[0] + 10.0, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2)
-        cam.rotation_euler = (np.pi / 2, 0, np.pi / 2)
-        _render(sc, cam, f"{tmp}_side.png", ph, ph, True)
-        sketch = cv2.imread(str(result.image_path), cv2.IMREAD_COLOR)
-        if sketch is None:
-            sketch = np.full((h, w, 3), 255, np.uint8)
-        sketch = cv2.resize(sketch, (pw, ph), interpolation=cv2.INTER_AREA)
-        joints = sketch.copy()
-        kp = np.asarray(result.keypoints, float)
-        for a, b in SKETCH_BONES:
-            pa, pb = kp[KEYPOINT_INDEX[a]], kp[KEYPOINT_INDEX[b]]
-            if pa[2] > 0 and pb[2] > 0:
-                cv2.line(joints, tuple(int(v) for v in pa[:2] * k),
-                         tuple(int(v) for v in pb[:2] * k), (0, 90, 255), 2, cv2.LINE_AA)
-        # the ortho scale spans the larger side: the render covers exactly the sketch
-        front = cv2.resize(cv2.imread(f"{tmp}_front.png", cv2.IMREAD_UNCHANGED), (pw, ph))
-        alpha = front[:, :, 3:4].astype(np.float32) / 255 * 0.8
-        over = (front[:, :, :3] * alpha + sketch * (1 - alpha)).astype(np.uint8)
-        side = cv2.imread(f"{tmp}_side.png", cv2.IMREAD_UNCHANGED)
-        a = side[:, :, 3:4].astype(np.float32) / 255
-        side = (side[:, :, :3] * a + 255 * (1 - a)).astype(np.uint8)
-        cv2.imwrite(str(path), np.concatenate([joints, over, side], axis=1))
-    finally:
-        bpy.data.objects.remove(cam)
-        bpy.data.cameras.remove(cam_data)
-        for o in hidden:
-            o.hide_render = False
-        for suffix in ("_front.png", "_side.png"):
-            Path(f"{tmp}{suffix}").unlink(missing_ok=True)
-
-
 # ---------------------------------------------------------------------------------- main
-def pose_one(image, keypoints, args, out_dir: Path) -> Path:
+def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     """Pose one sketch into a fresh scene and write its files; raises InputError."""
     bpy.ops.wm.read_homefile(use_empty=True)
     context = bpy.context
@@ -208,27 +119,42 @@ def pose_one(image, keypoints, args, out_dir: Path) -> Path:
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
-    request = operators.make_request(context)
+    request = operators.make_request(context)        # the panel's reading of the inputs
+    request.options = cli.fit_options(args, body_path=request.body_path)   # the CLI's fit
+    torch.set_num_threads(args.threads)
     job = operators.PoseJob(request, context.scene.name)
     if not job.run_blocking():
         raise InputError(job.message)
-    stem = Path(image).stem
     result = operators.current_result(context)
     result.image_path = str(Path(image).resolve())
     result.timings_s = job.result.timings_s
     result.extras = job.result.extras
     result.contacts = job.result.contacts
-    result.write(out_dir, stem)
+    try:
+        result.write(out_dir, stem)
+    except OSError as e:
+        raise InputError(f"cannot write {out_dir / stem}.json ({e.strerror or e})") from None
     if rig is not None:
         _retarget(settings.armature, rig)
     if not args.no_preview:
-        write_preview(context, result, out_dir / f"{stem}_preview.png")
+        from .core.image_io import load_image
+        from .core.pipeline import get_body
+        from .core.preview import write_preview
+        write_preview(result, out_dir / f"{stem}_preview.png", image=load_image(image),
+                      body=get_body(request.options.body_path))
     ref = settings.reference
     if ref is not None and ref.data is not None and not ref.data.packed_file:
         ref.data.pack()
     blend = out_dir / f"{stem}.blend"
-    bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+    except RuntimeError as e:
+        raise InputError(f"cannot write {blend} ({_one_line(e)})") from None
     return blend
+
+
+def _one_line(exc) -> str:
+    return " ".join(str(exc).replace("Error: ", "").split()) or type(exc).__name__
 
 
 def main(argv=None) -> int:
@@ -240,23 +166,30 @@ def main(argv=None) -> int:
         return int(e.code or 0)
     _ensure_registered()
     out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"sketch2pose batch: cannot create the output folder {out_dir}: "
+              f"{e.strerror or e}", file=sys.stderr, flush=True)
+        return 1
+    if not os.access(out_dir, os.W_OK):
+        print(f"sketch2pose batch: the output folder {out_dir} is not writable",
+              file=sys.stderr, flush=True)
+        return 1
     failed = []
-    for i, image in enumerate(args.images):
+    for i, (image, stem) in enumerate(zip(args.images, cli.output_stems(args.images))):
         t0 = time.perf_counter()
-        kp = None
-        if args.keypoints:
-            kp = args.keypoints[0] if len(args.keypoints) == 1 else args.keypoints[i]
         try:
-            blend = pose_one(image, kp, args, out_dir)
+            blend = pose_one(image, cli.joints_file_of(args, i), args, out_dir, stem)
             print(f"{image}: {blend} ({time.perf_counter() - t0:.1f} s)", flush=True)
         except InputError as e:
             failed.append(image)
-            print(f"{image}: FAILED: {e}", file=sys.stderr, flush=True)
+            print(f"{image}: FAILED: {_one_line(e)}", file=sys.stderr, flush=True)
         except Exception as e:         # keep going with the other images
             failed.append(image)
             traceback.print_exc()
-            print(f"{image}: FAILED: {type(e).__name__}: {e}", file=sys.stderr, flush=True)
+            print(f"{image}: FAILED: {type(e).__name__}: {_one_line(e)}", file=sys.stderr,
+                  flush=True)
     n = len(args.images)
     print(f"{n - len(failed)} of {n} sketches posed" + (
         f"; failed: {', '.join(failed)}" if failed else ""), flush=True)

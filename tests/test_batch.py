@@ -6,9 +6,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-pytest.importorskip("bpy")
+import bpy  # noqa: F401  (a failing import must fail the tests, not skip them)
 
 ROOT = Path(__file__).resolve().parent.parent
 SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
@@ -21,7 +20,10 @@ def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
     images.mkdir()
     (images / "char1.png").write_bytes(SKETCH.read_bytes())
     (images / "torn.png").write_bytes(SKETCH.read_bytes()[:3000])
-    args = [str(p) for p in sorted(images.iterdir())]
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "char1.png").write_bytes(SKETCH.read_bytes())   # same name, another folder
+    args = [str(p) for p in sorted(images.iterdir())] + [str(other / "char1.png")]
     # the hand-made joints: batch behaviour, not the networks' accuracy
     ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
     kp = {n: list(ann[n]) + [1.0] for n in KEYPOINT_NAMES
@@ -45,16 +47,25 @@ def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
                           cwd=tmp_path, timeout=300)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert "torn.png: FAILED" in proc.stderr and "not a readable image" in proc.stderr
-    assert "1 of 2 sketches posed" in proc.stdout
+    assert "2 of 3 sketches posed" in proc.stdout
     assert "Retargeted" in proc.stdout and "(mixamo)" in proc.stdout
-    for name in ("char1.blend", "char1.json", "char1.npz", "char1_preview.png"):
+    for name in ("char1.blend", "char1.json", "char1.npz", "char1_preview.png",
+                 "char1_.blend", "char1_.json", "char1_.npz", "char1__preview.png"):
         assert (out / name).stat().st_size > 0, name
+    # the second char1.png did not overwrite the first: each result names its own file
+    assert json.loads((out / "char1.json").read_text())["image"]["path"] == str(images / "char1.png")
+    assert json.loads((out / "char1_.json").read_text())["image"]["path"] == str(other / "char1.png")
     assert not list(out.glob("torn*"))
     res = read_result(out / "char1.json")
     assert res.joints_3d.shape == (55, 3) and np.isfinite(res.joints_3d).all()
     import cv2
     preview = cv2.imread(str(out / "char1_preview.png"))
-    assert preview.shape[0] == 480 and preview.shape[1] > 3 * 300
+    # the command line's preview: sketch + fit | front | side, each panel 360 px
+    assert preview.shape == (360, 3 * 360, 3)
+    from sketch2pose_addon.core.preview import preview_image
+    from sketch2pose_addon.core.image_io import load_image
+    again = preview_image(res, image=load_image(SKETCH))
+    assert np.abs(again.astype(int) - preview.astype(int)).mean() < 3
     # the .blend holds the posed armature, the body, the packed sketch and the posed rig
     check = ("import bpy, sys; a = bpy.data.objects['Sketch2Pose Armature']; "
              "hero = bpy.data.objects['Hero']; "
