@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .joint_names import KEYPOINT_INDEX, LOWER_BODY_BONES, SKETCH_BONES, UPPER_BODY_BONES
+from .joint_names import LOWER_BODY_BONES, SKETCH_BONES, UPPER_BODY_BONES
 
 # g(x) with x = 2*beta/pi in [0, 1]; the paper's printed coefficients are these over pi/2.
 G_COEFFS = (1.2121, -1.1055, 0.7879)
@@ -55,10 +55,3 @@ def target_foreshortening(bones_3d, valid=None, transform: bool = True,
     phi[~valid] = 1.0
     return phi
 
-
-def sketch_bone_vectors(joints18) -> np.ndarray:
-    """(…, 18, D) keypoint positions -> (…, 17, D) bone vectors child - parent."""
-    j = np.asarray(joints18)
-    pa = [KEYPOINT_INDEX[a] for a, _ in SKETCH_BONES]
-    ch = [KEYPOINT_INDEX[b] for _, b in SKETCH_BONES]
-    return j[..., ch, :] - j[..., pa, :]

@@ -151,12 +151,6 @@ def letterbox_transform(box, out_h: int = NET_H, out_w: int = NET_W):
     return np.array([[s, 0.0, out_w / 2.0 - s * cx], [0.0, s, out_h / 2.0 - s * cy]], np.float64)
 
 
-def paper_colour(image_bgr: np.ndarray) -> tuple:
-    """Median colour of the image border (the paper), used to pad the letterbox."""
-    b = np.concatenate([image_bgr[0], image_bgr[-1], image_bgr[:, 0], image_bgr[:, -1]])
-    return tuple(int(v) for v in np.median(b, axis=0))
-
-
 def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
                      out_w: int = NET_W) -> np.ndarray:
     """Warp into the network frame and normalise: float32 (out_h, out_w), ink 1, paper 0

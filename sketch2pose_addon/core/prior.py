@@ -132,11 +132,6 @@ def matrix_to_axis_angle(R: torch.Tensor) -> torch.Tensor:
     return quaternion_to_axis_angle(matrix_to_quaternion(R))
 
 
-def axis_angle_to_matrix(aa: torch.Tensor) -> torch.Tensor:
-    from .lbs import batch_rodrigues
-    return batch_rodrigues(aa)
-
-
 # ---------------------------------------------------------------------------------------------
 # Soft joint limits (axis-angle components, radians, each joint in its parent's frame)
 # ---------------------------------------------------------------------------------------------
