@@ -267,17 +267,6 @@ def _bind_to_armature(body_obj, arm_obj):
 
 
 # ---------------------------------------------------------------------------------- pose
-def _rodrigues(aa: np.ndarray) -> np.ndarray:
-    """(N,3) axis-angle -> (N,3,3)."""
-    aa = np.asarray(aa, float).reshape(-1, 3)
-    theta = np.linalg.norm(aa, axis=1)[:, None, None]
-    k = aa / np.maximum(theta[:, :, 0], 1e-12)
-    K = np.zeros((len(aa), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
-
-
 def full_pose(smplx: dict) -> np.ndarray:
     """SMPL-X parameter dict -> (55,3) local axis-angle in joint order."""
     return np.concatenate([
@@ -291,8 +280,9 @@ def apply_pose(arm_obj, smplx: dict, pelvis_viewer=None, bones=None) -> None:
 
     ``pelvis_viewer``: where the root goes (viewer frame; default: rest pelvis + transl).
     """
+    from .core.lbs import rotation_matrices
     pose = full_pose(smplx)
-    R = _rodrigues(pose)
+    R = rotation_matrices(pose)
     Rb = np.einsum("ab,nbc,dc->nad", C, R, C)          # C R C^T, Blender frame
     pbones = arm_obj.pose.bones
     names = SMPLX_JOINT_NAMES if bones is None else bones

@@ -248,7 +248,7 @@ def test_turn_head_keeps_neck_direction():
     neck_pose = np.array([0.2, -0.1, 0.3])
     axis = np.array([0.0, 1.0, 0.05])
     turned = hands.turn_head(neck_pose, 30, axis)
-    R = hands._rotmat
+    from sketch2pose_addon.core.lbs import rotation_matrices as R
     a = axis / np.linalg.norm(axis)
     assert np.allclose(R(turned) @ a, R(neck_pose) @ a, atol=1e-6)
     angle = np.degrees(np.arccos((np.trace(R(neck_pose).T @ R(turned)) - 1) / 2))

@@ -68,16 +68,6 @@ def hand_pose(preset: str = "relaxed", curl: float = 1.0, side: str = "left") ->
     return pose.reshape(45).astype(np.float32)
 
 
-def _rotmat(aa: np.ndarray) -> np.ndarray:
-    """Rodrigues: axis-angle (3,) -> rotation matrix (3, 3)."""
-    theta = float(np.linalg.norm(aa))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = aa / theta
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(theta) * K + (1 - np.cos(theta)) * K @ K
-
-
 def _axis_angle(R: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) -> axis-angle (3,), stable near 0 and pi."""
     cos = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
@@ -103,7 +93,8 @@ def turn_head(neck_pose: np.ndarray, degrees: float, neck_axis) -> np.ndarray:
     own frame before the fitted rotation, so the neck keeps its fitted direction and only the
     head turns about it: positive degrees turn the face towards the character's left.
     """
+    from .lbs import rotation_matrices     # torch: only when a head is turned
     axis = np.asarray(neck_axis, float)
     axis = axis / np.linalg.norm(axis)
-    turn = _rotmat(axis * np.radians(degrees))
-    return _axis_angle(_rotmat(np.asarray(neck_pose, float)) @ turn).astype(np.float32)
+    turn = rotation_matrices(axis * np.radians(degrees))
+    return _axis_angle(rotation_matrices(neck_pose) @ turn).astype(np.float32)
