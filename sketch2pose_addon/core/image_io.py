@@ -1,7 +1,8 @@
 """Loading user images for the sketch networks: one BGR uint8 array, or a clear InputError.
 
 Handles what people feed a sketch tool: scans, phone photos of a page (big, EXIF-rotated),
-PNGs with transparency (composited on white), grey or 16-bit files. Refuses what would only
+PNGs with transparency (composited on white), grey or 16-bit files, GIFs (the first frame of
+an animation). Refuses what would only
 produce a confusing failure later: missing, unreadable, corrupt, empty (one flat colour) or
 absurdly large images.
 """
@@ -30,6 +31,8 @@ def _check_header_size(data: bytes, name: str) -> None:
     w = h = None
     if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24 and data[12:16] == b"IHDR":
         w, h = int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    elif data[:4] == b"GIF8" and len(data) >= 10:
+        w, h = int.from_bytes(data[6:8], "little"), int.from_bytes(data[8:10], "little")
     if w is not None and w * h > MAX_PIXELS:
         raise InputError(f"{name}: image is too large ({w}x{h} = {w * h / 1e6:.0f} Mpix; "
                          f"the limit is {MAX_PIXELS / 1e6:.0f} Mpix)")
@@ -96,6 +99,8 @@ def load_image(path, max_side: int | None = None) -> np.ndarray:
         img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     except cv2.error:
         img = None
+    if img is None and data[:4] == b"GIF8":
+        img = _gif_first_frame(p)
     if img is None:
         raise InputError(f"{name}: not a readable image (corrupt file or unsupported format)")
     h, w = img.shape[:2]
@@ -113,6 +118,20 @@ def load_image(path, max_side: int | None = None) -> np.ndarray:
         bgr = cv2.resize(bgr, (max(1, round(bgr.shape[1] * s)), max(1, round(bgr.shape[0] * s))),
                          interpolation=cv2.INTER_AREA)
     return bgr
+
+
+def _gif_first_frame(path: Path):
+    """The first frame of a GIF (still or animated), BGR, or None. OpenCV's image codecs do
+    not read GIF; its FFmpeg video reader does."""
+    cv2 = _cv2()
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+    try:
+        ok, frame = cap.read() if cap.isOpened() else (False, None)
+    except cv2.error:
+        ok, frame = False, None
+    finally:
+        cap.release()
+    return frame if ok and frame is not None and frame.size else None
 
 
 def _apply_exif_orientation(img: np.ndarray, data: bytes) -> np.ndarray:
