@@ -59,7 +59,7 @@ def main():
             k, v = kp2d[i:i + 1], vis[i:i + 1]
             j0, j1 = T.eft(net, sk, k, v)
             gt = j[i:i + 1]
-            kp_gt, kp0, kp1 = (x[0, P.KEYPOINT_IDX].numpy() for x in (gt, j0, j1))
+            kp_gt, kp0, kp1 = (x[0, P.KEYPOINT_SMPLX_INDICES].numpy() for x in (gt, j0, j1))
             # front = the input view (each skeleton aligned to the input by scale and
             # translation), side = seen from the character's right, same scale
             ox, oy = CELL * i + CELL / 2, CELL / 2

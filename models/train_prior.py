@@ -200,7 +200,7 @@ def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, dro
     R = lbs.batch_rodrigues(torch.cat([go[:, None], bp.reshape(B, 21, 3)], 1))
     R = torch.cat([(V @ R[:, 0])[:, None], R[:, 1:]], 1)
     joints = sk.joints(R)
-    kp3d = joints[:, P.KEYPOINT_IDX]
+    kp3d = joints[:, P.KEYPOINT_SMPLX_INDICES]
     if drawn is None:
         u = torch.rand(B, generator=gen)
         use = u < drawn_p
@@ -245,7 +245,7 @@ def pose_metrics(j_pred, j_gt):
     """MPJPE, PA-MPJPE (mm, 22 joints, pelvis-centred) and bone-direction error (deg)."""
     mpjpe = (j_pred - j_gt).norm(dim=-1).mean(1) * 1000
     pa = (procrustes(j_pred, j_gt) - j_gt).norm(dim=-1).mean(1) * 1000
-    kp_p, kp_g = j_pred[:, P.KEYPOINT_IDX], j_gt[:, P.KEYPOINT_IDX]
+    kp_p, kp_g = j_pred[:, P.KEYPOINT_SMPLX_INDICES], j_gt[:, P.KEYPOINT_SMPLX_INDICES]
     a = [i for i, _ in SKETCH_BONE_INDICES]
     b = [j for _, j in SKETCH_BONE_INDICES]
     vp = torch.nn.functional.normalize(kp_p[:, b] - kp_p[:, a], dim=-1)
@@ -434,7 +434,7 @@ def eft(net, sk, kp2d, vis, iters=150, lr=1e-4):
         j0 = sk.joints(f(kp2d, vis)["rotmats"])
     for _ in range(iters):
         R = f(kp2d, vis, axis_angle=False)["rotmats"]
-        j2 = sk.joints(R)[:, P.KEYPOINT_IDX, :2]
+        j2 = sk.joints(R)[:, P.KEYPOINT_SMPLX_INDICES, :2]
         s, t = P.fit_scale_translation(j2, kp2d, vis)
         e = (vis[..., None] * (s[:, None, None] * j2 + t[:, None] - kp2d) ** 2).sum()
         opt.zero_grad()

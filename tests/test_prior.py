@@ -72,7 +72,7 @@ def skeleton_joints(body, global_orient, bp):
 
 def project(joints22):
     """Orthographic projection of the 18 keypoints -> (18, 3) pixel keypoints (y down)."""
-    kp = joints22[0, P.KEYPOINT_IDX, :2].numpy()
+    kp = joints22[0, P.KEYPOINT_SMPLX_INDICES, :2].numpy()
     px = np.stack([300 + 400 * kp[:, 0], 400 - 400 * kp[:, 1], np.ones(18)], 1)
     return px
 
@@ -80,7 +80,7 @@ def project(joints22):
 def bone_angle_deg(ja, jb):
     a = [i for i, _ in SKETCH_BONE_INDICES]
     b = [j for _, j in SKETCH_BONE_INDICES]
-    ka, kb = ja[:, P.KEYPOINT_IDX], jb[:, P.KEYPOINT_IDX]
+    ka, kb = ja[:, P.KEYPOINT_SMPLX_INDICES], jb[:, P.KEYPOINT_SMPLX_INDICES]
     va = torch.nn.functional.normalize(ka[:, b] - ka[:, a], dim=-1)
     vb = torch.nn.functional.normalize(kb[:, b] - kb[:, a], dim=-1)
     return torch.rad2deg(torch.acos((va * vb).sum(-1).clamp(-1, 1))).mean().item()
@@ -233,7 +233,7 @@ def test_lifter_eft_fine_tuning_reduces_the_reprojection_error(body, lifter):
 
     def e2d():
         R = net(kp, v)["rotmats"]
-        j2 = lbs.forward_kinematics(R, rest, P.BODY_PARENTS)[0][:, P.KEYPOINT_IDX, :2]
+        j2 = lbs.forward_kinematics(R, rest, P.BODY_PARENTS)[0][:, P.KEYPOINT_SMPLX_INDICES, :2]
         s, t = P.fit_scale_translation(j2, kp, v)
         return ((s[:, None, None] * j2 + t[:, None] - kp) ** 2).sum()
 

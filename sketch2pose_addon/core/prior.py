@@ -37,7 +37,7 @@ EFT-style use (the rough fit, paper Sec. 4.2 Eq. 1)::
     for it in range(150):
         R = lifter(kp, vis_t, axis_angle=False)["rotmats"]          # (1, 22, 3, 3)
         joints, _ = lbs.forward_kinematics(R, rest, prior.BODY_PARENTS)
-        j2d = joints[:, prior.KEYPOINT_IDX, :2]                  # orthographic: drop z
+        j2d = joints[:, prior.KEYPOINT_SMPLX_INDICES, :2]                  # orthographic: drop z
         s, t = prior.fit_scale_translation(j2d, kp, vis_t)      # closed form, differentiable
         e2d = (vis_t[..., None] * (s[:, None, None] * j2d + t[:, None] - kp) ** 2).sum()
         opt.zero_grad(); e2d.backward(); opt.step()
@@ -65,7 +65,6 @@ from .joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SMPLX_JOINT_NA
 
 NUM_KEYPOINTS = len(KEYPOINT_NAMES)          # 18
 NUM_BODY_JOINTS = 21                         # body_pose joints (SMPL-X 1..21)
-KEYPOINT_IDX = list(KEYPOINT_SMPLX_INDICES)  # sketch keypoint -> SMPL-X joint index
 BODY_PARENTS = list(SMPLX_PARENTS[:22])      # pelvis + 21 body joints
 BODY_JOINT_NAMES = SMPLX_JOINT_NAMES[1:22]
 

@@ -48,7 +48,7 @@ def main():
             t, c = time.perf_counter(), time.process_time()
             for _ in range(150):
                 R = net(kp, vis, axis_angle=aa)["rotmats"]
-                j2 = lbs.forward_kinematics(R, rest, P.BODY_PARENTS)[0][:, P.KEYPOINT_IDX, :2]
+                j2 = lbs.forward_kinematics(R, rest, P.BODY_PARENTS)[0][:, P.KEYPOINT_SMPLX_INDICES, :2]
                 s, tr = P.fit_scale_translation(j2, kp, vis)
                 e = ((s[:, None, None] * j2 + tr[:, None] - kp) ** 2).sum()
                 opt.zero_grad()
