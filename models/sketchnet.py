@@ -1,6 +1,9 @@
 """The sketch network (training side, torch): a small residual U-Net, grey NET_H x NET_W ink
 map in, at 1/4 resolution 18 joint heatmaps + 1 self-contact logit map out, plus a
-"one humanoid figure" logit from the pooled bottleneck. Run time uses the ONNX export only.
+"one humanoid figure" logit from the pooled bottleneck. Version 2 (``hires=True``,
+``facing=True``) adds 18 joint heatmaps at 1/2 resolution (the 1/4 maps upsampled plus a
+learned correction from the stem's 1/2-resolution features) and a "figure faces the viewer"
+logit from the same pooled bottleneck as the figure logit. Run time uses the ONNX export only.
 """
 from __future__ import annotations
 
@@ -64,10 +67,32 @@ class ContactRefiner(nn.Module):
         return self.out(self.body(torch.cat([y, heat, contact], 1)))
 
 
+class HiresHead(nn.Module):
+    """Joint heatmaps at 1/2 resolution: the 1/4 maps upsampled (bilinear) plus a correction
+    read from the decoder features (upsampled) and the stem's 1/2-resolution features. The last
+    layer starts at zero, so an untrained head reproduces the upsampled 1/4 maps."""
+
+    def __init__(self, c_dec, c_stem, c=24):
+        super().__init__()
+        self.body = nn.Sequential(nn.Conv2d(c_dec + c_stem + N_JOINTS, c, 1), nn.ReLU(inplace=True),
+                                  nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True),
+                                  nn.Conv2d(c, c, 3, padding=1), nn.ReLU(inplace=True))
+        self.out = nn.Conv2d(c, N_JOINTS, 3, padding=1)
+        with torch.no_grad():
+            self.out.weight.zero_()
+            self.out.bias.zero_()
+
+    def forward(self, y, heat, h2):
+        size = h2.shape[2:]
+        y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+        base = F.interpolate(heat, size=size, mode="bilinear", align_corners=False)
+        return base + self.out(self.body(torch.cat([y, h2, base], 1)))
+
+
 class SketchNet(nn.Module):
     """~1 M parameters, ~0.2 GMAC at 160x128: sized for training on two shared CPU cores."""
 
-    def __init__(self, width=1.0, contact_refiner=False):
+    def __init__(self, width=1.0, contact_refiner=False, hires=False, facing=False):
         super().__init__()
         c = [int(round(v * width)) for v in (16, 32, 64, 128)]
         self.stem = nn.Sequential(nn.Conv2d(1, c[0], 3, 2, 1, bias=False), nn.BatchNorm2d(c[0]),
@@ -92,11 +117,19 @@ class SketchNet(nn.Module):
         with torch.no_grad():
             self.contact[-1].bias.fill_(-4.0)
         self.refiner = ContactRefiner(c[1]) if contact_refiner else None
+        self.hires = HiresHead(c[1], c[0]) if hires else None
+        self.facing = (nn.Sequential(nn.Linear(c[3] * 2, 64), nn.ReLU(inplace=True), nn.Linear(64, 1))
+                       if facing else None)
 
     def trunk(self, x):
         """Decoder features (N, c1, H/4, W/4), joint heatmaps, first-stage contact logit,
         figure logit."""
-        f1 = self.d1(self.stem(x))
+        return self.features(x)[:4]
+
+    def features(self, x):
+        """trunk's four outputs + the stem's 1/2-resolution features + the pooled bottleneck."""
+        h2 = self.stem[:3](x)                                                         # 1/2
+        f1 = self.d1(self.stem[3:](h2))
         f2 = self.d2(f1)
         f3 = self.d3(f2)
         f3, g = self.ctx(f3)
@@ -106,23 +139,35 @@ class SketchNet(nn.Module):
         y = self.u1(self.r1(torch.cat([y, f1], 1)))
         heat = self.hm(y)
         contact = self.contact(y)
-        fig = self.fig(torch.cat([g, f3.amax(dim=(2, 3))], 1))
-        return y, heat, contact, fig
+        pooled = torch.cat([g, f3.amax(dim=(2, 3))], 1)
+        fig = self.fig(pooled)
+        return y, heat, contact, fig, h2, pooled
 
     def forward(self, x):
-        y, heat, contact, fig = self.trunk(x)
+        """(heatmaps 1/4, contact logit, figure logit) for the first version; version 2 adds
+        (heatmaps 1/2, facing logit)."""
+        y, heat, contact, fig, h2, pooled = self.features(x)
         if self.refiner is not None:
             contact = self.refiner(y, heat, contact)
-        return heat, contact, fig
+        if self.hires is None and self.facing is None:
+            return heat, contact, fig
+        hi = self.hires(y, heat, h2) if self.hires is not None else heat
+        fac = self.facing(pooled) if self.facing is not None else torch.zeros_like(fig)
+        return heat, contact, fig, hi, fac
 
 
 class ExportWrapper(nn.Module):
-    """What the ONNX file computes: heatmaps, contact probability, figure logit."""
+    """What the ONNX file computes: heatmaps (the 1/2-resolution ones in version 2), contact
+    probability, figure logit, and in version 2 the facing logit."""
 
     def __init__(self, net):
         super().__init__()
         self.net = net
 
     def forward(self, image):
-        heat, contact, fig = self.net(image)
-        return heat, torch.sigmoid(contact), fig
+        out = self.net(image)
+        if len(out) == 3:
+            heat, contact, fig = out
+            return heat, torch.sigmoid(contact), fig
+        _, contact, fig, hi, fac = out
+        return hi, torch.sigmoid(contact), fig, fac

@@ -46,6 +46,9 @@ from sketch2pose_addon.core.keypoints import NET_H, NET_W, STRIDE, decode_heatma
 HM_H, HM_W = NET_H // STRIDE, NET_W // STRIDE
 FLIP = np.array([KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES])
 SIGMA = 1.5
+HI_STRIDE = 2          # version 2: heatmaps at 1/2 resolution
+SIGMA_HI = 2.0         # in 1/2-resolution cells (4 crop px; the 1/4 maps' sigma is 6 crop px)
+FACING_SURE = 0.3      # facing loss weight ramps from 0 (side view) to 1 at |facing_z| >= this
 
 
 def log(msg):
@@ -97,12 +100,13 @@ def load_folder(folder: Path):
     return {k: np.concatenate([d[k] for d in ds]) for k in ds[0]}
 
 
-def gaussian_maps(kps, hm_h, hm_w, sigma=SIGMA):
-    """(B, 18, 3) crop px + flag -> (B, 18, h, w) targets (0 where not drawn)."""
+def gaussian_maps(kps, hm_h, hm_w, sigma=SIGMA, stride=STRIDE):
+    """(B, 18, 3) crop px + flag -> (B, 18, h, w) targets (0 where not drawn); crop pixel p
+    is heatmap cell p / stride."""
     ys = np.arange(hm_h, dtype=np.float32)[None, None, :, None]
     xs = np.arange(hm_w, dtype=np.float32)[None, None, None, :]
-    cx = (kps[:, :, 0] / STRIDE)[:, :, None, None]
-    cy = (kps[:, :, 1] / STRIDE)[:, :, None, None]
+    cx = (kps[:, :, 0] / stride)[:, :, None, None]
+    cy = (kps[:, :, 1] / stride)[:, :, None, None]
     g = np.exp(-((xs - cx) ** 2 + (ys - cy) ** 2) / (2 * sigma * sigma))
     g *= (kps[:, :, 2] > 0)[:, :, None, None]
     return g.astype(np.float32)
@@ -193,27 +197,46 @@ def pck(pred, kps, thr):
     return ok, tot
 
 
-def evaluate(net, val, device, batch=64):
+def set_train(net, freeze_bn: bool):
+    """Training mode; with ``freeze_bn`` the BatchNorm layers keep their running statistics
+    (a network recovered from ONNX has folded BatchNorms without batch statistics)."""
+    net.train()
+    if freeze_bn:
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.eval()
+
+
+def evaluate(net, val, device, batch=64, freeze_bn=False):
     net.eval()
-    preds, figs, cps = [], [], []
+    preds, figs, cps, facs = [], [], [], []
     with torch.no_grad():
         for i in range(0, len(val["image"]), batch):
             x = torch.from_numpy(val["image"][i:i + batch].astype(np.float32) / 255.0)[:, None].to(device)
-            h, c, f = net(x)
-            h = h.float().cpu().numpy()
+            out = net(x)
+            c, f = out[1], out[2]
+            h = (out[3] if len(out) > 3 else out[0]).float().cpu().numpy()
+            stride = NET_H / h.shape[2]
             for hm in h:
                 kp = decode_heatmaps(hm)
-                kp[:, :2] *= STRIDE
+                kp[:, :2] *= stride
                 preds.append(kp)
             figs.append(torch.sigmoid(f).float().cpu().numpy()[:, 0])
             cps.append(torch.sigmoid(c).float().cpu().numpy()[:, 0])
-    net.train()
+            if len(out) > 3:
+                facs.append(torch.sigmoid(out[4]).float().cpu().numpy()[:, 0])
+    set_train(net, freeze_bn)
     preds = np.array(preds)
     figs = np.concatenate(figs)
     cps = np.concatenate(cps)
     isf = val["is_figure"].astype(bool)
     ok1, tot = pck(preds[isf], val["kps"][isf], 0.1)
     ok05, _ = pck(preds[isf], val["kps"][isf], 0.05)
+    facing_acc = float("nan")
+    if facs and "facing_z" in val:
+        fz = val["facing_z"][isf]
+        sure = np.abs(fz) >= 0.5
+        facing_acc = float(((np.concatenate(facs)[isf] >= 0.5) == (fz > 0))[sure].mean())
     # figure classifier accuracy and contact pixel precision / recall (threshold 0.5)
     fig_acc = float(((figs >= 0.5) == isf).mean())
     tgt = contact_maps(val["contacts"], val["ncontacts"], HM_H, HM_W) >= 0.5
@@ -223,7 +246,7 @@ def evaluate(net, val, device, batch=64):
     rec = tp / max(float(tgt.sum()), 1.0)
     return dict(pck10=float(ok1.sum() / max(tot.sum(), 1)), pck05=float(ok05.sum() / max(tot.sum(), 1)),
                 per_joint=(ok1 / np.maximum(tot, 1)).round(3).tolist(), fig_acc=fig_acc,
-                contact_p=prec, contact_r=rec)
+                contact_p=prec, contact_r=rec, facing_acc=facing_acc)
 
 
 def contact_region_pr(pred, tgt, tolerance: int = 0):
@@ -248,15 +271,26 @@ def contact_region_pr(pred, tgt, tolerance: int = 0):
 
 
 # ----------------------------------------------------------------------------- training
-def losses(out, hm_t, kp_flag, con_t, fig_t, is_fig):
-    heat, contact, fig = out
+def losses(out, hm_t, kp_flag, con_t, fig_t, is_fig, hm_hi_t=None, facing_z=None):
+    """Heatmap MSE (x 1000), contact BCE (positives x 10), figure BCE; version 2 adds the
+    1/2-resolution heatmap MSE and the facing BCE (figures only, weighted down toward side
+    views, where toward / away is undefined). Returns the total and the parts."""
+    heat, contact, fig = out[:3]
     w = torch.ones_like(kp_flag)                     # all joints supervised (absent -> zero map)
     l_hm = (((heat - hm_t) ** 2).mean(dim=(2, 3)) * w).mean() * 1000.0
     pos = con_t > 0.3
     wc = torch.where(pos, torch.full_like(con_t, 10.0), torch.ones_like(con_t))
     l_con = (F.binary_cross_entropy_with_logits(contact[:, 0], con_t, reduction="none") * wc).mean()
     l_fig = F.binary_cross_entropy_with_logits(fig[:, 0], fig_t)
-    return l_hm + 2.0 * l_con + 0.5 * l_fig, (l_hm.item(), l_con.item(), l_fig.item())
+    total = l_hm + 2.0 * l_con + 0.5 * l_fig
+    l_hi = l_fac = torch.zeros(())
+    if len(out) > 3:
+        l_hi = ((out[3] - hm_hi_t) ** 2).mean() * 1000.0
+        wf = is_fig * torch.clamp(facing_z.abs() / FACING_SURE, max=1.0)
+        l_fac = (F.binary_cross_entropy_with_logits(out[4][:, 0], (facing_z > 0).float(), reduction="none")
+                 * wf).sum() / wf.sum().clamp(min=1.0)
+        total = 0.5 * l_hm + l_hi + 2.0 * l_con + 0.5 * l_fig + 0.5 * l_fac
+    return total, (l_hm.item(), l_con.item(), l_fig.item(), l_hi.item(), l_fac.item())
 
 
 def start_generators(work: Path, n: int, first_seed: int):
@@ -292,6 +326,18 @@ def main(argv=None):
     ap.add_argument("--reset-best", action="store_true", help="on resume, forget the best score "
                     "(the validation set changed)")
     ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU)")
+    ap.add_argument("--v2", action="store_true", help="version 2: 1/2-resolution heatmaps + facing "
+                    "logit (and the contact refiner)")
+    ap.add_argument("--init", type=Path, help="start from this checkpoint's EMA weights (new heads "
+                    "initialised fresh; e.g. the output of models/recover_from_onnx.py)")
+    ap.add_argument("--freeze-bn", action="store_true", help="keep BatchNorm running statistics "
+                    "fixed (needed when starting from a network recovered from ONNX)")
+    ap.add_argument("--ema-decay", type=float, default=0.999)
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--time-schedule", action="store_true", help="cosine over the wall time "
+                    "--hours instead of over --steps (whichever is further along)")
+    ap.add_argument("--lr-init-scale", type=float, default=1.0, help="with --init: learning-rate "
+                    "factor for the weights taken from the initial checkpoint (new heads get --lr)")
     a = ap.parse_args(argv)
 
     torch.set_num_threads(a.threads)
@@ -306,12 +352,24 @@ def main(argv=None):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, stop)
 
-    net = SketchNet(a.width).to(device)
-    ema = SketchNet(a.width).to(device)
+    arch = dict(contact_refiner=True, hires=True, facing=True) if a.v2 else {}
+    net = SketchNet(a.width, **arch).to(device)
+    ema = SketchNet(a.width, **arch).to(device)
+    if a.init is not None:
+        ck0 = torch.load(a.init, map_location=device, weights_only=False)
+        res = net.load_state_dict(ck0["ema"], strict=False)
+        if res.unexpected_keys:
+            raise SystemExit(f"--init: unexpected weights {res.unexpected_keys}")
+        log(f"initialised from {a.init} (step {ck0.get('step')}); new: "
+            f"{sorted({k.split('.')[0] for k in res.missing_keys})}")
     ema.load_state_dict(net.state_dict())
     for p in ema.parameters():
         p.requires_grad_(False)
-    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    init_keys = set(ck0["ema"]) if a.init is not None else set()
+    named = list(net.named_parameters())
+    groups = [dict(params=[p for n, p in named if n in init_keys], scale=a.lr_init_scale),
+              dict(params=[p for n, p in named if n not in init_keys], scale=1.0)]
+    opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=a.lr, weight_decay=1e-4)
     step, best, seen = 0, -1.0, 0
     last = work / "sketchnet_last.pt"
     if a.resume and last.exists():
@@ -338,7 +396,8 @@ def main(argv=None):
 
     def save(path, extra=None):
         ck = dict(model=net.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(), step=step,
-                  best=best, seen=seen, width=a.width, net_h=NET_H, net_w=NET_W, time=time.time())
+                  best=best, seen=seen, width=a.width, net_h=NET_H, net_w=NET_W, time=time.time(),
+                  init=str(a.init) if a.init else None, **arch)
         if extra:
             ck.update(extra)
         tmp = str(path) + ".tmp"
@@ -348,22 +407,30 @@ def main(argv=None):
     t_start = time.time()
     t_ckpt = time.time()
     t_log = time.time()
-    acc = np.zeros(4)
+    acc = np.zeros(6)
     n_acc = 0
+    if val is not None and step == 0:
+        m = evaluate(ema, val, device)
+        log(f"val at start: PCK@0.1 {m['pck10']:.3f} PCK@0.05 {m['pck05']:.3f} figure acc "
+            f"{m['fig_acc']:.3f} contact P {m['contact_p']:.2f} R {m['contact_r']:.2f} "
+            f"facing acc {m['facing_acc']:.3f}")
+    set_train(net, a.freeze_bn)
     try:
         while True:
             if time.time() - t_start > a.hours * 3600:
                 log("time limit reached")
                 break
             # LR: warm-up then cosine to 5 % over --steps, then stays at the floor
-            warm = 300
+            warm = a.warmup
             if step < warm:
                 lr = a.lr * (step + 1) / warm
             else:
                 t = min(1.0, (step - warm) / max(1, a.steps - warm))
+                if a.time_schedule:
+                    t = max(t, min(1.0, (time.time() - t_start) / (a.hours * 3600)))
                 lr = a.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
             for g in opt.param_groups:
-                g["lr"] = lr
+                g["lr"] = lr * g.get("scale", 1.0)
             idx, x, kps, con_t = draw_batch(pool, a.batch, rng)
             A = pool.arr
             hm_t = gaussian_maps(kps, HM_H, HM_W)
@@ -371,16 +438,20 @@ def main(argv=None):
             with torch.autocast(device_type=device.type, dtype=torch.bfloat16, enabled=a.amp):
                 out = net(xb)
             out = tuple(o.float() for o in out)
+            is_fig = torch.from_numpy(A["is_figure"][idx].astype(np.float32)).to(device)
+            extra = {}
+            if a.v2:
+                extra = dict(hm_hi_t=torch.from_numpy(gaussian_maps(kps, NET_H // HI_STRIDE, NET_W // HI_STRIDE,
+                                                                    SIGMA_HI, HI_STRIDE)).to(device),
+                             facing_z=torch.from_numpy(A["facing_z"][idx].astype(np.float32)).to(device))
             loss, parts = losses(out, torch.from_numpy(hm_t).to(device),
                                  torch.from_numpy((kps[:, :, 2] > 0).astype(np.float32)).to(device),
-                                 torch.from_numpy(con_t).to(device),
-                                 torch.from_numpy(A["is_figure"][idx].astype(np.float32)).to(device),
-                                 None)
+                                 torch.from_numpy(con_t).to(device), is_fig, is_fig, **extra)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
             opt.step()
-            d = min(0.999, (1 + step) / (10 + step))
+            d = min(a.ema_decay, (1 + step) / (10 + step))
             with torch.no_grad():
                 for pe, pn in zip(ema.parameters(), net.parameters()):
                     pe.mul_(d).add_(pn.detach(), alpha=1 - d)
@@ -394,8 +465,8 @@ def main(argv=None):
                 r = acc / max(n_acc, 1)
                 el = time.time() - t_log
                 log(f"step {step} seen {seen} lr {lr:.2e} loss {r[0]:.3f} (hm {r[1]:.3f} con {r[2]:.3f} "
-                    f"fig {r[3]:.3f}) {n_acc * a.batch / el:.1f} img/s pool {pool.n} "
-                    f"(loaded {pool.total_loaded})")
+                    f"fig {r[3]:.3f} hm_hi {r[4]:.3f} facing {r[5]:.3f}) {n_acc * a.batch / el:.1f} img/s "
+                    f"pool {pool.n} (loaded {pool.total_loaded})")
                 acc[:] = 0
                 n_acc = 0
                 t_log = time.time()
@@ -403,7 +474,8 @@ def main(argv=None):
             if val is not None and step % a.eval_every == 0:
                 m = evaluate(ema, val, device)
                 log(f"val step {step}: PCK@0.1 {m['pck10']:.3f} PCK@0.05 {m['pck05']:.3f} "
-                    f"figure acc {m['fig_acc']:.3f} contact P {m['contact_p']:.2f} R {m['contact_r']:.2f}")
+                    f"figure acc {m['fig_acc']:.3f} contact P {m['contact_p']:.2f} R {m['contact_r']:.2f} "
+                    f"facing acc {m['facing_acc']:.3f}")
                 if m["pck10"] > best:
                     best = m["pck10"]
                     save(work / "sketchnet_best.pt", dict(val=m))

@@ -350,3 +350,22 @@ def jpeg(img_u8, rng):
         if ok:
             return cv2.imdecode(buf, cv2.IMREAD_COLOR)
     return img_u8
+
+
+def masked_polyline(layer, pts, thickness, value, mask):
+    """A polyline drawn only where ``mask`` is set (a mark on one body part, hidden where
+    another part covers it)."""
+    tmp = np.zeros_like(layer)
+    draw_polyline(tmp, np.asarray(pts, np.float32), thickness, value)
+    tmp[~mask] = 0
+    np.maximum(layer, tmp, out=layer)
+
+
+def arc_points(a, b, bulge, n=9):
+    """n points on a circular-ish arc from a to b whose middle is pushed sideways by ``bulge``
+    (a fraction of |b - a|; the sign picks the side)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    d = b - a
+    nrm = np.array([-d[1], d[0]])
+    t = np.linspace(0.0, 1.0, n)[:, None]
+    return a + t * d + (4 * t * (1 - t)) * bulge * nrm

@@ -54,19 +54,39 @@ STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy")
 STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15)
 
 
-def view_rotation(rng):
-    """Mostly front / three-quarter / side, fewer backs, some from above or below."""
-    r = rng.random()
-    if r < 0.5:
-        yaw = rng.uniform(-50, 50)
-    elif r < 0.82:
-        yaw = rng.choice([-1, 1]) * rng.uniform(50, 130)
+# view mix (front +-50 deg, side 50-130 deg either way, back 130-230 deg); "uniform": every
+# azimuth equally (the held-out per-view evaluation)
+VIEW_MIXES = {"default": (0.40, 0.28, 0.32), "v1": (0.50, 0.32, 0.18), "uniform": None}
+
+
+def view_rotation(rng, mix="default"):
+    """Front / three-quarter / side / back views, some from above or below."""
+    p = VIEW_MIXES[mix]
+    if p is None:
+        yaw = rng.uniform(-180, 180)
     else:
-        yaw = rng.uniform(130, 230)
+        r = rng.random()
+        if r < p[0]:
+            yaw = rng.uniform(-50, 50)
+        elif r < p[0] + p[1]:
+            yaw = rng.choice([-1, 1]) * rng.uniform(50, 130)
+        else:
+            yaw = rng.uniform(130, 230)
     pitch = rng.normal(0, 8) if rng.random() < 0.85 else rng.uniform(-50, 50)
     roll = rng.normal(0, 6)
     return (rodrigues([0, 0, 1], np.radians(roll)) @ rodrigues([1, 0, 0], np.radians(pitch))
             @ rodrigues([0, 1, 0], np.radians(yaw)))
+
+
+def torso_facing(labels3d, R) -> float:
+    """Component toward the viewer of the torso's forward direction (+1: the chest faces the
+    viewer, -1: the back does). Forward = (character's left) x up, from the labelled joints."""
+    L = np.asarray(labels3d, np.float64)
+    lat = (L[KP["left_hip"]] - L[KP["right_hip"]]) + (L[KP["left_shoulder"]] - L[KP["right_shoulder"]])
+    up = L[KP["neck"]] - L[KP["pelvis"]]
+    f = np.cross(lat, up)
+    f /= np.linalg.norm(f) + 1e-9
+    return float((R @ f)[2])
 
 
 class Projector:
@@ -109,12 +129,13 @@ SKIN = [(180, 200, 240), (150, 180, 225), (100, 140, 190), (80, 110, 150), (200,
 
 
 class Generator:
-    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12):
+    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12, views: str = "default"):
         self.poses, keys = load_poses(split)
         self.w = clip_weights(keys)
         self.cdf = np.cumsum(self.w)
         self.rng = np.random.default_rng(seed)
         self.neg_p = neg_p
+        self.views = views
 
     # ------------------------------------------------------------------ one sample
     def sample(self):
@@ -170,7 +191,7 @@ class Generator:
             contacts3d, _ = B.self_contacts(nominal)
 
         # ---------------------------------------------------------- view and canvas
-        R = view_rotation(rng)
+        R = view_rotation(rng, self.views)
         pts3 = _prim_points(prims) if prims else np.array([[-0.3, 0, 0], [0.3, 1.7, 0]])
         if labels3d is not None:
             pts3 = np.vstack([pts3, labels3d])
@@ -235,6 +256,8 @@ class Generator:
                 D.scribble(layer, hair, rng, int(rng.integers(3, 15)), st["value"], max(1, st["width"] * 0.7))
             if head is not None and rng.random() < 0.85:
                 self._face(layer, img, label, head, proj, rng, st, style)
+            if kind == "human" and style != "fill_only" and rng.random() < 0.45:
+                self._torso_marks(layer, label, kp2, torso_facing(labels3d, R), rng, st)
             if negative and kind == "creature" and cface is not None and rng.random() < 0.8:
                 fc = proj.pts(cface[0])
                 fr = cface[1] * proj.s
@@ -300,8 +323,9 @@ class Generator:
             cc = cc[ok][:MAX_CONTACTS]
             nc = len(cc)
             cons[:nc] = cc
+        facing_z = np.float32(torso_facing(labels3d, R)) if kind == "human" else np.float32(0.0)
         return dict(image=crop, kps=kps, contacts=cons, ncontacts=nc,
-                    is_figure=int(kind == "human"), style=STYLES.index(style))
+                    is_figure=int(kind == "human"), style=STYLES.index(style), facing_z=facing_z)
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -464,6 +488,51 @@ class Generator:
                 D.hatch(layer, m, rng, max(2.0, 0.12 * r), rng.uniform(1.2, 1.9), v * 0.8, max(1, w * 0.7))
 
     @staticmethod
+    def _torso_marks(layer, label, kp2, facing_z, rng, st):
+        """Which side of the torso the viewer sees: on the back, shoulder blades and the line
+        of the spine; on the front, collarbones, the chest's centre line or a navel. Drawn
+        only on the visible chest / waist / pelvis."""
+        if abs(facing_z) < 0.35:
+            return
+        torso = np.isin(label, [B.P_ID["chest"], B.P_ID["waist"], B.P_ID["pelvis"]])
+        if not torso.any():
+            return
+        v = st["value"] * rng.uniform(0.5, 0.9)
+        w = max(1.0, st["width"] * rng.uniform(0.5, 0.8))
+        nk, sp, pv = kp2[KP["neck"]], kp2[KP["spine"]], kp2[KP["pelvis"]]
+        ls, rs = kp2[KP["left_shoulder"]], kp2[KP["right_shoulder"]]
+        jit = lambda p, amt=0.04: p + rng.normal(0, amt, 2) * np.linalg.norm(ls - rs + 1e-6)  # noqa: E731
+        if facing_z < 0:       # the back
+            if rng.random() < 0.75:
+                for sh in (ls, rs):
+                    top = jit(nk + 0.55 * (sh - nk) + 0.15 * (sp - nk))
+                    bot = jit(top + 0.55 * (sp - nk) + 0.15 * (nk + 0.5 * (sh - nk) - top))
+                    side = np.sign(np.cross(bot - top, sp - top)) or 1.0
+                    D.masked_polyline(layer, D.arc_points(top, bot, -0.25 * side), w, v, torso)
+            if rng.random() < 0.6:
+                mid = jit(0.5 * (sp + pv), 0.03)
+                D.masked_polyline(layer, np.array([jit(nk + 0.2 * (sp - nk), 0.02), jit(sp, 0.02), mid,
+                                                   jit(pv + 0.15 * (sp - pv), 0.02)]), w, v, torso)
+        else:                  # the front
+            r = rng.random()
+            if r < 0.6:
+                for sh in (ls, rs):
+                    a = jit(nk + 0.12 * (sp - nk), 0.02)
+                    b = jit(nk + 0.8 * (sh - nk) + 0.05 * (sp - nk), 0.02)
+                    D.masked_polyline(layer, D.arc_points(a, b, 0.12), w, v, torso)
+            if r > 0.4:
+                c = sp + 0.65 * (pv - sp)
+                if rng.random() < 0.5:
+                    D.masked_polyline(layer, np.array([jit(nk + 0.35 * (sp - nk), 0.02), jit(sp, 0.02)]),
+                                      w, v, torso)
+                dot = np.zeros_like(layer)
+                cv2.circle(dot, (int(round(c[0] * 16)), int(round(c[1] * 16))),
+                           int(max(1.0, 1.2 * w) * 16), int(v), -1 if rng.random() < 0.5 else max(1, int(w)),
+                           cv2.LINE_AA, shift=4)
+                dot[~torso] = 0
+                np.maximum(layer, dot, out=layer)
+
+    @staticmethod
     def _on_head(label, p):
         if label is None:
             return True
@@ -491,9 +560,9 @@ class Generator:
 
 # ----------------------------------------------------------------------------- CLI
 def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None,
-                 neg_p: float = 0.12, keep: int | None = None):
+                 neg_p: float = 0.12, keep: int | None = None, views: str = "default"):
     out.mkdir(parents=True, exist_ok=True)
-    gen = Generator(split=split, seed=seed, neg_p=neg_p)
+    gen = Generator(split=split, seed=seed, neg_p=neg_p, views=views)
     k = 0
     while max_shards is None or k < max_shards:
         name = out / f"shard_{split}_{seed:04d}_{k:05d}.npz"
@@ -516,8 +585,8 @@ def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: 
                 f.unlink(missing_ok=True)
 
 
-def preview(path: str, n: int, seed: int, split: str):
-    gen = Generator(split=split, seed=seed)
+def preview(path: str, n: int, seed: int, split: str, views: str = "default"):
+    gen = Generator(split=split, seed=seed, views=views)
     tiles = []
     for _ in range(n):
         s = gen.sample()
@@ -533,6 +602,8 @@ def preview(path: str, n: int, seed: int, split: str):
         if not s["is_figure"]:
             cv2.putText(im, "NEG", (3, 12), 0, 0.4, (0, 0, 255), 1)
         cv2.putText(im, STYLES[s["style"]][:5], (3, NET_H - 4), 0, 0.3, (0, 120, 0), 1)
+        if s["is_figure"]:
+            cv2.putText(im, f"facing {s['facing_z']:+.1f}", (60, NET_H - 4), 0, 0.3, (0, 120, 0), 1)
         tiles.append(im)
     cols = 8
     while len(tiles) % cols:
@@ -553,12 +624,15 @@ def main(argv=None):
     ap.add_argument("--bench", type=int)
     ap.add_argument("--neg-p", type=float, default=0.12, help="fraction of non-figure samples")
     ap.add_argument("--keep", type=int, help="keep only the newest N shards in --out")
+    ap.add_argument("--views", default="default", choices=sorted(VIEW_MIXES),
+                    help="view mix: default (40 %% front, 28 %% side, 32 %% back), v1 (the first "
+                    "network's 50/32/18), uniform (every azimuth)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
-        preview(a.preview, a.n, a.seed, a.split)
+        preview(a.preview, a.n, a.seed, a.split, a.views)
     if a.bench:
-        gen = Generator(split=a.split, seed=a.seed)
+        gen = Generator(split=a.split, seed=a.seed, views=a.views)
         gen.sample()
         t0 = time.time()
         for _ in range(a.bench):
@@ -566,7 +640,7 @@ def main(argv=None):
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
     if a.out:
-        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep)
+        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep, a.views)
 
 
 if __name__ == "__main__":
