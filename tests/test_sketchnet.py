@@ -16,7 +16,9 @@ from sketch2pose_addon.core.keypoints import (NET_H, NET_W, SketchNetworks, find
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 MODEL = ROOT / "models" / "sketch_keypoints.onnx"
-MOCAP = Path("/work/shared/data/mocap/cmu_poses.npz")
+# the shared data beside the checkout (``../shared``, see README): the synthetic-drawing tests
+# read the CMU poses there and fail, not skip, without them
+MOCAP = ROOT.parent / "shared" / "data" / "mocap" / "cmu_poses.npz"
 KI = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
 EVAL = ["head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist", "right_shoulder",
         "right_elbow", "right_wrist", "left_hip", "left_knee", "left_ankle", "right_hip",
@@ -41,8 +43,12 @@ def _pck(pred, gt, thr=0.1):
     return float(np.mean(hits))
 
 
-@pytest.mark.skipif(not MOCAP.exists(), reason="mocap data not available")
+def _require_mocap():
+    assert MOCAP.exists(), f"{MOCAP}: the shared CMU poses (../shared beside the checkout)"
+
+
 def test_generator_labels_lie_on_the_drawn_figure():
+    _require_mocap()
     from models.synth.generate import Generator
     g = Generator(split="heldout", seed=7, neg_p=0.0)
     checked = 0
@@ -75,8 +81,8 @@ def test_generator_labels_lie_on_the_drawn_figure():
     assert np.mean(near) > 0.95
 
 
-@pytest.mark.skipif(not MOCAP.exists(), reason="mocap data not available")
 def test_generator_negatives_have_no_joints():
+    _require_mocap()
     from models.synth.generate import Generator
     g = Generator(split="heldout", seed=3, neg_p=1.0)
     for _ in range(4):

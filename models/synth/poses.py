@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-DATA_DIR = Path(os.environ.get("SKETCH2POSE_DATA", "/work/shared/data"))
+# the shared data sits beside the checkout (../shared/data); SKETCH2POSE_DATA overrides it
+DATA_DIR = Path(os.environ.get("SKETCH2POSE_DATA",
+                               Path(__file__).resolve().parents[3] / "shared" / "data"))
 SPLIT_SEED = 20261213
 HELDOUT_FRACTION = 0.1
 

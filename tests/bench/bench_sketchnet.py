@@ -56,7 +56,8 @@ def main():
     x = to_network_input(img, letterbox_transform(box))[None, None]
     rows.append(("network only (1 crop)", *timeit(lambda: nets.run_crop(x), a.n)))
     rows.append(("framing only (char1)", *timeit(lambda: find_figure_box(img), a.n)))
-    garlic = Path("/work/shared/data/drawings/animated_drawings/drawings/garlic.png")
+    # the shared data beside the checkout (../shared)
+    garlic = ROOT.parent / "shared" / "data" / "drawings" / "animated_drawings" / "drawings" / "garlic.png"
     if garlic.exists():
         rows.append(("load_image 4032x3024 photo", *timeit(lambda: load_image(garlic), 5)))
         big = load_image(garlic)
