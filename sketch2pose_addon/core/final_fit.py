@@ -61,15 +61,21 @@ def posed_mesh(body, go, bp, transl, fast: bool):
 
 def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None, prior=None,
               contacts=None, iterations: int = 60, lr: float = 0.02, fast: bool = True,
-              progress=None, cancel=None):
+              progress=None, cancel=None, start=None, extra_energy=None, bone_mask=None):
     """Optimise Eq. 4 from the rough fit. Returns (global_orient (1,3), body_pose (1,63), info).
 
     contacts: a ``contacts.ContactTerms`` (``loss_3d(vertices)``, ``loss_2d(joints, to_pixels)``,
     ``empty``) or None.
+    start: a pose module (``DirectPose``-like: ``forward() -> (go, bp)``) to start from instead
+    of the rough fit; extra_energy: ``f(go, bp, joints (B, 22, 3)) -> (B,)`` added to Eq. 4
+    (the artist's corrections, ``corrections.py``); bone_mask (17,) bool: False drops a bone
+    from the 2D terms.
     """
     terms = terms or FinalTerms()
     kp = np.asarray(keypoints, float)
     parents, valid = drawn_bones(kp[:, 2] > 0)
+    if bone_mask is not None:
+        valid = valid & np.asarray(bone_mask, bool)
     drawn = drawn_bones_viewer(kp, parents)
     rough_j = rough.joints_viewer[list(KP_IDX)]
     rough_bones = rough_j[BONE_CHILDREN.numpy()] - rough_j[parents]
@@ -100,6 +106,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     if pose_model is None:
         from .rough_fit import DirectPose
         pose_model = DirectPose(rough.params["global_orient"], rough.params["body_pose"])
+    if start is not None:
+        pose_model = start
     lifter_mode = not hasattr(pose_model, "body_pose")
     opt = torch.optim.Adam(pose_model.parameters(), lr=1e-4 if lifter_mode else lr)
     transl = rough.params["transl"]
@@ -125,6 +133,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             parts["naturalness"] = terms.prior_weight * 1e-3 * ep
         if use_contacts:
             parts["contacts"] = contacts.loss(verts, j55, rough.to_pixels)
+        if extra_energy is not None:
+            parts["corrections"] = extra_energy(go, bp, j)
         total = sum(parts.values()) if parts else None
         return total, parts
 

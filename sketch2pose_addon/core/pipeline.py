@@ -6,7 +6,9 @@ between iterations; raises ``errors.Cancelled``). Bad input raises ``errors.Inpu
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import corrections
 from .errors import Cancelled, InputError
 from .final_fit import FinalTerms, final_fit, final_params
 from .joint_names import KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
@@ -25,6 +28,7 @@ MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
 # prior place them): on held-out synthetic drawings only 13-26 % of the joints below it are
 # within PCK@0.1, against 92 % above 0.5 (models/README.md). Results keep the detected value.
 MIN_CONFIDENCE = 0.15
+WARM_ROUGH_ITERATIONS = 40   # re-fitting edited joints from the current pose
 
 # Per quality level. "paper": the paper's way — EFT (the lifter's weights optimised, 150 rough
 # + 60 final iterations), the full mesh skinned for the contact terms. "fast": the lifter's
@@ -60,6 +64,19 @@ class FitOptions:
     rough_iterations: int | None = None   # None: from ``quality``
     final_iterations: int | None = None
     extras: dict = field(default_factory=dict)
+    # The artist's corrections (corrections.py). depth: keypoint a bone ends at -> "toward" |
+    # "away" (in the fitted labelling); facing: None (the joints' labels as given), "toward",
+    # "away" or "auto" (the network's facing when confident, else the reading of lower
+    # energy); facing_prob: the network's probability that the figure faces the viewer;
+    # pins: SMPL-X body joint -> local axis-angle kept as is; warm_start: start from this
+    # pose ({"global_orient", "body_pose", "camera": (metres per pixel, (tx, ty)), optional
+    # "keep_depth": depth signs held like ``depth`` but not recorded}) instead of the lifter's
+    # (rough_iterations then default to WARM_ROUGH_ITERATIONS; 0: the final fit only)
+    depth: dict = field(default_factory=dict)
+    facing: str | None = None
+    facing_prob: float | None = None
+    pins: dict = field(default_factory=dict)
+    warm_start: dict | None = None
 
     def check(self) -> "FitOptions":
         if self.mode not in ("sketch2pose", "reprojection"):
@@ -71,6 +88,10 @@ class FitOptions:
             raise InputError(f"unknown quality {self.quality!r} (use 'fast' or 'paper')")
         if not np.isfinite(self.lambda_f) or self.lambda_f < 0:
             raise InputError(f"lambda_f must be a non-negative number, not {self.lambda_f}")
+        if self.facing not in (None,) + corrections.FACING_VALUES:
+            raise InputError(f"unknown facing {self.facing!r} (use 'toward', 'away' or 'auto')")
+        self.depth = corrections.check_depth(self.depth)
+        self.pins = corrections.check_pins(self.pins)
         return self
 
     def foreshortening_source(self) -> str:
@@ -81,6 +102,8 @@ class FitOptions:
     def iterations(self) -> tuple[int, int]:
         q = QUALITY[self.quality]
         r = q["rough_iterations"] if self.rough_iterations is None else self.rough_iterations
+        if self.warm_start is not None and self.rough_iterations is None:
+            r = WARM_ROUGH_ITERATIONS
         f = q["final_iterations"] if self.final_iterations is None else self.final_iterations
         return int(r), int(f)
 
@@ -157,6 +180,27 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     t_start = time.perf_counter()
     timings = dict(timings or {})
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
+    p = options.facing_prob
+    if (options.facing == "auto" and options.warm_start is None
+            and (p is None or max(p, 1 - p) < corrections.FACING_CONFIDENT)):
+        # no confident facing from the network: fit both readings, keep the one of lower
+        # energy (Eq. 4; ties go to the joints' own labels)
+        kw = dict(contacts_heatmap=contacts_heatmap, progress=progress, cancel=cancel,
+                  image_path=image_path)
+        own = pose_from_keypoints(keypoints, image_size, dataclasses.replace(
+            options, facing=None), timings=timings, **kw)
+        other = pose_from_keypoints(corrections.mirror_keypoints(keypoints), image_size,
+                                    dataclasses.replace(options, facing=None), **kw)
+        diff = corrections.reading_energy(own) - corrections.reading_energy(other)
+        best = other if diff > 0 else own
+        best.extras["facing"] = {
+            "value": best.extras["facing"]["value"], "source": "energy",
+            "confidence": float(1.0 / (1.0 + math.exp(-abs(diff)
+                                                      / corrections.FACING_ENERGY_SCALE)))}
+        best.timings_s = {**own.timings_s, **{k: own.timings_s.get(k, 0.0)
+                                              + other.timings_s.get(k, 0.0)
+                                              for k in ("contacts", "fit", "total")}}
+        return best
     detected = np.asarray(keypoints, dtype=float)
     if image_size is None:
         vis = kp[:, 2] > 0
@@ -173,11 +217,39 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
         return lambda s, f: report(name, lo + (hi - lo) * f)
 
     reproj = options.mode == "reprojection"
+    warm = options.warm_start
+    pins = options.pins
     t0 = time.perf_counter()
-    rough = rough_fit(kp, body, image_size, lifter=lifter, prior=prior,
-                      iterations=n_rough + (n_final if reproj else 0),
-                      progress=stage("rough fit", 0.0, 0.6), cancel=cancel,
-                      compute_vertices=False, eft=eft and lifter is not None)
+    rough_kp = kp
+    if pins:                 # joints hanging off pinned rotations: only the artist moves them
+        rough_kp = kp.copy()
+        rough_kp[[KEYPOINT_NAMES.index(n) for n in corrections.pinned_keypoints(pins)], 2] = 0
+
+    def run_rough(kp_in, start=None, camera=None, iterations=None, fraction=(0.0, 0.6)):
+        if pins and start is not None and not isinstance(start, corrections.PinnedPose):
+            start = corrections.PinnedPose(*start(), pins=pins)
+        if kp_in is not kp and pins:
+            kp_in = kp_in.copy()
+            kp_in[[KEYPOINT_NAMES.index(n) for n in corrections.pinned_keypoints(pins)], 2] = 0
+        return rough_fit(kp_in, body, image_size, lifter=None if start is not None else lifter,
+                         prior=prior, iterations=(n_rough + (n_final if reproj else 0)
+                                                  if iterations is None else iterations),
+                         progress=stage("rough fit", *fraction), cancel=cancel,
+                         compute_vertices=False,
+                         eft=eft and lifter is not None and start is None,
+                         start=start, camera=camera)
+
+    if warm is not None:
+        start = corrections.PinnedPose(warm["global_orient"], warm["body_pose"], pins)
+        rough = run_rough(rough_kp, start=start, camera=warm.get("camera"))
+        facing = {"value": corrections.facing_of(rough.joints_viewer)[0], "confidence": None,
+                  "source": "start"}
+        kp_fit, warm_reading = kp, True
+    else:
+        rough, kp_fit, facing, warm_reading = _choose_reading(
+            kp, rough_kp, run_rough, options)
+    if kp_fit is not kp:                       # the mirrored reading: labels swapped
+        kp, detected = kp_fit, corrections.mirror_keypoints(detected)
     t_rough = time.perf_counter() - t0
     info = {"rough_e2d": rough.extras.get("e2d")}
     contact_terms, regions = None, []
@@ -202,14 +274,32 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                            regularity=options.use_regularity,
                            naturalness=options.use_naturalness,
                            contacts=options.use_contacts, lambda_f=options.lambda_f)
-        if options.foreshortening_source() == "lifter" and lifter is not None:
+        if warm is not None:
+            # a re-solve: keep the current foreshortening (a flip keeps it), start from here
+            terms.foreshortening_transform = terms.subtract_min = False
+        elif options.foreshortening_source() == "lifter" and lifter is not None:
             # the lifter's angles are already calibrated to drawn proportions: no cubic f
             terms.start = terms.phi_source = "lifter"
             terms.foreshortening_transform = terms.subtract_min = False
+            if warm_reading:                   # the mirrored reading starts where it is
+                terms.start = "rough"
+        start, extra = None, None
+        # depth signs to hold: the artist's choices, and on a re-solve the bones it keeps
+        hold = {**((warm or {}).get("keep_depth") or {}), **options.depth}
+        if hold or pins or warm_reading:
+            lifter_pose = rough.extras.get("lifter_pose")
+            go0, bp0 = (lifter_pose if terms.start == "lifter" and lifter_pose is not None
+                        else (rough.params["global_orient"], rough.params["body_pose"]))
+            go0, bp0 = corrections.apply_depth_start(body, go0, bp0, options.depth)
+            start = corrections.PinnedPose(go0, bp0, pins)
+            if hold:
+                extra = corrections.depth_energy(hold)
         go, bp, fit_info = final_fit(kp, body, rough, terms, prior=prior,
                                      contacts=contact_terms, iterations=n_final,
                                      fast=fast_mesh, progress=stage("final fit", 0.65, 1.0),
-                                     cancel=cancel)
+                                     cancel=cancel, start=start, extra_energy=extra,
+                                     bone_mask=corrections.pinned_bone_mask(pins)
+                                     if pins else None)
         info.update(fit_info)
     params, scale, center = final_params(body, go, bp, kp, rough)
     with torch.no_grad():
@@ -231,11 +321,46 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
               "energies": {k: v for k, v in info.items() if v is not None}}
     extras["joints_not_fitted"] = [n for n, c0, c in zip(KEYPOINT_NAMES, detected[:, 2], kp[:, 2])
                                    if c0 > 0 and c == 0]
+    final_joints = joints[0].numpy()
+    extras["depth"] = dict(options.depth)
+    facing["value"] = corrections.facing_of(final_joints)[0]
+    extras["facing"] = facing
+    if pins:
+        extras["pinned"] = sorted(pins)
     out_kp = kp.copy()
     out_kp[:, 2] = np.clip(detected[:, 2], 0.0, 1.0)
     return PoseResult(image_path=str(image_path), image_size=tuple(int(v) for v in image_size),
                       keypoints=out_kp, smplx=smplx, joints_3d=joints[0].numpy().astype(float),
                       contacts=regions, timings_s=timings, extras=extras)
+
+
+def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
+    """The rough fit of the reading ``options.facing`` asks for.
+
+    Returns (rough fit, keypoints of that reading, facing extras, warm): the joints' own
+    labels, or the mirrored reading (labels swapped), started from the reflected rough fit
+    (warm = True) for an asked-for facing."""
+    rough = run_rough(rough_kp)
+    value = corrections.facing_of(rough.joints_viewer)[0]
+    wanted, p = options.facing, options.facing_prob
+    if wanted is None:
+        return rough, kp, {"value": value, "confidence": None, "source": "labels"}, False
+    confidence, source = 1.0, "user"
+    if wanted == "auto" and p is not None and max(p, 1 - p) >= corrections.FACING_CONFIDENT:
+        wanted, confidence, source = ("toward" if p >= 0.5 else "away"), max(p, 1 - p), "network"
+    kp_m = corrections.mirror_keypoints(kp)
+    if wanted in corrections.DEPTH_VALUES:
+        if value == wanted:
+            return rough, kp, {"value": value, "confidence": confidence, "source": source}, False
+        from .rough_fit import DirectPose
+        go, bp = corrections.mirror_pose(rough.params["global_orient"], rough.params["body_pose"])
+        start = DirectPose(torch.tensor(go[None], dtype=torch.float32),
+                           torch.tensor(bp[None], dtype=torch.float32))
+        txy = rough.params["transl"][0, :2].numpy()
+        rough_m = run_rough(kp_m, start=start, camera=(rough.scale, txy),
+                            iterations=WARM_ROUGH_ITERATIONS, fraction=(0.5, 0.6))
+        return rough_m, kp_m, {"value": wanted, "confidence": confidence, "source": source}, True
+    raise AssertionError("auto facing is chosen in pose_from_keypoints")
 
 
 def pose_from_image(image_path, options: FitOptions | None = None, progress=None,
@@ -257,6 +382,8 @@ def pose_from_image(image_path, options: FitOptions | None = None, progress=None
     t_kp = time.perf_counter() - t0
     h, w = image.shape[:2]
     heatmap = det.contact_heatmap if options.use_contacts else None
+    if getattr(det, "facing", None) is not None and options.facing_prob is None:
+        options = dataclasses.replace(options, facing_prob=float(det.facing))
     result = pose_from_keypoints(
         det.keypoints, (w, h), options, contacts_heatmap=heatmap,
         progress=lambda s, f: report(s, 0.1 + 0.9 * f), cancel=cancel,

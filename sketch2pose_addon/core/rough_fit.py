@@ -130,7 +130,8 @@ def initial_scale(body, kp: np.ndarray, valid: np.ndarray) -> float:
 
 def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterations: int = 150,
               prior_weight: float = 1.0, lr: float = 0.05, progress=None, cancel=None,
-              compute_vertices: bool = True, eft: bool = False) -> RoughFit:
+              compute_vertices: bool = True, eft: bool = False, start=None,
+              camera=None) -> RoughFit:
     """Fit pose, orientation and camera to the drawn joints by E_2D + prior.
 
     keypoints (18, 3): pixels (x right, y down) and confidence, 0 = not drawn.
@@ -139,6 +140,10 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     of weights); otherwise the lifter's prediction is the start and the pose is optimised
     directly under the prior.
     prior: a ``PosePrior`` (``neg_log_prob(body_pose)``) or None (``losses.angle_prior``).
+    start: warm start, a pose module with ``forward() -> (go, bp)`` of batch 1 (e.g.
+    ``DirectPose``) optimised instead of the lifter's or the T-pose start (the lifter, if
+    given, still supplies ``extras["lifter_pose"]``); camera: (metres per pixel, (tx, ty)) to
+    start the camera from.
     """
     kp = np.asarray(keypoints, float)
     lifter_pose = None
@@ -163,7 +168,9 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
             lifter_pose = tuple(t.detach().clone() for t in pose_model())
         if not eft:
             pose_model = DirectPose(*lifter_pose)
-    else:
+    if start is not None:
+        pose_model, B = start, 1
+    elif lifter is None:
         yaws = [0.0, math.pi / 2, math.pi, -math.pi / 2]
         B = len(yaws)
         go = torch.tensor(np.stack([yaw_rotation(a) for a in yaws]), dtype=torch.float32)
@@ -180,6 +187,8 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
         drawn_c = kp[anchor, :2].mean(0)
         drawn_v = np.array([(drawn_c[0] - center[0]) * s0, (center[1] - drawn_c[1]) * s0])
         cam_xy[b] = drawn_v - model_c
+    if camera is not None:
+        s0, cam_xy[:] = float(camera[0]), np.asarray(camera[1], float)[:2]
     log_s = torch.nn.Parameter(torch.full((B,), math.log(s0)))
     txy = torch.nn.Parameter(torch.tensor(cam_xy, dtype=torch.float32))
     cx, cy = center
