@@ -318,3 +318,32 @@ def test_body_parts_labels(body):
     V = body.contact_template.numpy()
     tip = np.argmax(V[:, 0])                               # left fingertip in the T-pose
     assert parts[tip] == SMPLX_INDEX["left_wrist"]
+
+
+# ----------------------------------------------------------------------------- whole fit
+def test_fit_with_a_contact_heatmap_keeps_the_hand_on_the_knee(body, knee_case):
+    """The pipeline's final fit with the contact terms (the networks' heatmap path): the drawn
+    self-contact is listed in the result, its energy is in the fit, and the fitted hand's
+    surface touches the knee's (the drawn contact holds in 3D)."""
+    from scipy.spatial import cKDTree
+
+    from sketch2pose_addon.core import pipeline
+    from sketch2pose_addon.core.joint_names import SMPLX_JOINT_NAMES
+    _, kp, hm, _ = knee_case
+    with_hm = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(), contacts_heatmap=hm)
+    assert len(with_hm.contacts) == 1
+    assert {"left_wrist", "right_knee"} <= set(with_hm.contacts[0].bones)
+    assert "contacts" in with_hm.extras["energies"]
+    off = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(use_contacts=False),
+                                       contacts_heatmap=hm)
+    assert off.contacts == [] and "contacts" not in off.extras["energies"]
+    owner = body.lbs_weights.detach().numpy().argmax(1)
+    fingers = ("index", "middle", "ring", "pinky", "thumb")
+    hand = np.isin(owner, [i for i, n in enumerate(SMPLX_JOINT_NAMES) if n == "left_wrist"
+                           or (n.startswith("left_") and any(f in n for f in fingers))])
+    leg = np.isin(owner, [SMPLX_INDEX["right_knee"], SMPLX_INDEX["right_hip"]])
+    p = {k: torch.as_tensor(v)[None] for k, v in with_hm.smplx.items()}
+    with torch.no_grad():
+        v = body.forward(**p)[0][0].numpy()
+    gap = cKDTree(v[leg]).query(v[hand])[0].min()
+    assert gap < 0.01, f"hand to knee surface: {gap * 1000:.0f} mm"

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-bpy = pytest.importorskip("bpy")
+import bpy  # noqa: E402  (a failing import fails these tests, it does not skip them)
 from mathutils import Matrix, Vector  # noqa: E402
 
 import retarget  # noqa: E402
@@ -571,12 +571,9 @@ def test_operator_retargets_in_one_undo_step_and_reports_failures(fresh, source)
 # The add-on's own SMPL-X armature as the source.
 
 def test_retargets_the_addons_smplx_armature(fresh):
-    scene_mod = pytest.importorskip("sketch2pose_addon.scene")
+    from sketch2pose_addon import scene as scene_mod
     from sketch2pose_addon.core.body_model import load_body
-    try:
-        rest = scene_mod.RestBody.from_body(load_body())
-    except (FileNotFoundError, OSError) as exc:
-        pytest.skip(f"no body asset: {exc}")
+    rest = scene_mod.RestBody.from_body(load_body())          # the committed free body
     coll = scene_mod.ensure_collection(bpy.context.scene)
     arm = scene_mod.ensure_armature(bpy.context, coll, rest)
     fresh.append(arm)
