@@ -121,6 +121,7 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
     request = operators.make_request(context)        # the panel's reading of the inputs
     request.options = cli.fit_options(args, body_path=request.body_path)   # the CLI's fit
+    request.options = cli.with_file_choices(request.options, keypoints, args)
     torch.set_num_threads(args.threads)
     job = operators.PoseJob(request, context.scene.name)
     if not job.run_blocking():

@@ -2,6 +2,7 @@
 
     python -m sketch2pose_addon.cli IMAGE [IMAGE ...] --out DIR [--keypoints FILE.json]
         [--mode reprojection] [--preview] [--no-contacts] [--lambda-f X] [--quality fast|paper]
+        [--depth JOINT=toward|away ...] [--facing toward|away|auto]
 
 Writes DIR/<stem>.json and DIR/<stem>.npz per image (``interfaces.md``); exits 0 when every
 image produced a result, 1 when any failed (each failure: one line on stderr), 2 on bad usage.
@@ -38,6 +39,13 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--foreshortening", choices=("lifter", "paper"), default=None,
                     help="where the target bone foreshortening comes from: the learned lifter, "
                          "or the rough fit through the paper's cubic f (default: from --quality)")
+    ap.add_argument("--depth", action="append", default=[], metavar="JOINT=toward|away",
+                    help="keep the bone ending at JOINT (e.g. left_wrist = the left forearm, "
+                         "left_knee = the thigh, neck = the torso) pointing toward or away "
+                         "from the viewer; repeatable")
+    ap.add_argument("--facing", choices=("toward", "away", "auto"), default=None,
+                    help="whether the figure faces the viewer (default auto: the network's "
+                         "facing when confident, else the reading of lower energy)")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     return ap
 
@@ -51,6 +59,11 @@ def check_fit_arguments(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--lambda-f must be a non-negative number")
     if args.threads < 1:
         ap.error("--threads must be at least 1")
+    from .core.corrections import parse_depth
+    try:
+        parse_depth(args.depth)
+    except InputError as exc:
+        ap.error(str(exc))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -71,10 +84,30 @@ def parse_args(argv=None):
 
 def fit_options(args, body_path=None):
     """The core's FitOptions for the shared options of ``add_fit_arguments``."""
+    from .core.corrections import parse_depth
     from .core.pipeline import FitOptions
     return FitOptions(mode=args.mode, lambda_f=args.lambda_f, use_contacts=not args.no_contacts,
                       quality=args.quality, foreshortening=args.foreshortening,
-                      body_path=body_path)
+                      body_path=body_path, depth=parse_depth(getattr(args, "depth", None)),
+                      facing=getattr(args, "facing", None) or "auto")
+
+
+def with_file_choices(options, kp_file, args=None):
+    """``options`` with the depth and facing choices a result JSON used as the joints file
+    recorded (``extras.depth``, ``extras.facing``), so it fits again the way it was fitted;
+    ``--depth`` / ``--facing`` on the command line win."""
+    import dataclasses
+    import json
+    from .core.corrections import choices_from_json
+    if not kp_file:
+        return options
+    try:
+        depth, facing = choices_from_json(json.loads(Path(kp_file).read_text()))
+    except (OSError, ValueError, InputError):
+        return options          # the joints reader reports what is wrong with the file
+    given = args is None or getattr(args, "facing", None) is not None
+    return dataclasses.replace(options, depth={**depth, **options.depth},
+                               facing=options.facing if given or facing is None else facing)
 
 
 def joints_file_of(args, i: int) -> str | None:
@@ -98,7 +131,7 @@ def output_stems(images) -> list[str]:
 
 
 def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, preview: bool,
-            stem: str):
+            stem: str, args=None):
     from .core import pipeline
     from .core.image_io import load_image
     from .core.joints_file import joints_for_image
@@ -110,6 +143,7 @@ def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, previe
         image = load_image(image_path)
         h, w = image.shape[:2]
         kp = joints_for_image(kp_file, (w, h))
+        options = with_file_choices(options, kp_file, args)
         t_load = time.perf_counter() - t0
         result = pipeline.pose_from_keypoints(kp, (w, h), options, image_path=image_path,
                                               timings={"load": t_load, "keypoints": 0.0})
@@ -138,7 +172,7 @@ def main(argv=None) -> int:
     for i, (image, stem) in enumerate(zip(args.images, output_stems(args.images))):
         try:
             path = run_one(image, joints_file_of(args, i), out_dir, options, args.preview,
-                           stem)
+                           stem, args)
             print(f"{image}: wrote {path}")
         except InputError as exc:
             failures += 1

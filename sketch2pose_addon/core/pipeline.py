@@ -338,8 +338,9 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
     """The rough fit of the reading ``options.facing`` asks for.
 
     Returns (rough fit, keypoints of that reading, facing extras, warm): the joints' own
-    labels, or the mirrored reading (labels swapped), started from the reflected rough fit
-    (warm = True) for an asked-for facing."""
+    labels, or the mirrored reading (labels swapped) for an asked-for facing: fitted afresh,
+    or, when that still faces the other way, started from the reflected rough fit (warm =
+    True)."""
     rough = run_rough(rough_kp)
     value = corrections.facing_of(rough.joints_viewer)[0]
     wanted, p = options.facing, options.facing_prob
@@ -350,8 +351,14 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
         wanted, confidence, source = ("toward" if p >= 0.5 else "away"), max(p, 1 - p), "network"
     kp_m = corrections.mirror_keypoints(kp)
     if wanted in corrections.DEPTH_VALUES:
+        extras = {"value": wanted, "confidence": confidence, "source": source}
         if value == wanted:
-            return rough, kp, {"value": value, "confidence": confidence, "source": source}, False
+            return rough, kp, extras, False
+        # the swapped labels fitted as any joints are (a result file of this reading fits
+        # again the same way); if that still faces the other way, the reflected rough fit
+        rough_m = run_rough(corrections.mirror_keypoints(rough_kp), fraction=(0.3, 0.6))
+        if corrections.facing_of(rough_m.joints_viewer)[0] == wanted:
+            return rough_m, kp_m, extras, False
         from .rough_fit import DirectPose
         go, bp = corrections.mirror_pose(rough.params["global_orient"], rough.params["body_pose"])
         start = DirectPose(torch.tensor(go[None], dtype=torch.float32),
@@ -359,7 +366,7 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
         txy = rough.params["transl"][0, :2].numpy()
         rough_m = run_rough(kp_m, start=start, camera=(rough.scale, txy),
                             iterations=WARM_ROUGH_ITERATIONS, fraction=(0.5, 0.6))
-        return rough_m, kp_m, {"value": wanted, "confidence": confidence, "source": source}, True
+        return rough_m, kp_m, extras, True
     raise AssertionError("auto facing is chosen in pose_from_keypoints")
 
 
