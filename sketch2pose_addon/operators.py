@@ -50,10 +50,7 @@ def import_core(networks=True, contacts=True):
     try:
         import torch  # noqa: F401
     except ImportError:
-        raise InputError(
-            "PyTorch is not available to Blender's Python: install the extension built with "
-            "torch, or set Extra Python Packages in the add-on preferences to a folder "
-            "with torch") from None
+        raise InputError(preferences.torch_missing_message()) from None
     from .core import body_model, image_io, pipeline  # noqa: F401
     wanted = {"fit"} | ({"networks"} if networks else set()) | ({"contacts"} if contacts else set())
     for part in sorted(wanted - _WARM):

@@ -1,4 +1,5 @@
-"""Add-on preferences: which body the poses are fitted to."""
+"""Add-on preferences: which body the poses are fitted to, where PyTorch comes from."""
+import importlib.util
 import os
 import sys
 
@@ -6,6 +7,37 @@ import bpy
 from bpy.props import EnumProperty, IntProperty, StringProperty
 
 ADDON_ID = __package__      # "sketch2pose_addon" as a legacy add-on, "bl_ext.<repo>.sketch2pose"
+
+# PyTorch's CPU build, for the zips that cannot bundle it (Linux, Blender 5.1+: PyPI has only
+# the multi-GB CUDA build for Python 3.13). Same version as requirements.txt.
+TORCH_REQUIREMENT = "torch==2.13.0"
+TORCH_INDEX = "https://download.pytorch.org/whl/cpu"
+
+
+def torch_folder() -> str:
+    """Where the one-line command installs torch; used without setting any preference."""
+    if ADDON_ID.startswith("bl_ext."):
+        return bpy.utils.extension_path_user(ADDON_ID, path="torch", create=False)
+    return bpy.utils.user_resource("DATAFILES", path=os.path.join("sketch2pose", "torch"))
+
+
+def torch_install_command() -> str:
+    """One command, run in a terminal, that installs the CPU torch for Blender's own Python."""
+    return (f'"{sys.executable}" -m pip install --target "{torch_folder()}" '
+            f"{TORCH_REQUIREMENT} --index-url {TORCH_INDEX}")
+
+
+def torch_missing_message() -> str:
+    return ("PyTorch is not installed for Blender's Python "
+            f"{sys.version_info.major}.{sys.version_info.minor}: run in a terminal "
+            f"{torch_install_command()} -- then Pose from Sketch again (or set Extra Python "
+            "Packages in the add-on preferences to a folder with torch; the command is also "
+            "there, with a Copy button)")
+
+
+def torch_available() -> bool:
+    add_site_packages()
+    return importlib.util.find_spec("torch") is not None
 
 
 class Sketch2PosePreferences(bpy.types.AddonPreferences):
@@ -24,9 +56,9 @@ class Sketch2PosePreferences(bpy.types.AddonPreferences):
         description="Path of an SMPL-X model file in the standard .npz layout")
     site_packages: StringProperty(
         name="Extra Python Packages", subtype="DIR_PATH",
-        description="A folder with PyTorch 2.x (CPU) for Blender's Python 3.11, e.g. a "
-                    "virtual environment's site-packages, when the extension was built "
-                    "without torch")
+        description="A folder with PyTorch 2.x (CPU) for Blender's own Python version, e.g. "
+                    "a virtual environment's site-packages, when the extension does not "
+                    "bundle torch (Linux, Blender 5.1+)")
     threads: IntProperty(
         name="Threads", description="CPU threads for the networks and the fit (0 = automatic)",
         default=0, min=0, max=64)
@@ -39,7 +71,26 @@ class Sketch2PosePreferences(bpy.types.AddonPreferences):
             if self.smplx_path and not os.path.isfile(bpy.path.abspath(self.smplx_path)):
                 layout.label(text="File not found", icon="ERROR")
         layout.prop(self, "site_packages")
+        if not torch_available():
+            box = layout.box()
+            box.label(text=f"PyTorch is missing for Blender's Python {sys.version_info.major}."
+                           f"{sys.version_info.minor}: install its CPU build with", icon="ERROR")
+            box.label(text=torch_install_command())
+            box.label(text="in a terminal (the add-on finds that folder by itself), or set "
+                           "Extra Python Packages to a folder with torch.")
+            box.operator(CopyTorchCommand.bl_idname, icon="COPYDOWN")
         layout.prop(self, "threads")
+
+
+class CopyTorchCommand(bpy.types.Operator):
+    """Copy the command that installs PyTorch (CPU) for Blender's Python to the clipboard"""
+    bl_idname = "sketch2pose.copy_torch_command"
+    bl_label = "Copy Install Command"
+
+    def execute(self, context):
+        context.window_manager.clipboard = torch_install_command()
+        self.report({"INFO"}, "Copied; paste it into a terminal")
+        return {"FINISHED"}
 
 
 def get(context=None):
@@ -58,13 +109,15 @@ def body_path(context=None):
 
 
 def add_site_packages(context=None) -> None:
-    """Append the user's extra package folder (preferences, or $SKETCH2POSE_SITE_PACKAGES)."""
+    """Append the user's extra package folder (preferences, or $SKETCH2POSE_SITE_PACKAGES) and
+    the folder torch_install_command() installs into. Appended: Blender's numpy stays first."""
     prefs = get(context)
     folder = (prefs.site_packages if prefs is not None else "") or os.environ.get(
         "SKETCH2POSE_SITE_PACKAGES", "")
     folder = bpy.path.abspath(folder) if folder else ""
-    if folder and os.path.isdir(folder) and folder not in sys.path:
-        sys.path.append(folder)
+    for f in (folder, torch_folder()):
+        if f and os.path.isdir(f) and f not in sys.path:
+            sys.path.append(f)
 
 
 def threads(context=None) -> int:
@@ -72,7 +125,7 @@ def threads(context=None) -> int:
     return prefs.threads if prefs is not None else 0
 
 
-CLASSES = (Sketch2PosePreferences,)
+CLASSES = (CopyTorchCommand, Sketch2PosePreferences)
 
 
 def register():
