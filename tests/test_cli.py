@@ -128,3 +128,135 @@ def test_keypoints_file_loader(tmp_path):
             load_joints_file(_write(tmp_path / "b.json", text))
     with pytest.raises(InputError, match="no such"):
         load_joints_file(tmp_path / "missing.json")
+
+
+def test_paper_quality_run(tmp_path, capsys):
+    """--quality paper: the paper's way (EFT on the lifter, full mesh, cubic f) end to end."""
+    good = _write(tmp_path / "good.json", {"keypoints": {k: v + [1.0] for k, v in CHAR1.items()}})
+    rc = cli.main([str(EXAMPLE), "--out", str(tmp_path / "o"), "--keypoints", good,
+                   "--quality", "paper", *FAST])
+    assert rc == 0, capsys.readouterr().err
+    d = json.loads((tmp_path / "o" / "char1.json").read_text())
+    assert d["extras"]["quality"] == "paper"
+    assert d["extras"]["naturalness"] == "lifter (EFT)"
+    assert d["extras"]["foreshortening"] == "paper"
+    j = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
+    assert np.isfinite(j).all() and j[15, 1] > j[0, 1] + 0.3          # upright, head up
+    # facing the viewer as drawn: the character's left wrist (image right) at larger x
+    lw, rw = SMPLX_JOINT_NAMES.index("left_wrist"), SMPLX_JOINT_NAMES.index("right_wrist")
+    assert j[lw, 0] > j[rw, 0], "fitted facing away: left and right swapped"
+    # the fitted joints land on the drawn ones through the result's camera
+    cam = d["extras"]["camera"]
+    s, (cx, cy) = cam["metres_per_pixel"], cam["origin_px"]
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
+    px = np.stack([cx + j[list(KEYPOINT_SMPLX_INDICES), 0] / s,
+                   cy - j[list(KEYPOINT_SMPLX_INDICES), 1] / s], -1)
+    drawn = np.array([CHAR1[n] for n in KEYPOINT_NAMES if n in CHAR1], float)
+    fitted = px[[KEYPOINT_NAMES.index(n) for n in KEYPOINT_NAMES if n in CHAR1]]
+    assert np.median(np.linalg.norm(fitted - drawn, axis=1)) < 60     # "fast": 42 px
+
+
+def test_joints_file_for_another_image_size_fits_the_same(good_run, tmp_path, capsys):
+    """A joints file written for a copy of the sketch twice as big ("image" size) is scaled
+    onto the sketch: the same pose as the file in the sketch's own pixels."""
+    _, out, _ = good_run
+    big = _write(tmp_path / "big.json", {"image": {"width": 1016, "height": 1204},
+                                         "keypoints": {k: [2 * v[0], 2 * v[1], 1.0]
+                                                       for k, v in CHAR1.items()}})
+    rc = cli.main([str(EXAMPLE), "--out", str(tmp_path / "o"), "--keypoints", big, *FAST])
+    assert rc == 0, capsys.readouterr().err
+    d2 = json.loads((tmp_path / "o" / "char1.json").read_text())
+    d = json.loads((out / "char1.json").read_text())
+    assert d2["keypoints"]["left_wrist"] == [449.0, 278.0, 1.0]
+    j = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
+    j2 = np.array([d2["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
+    assert np.abs(j - j2).max() < 1e-4
+
+
+def test_joints_file_scaling():
+    from sketch2pose_addon.core.joints_file import scale_to_image
+    kp = np.array([[10.0, 20.0, 0.5]] * 18)
+    assert np.allclose(scale_to_image(kp, None, (50, 50)), kp)
+    assert np.allclose(scale_to_image(kp, (50, 50), (50, 50)), kp)
+    assert np.allclose(scale_to_image(kp, (100, 40), (50, 80))[0], [5.0, 40.0, 0.5])
+
+
+def test_same_named_images_get_their_own_outputs():
+    assert cli.output_stems(["a/char1.png", "b/char1.png", "c/char1.jpg", "x.png"]) == [
+        "char1", "char1_", "char1__", "x"]
+
+
+def test_batch_takes_the_command_lines_fit_options():
+    """One parser for the fit options: what the CLI accepts the batch accepts, same values."""
+    import argparse
+    argv = ["a.png", "--out", "o", "--mode", "reprojection", "--quality", "paper",
+            "--lambda-f", "3", "--no-contacts", "--foreshortening", "lifter", "--threads", "1"]
+    ap = cli.add_fit_arguments(argparse.ArgumentParser())
+    ours = vars(cli.parse_args(argv))
+    shared = vars(ap.parse_args(argv))
+    assert {k: ours[k] for k in shared} == shared
+    opt = cli.fit_options(cli.parse_args(argv))
+    assert (opt.mode, opt.quality, opt.lambda_f, opt.use_contacts, opt.foreshortening) == (
+        "reprojection", "paper", 3.0, False, "lifter")
+    src = (ROOT / "sketch2pose_addon" / "batch.py").read_text()
+    assert "cli.add_fit_arguments(ap)" in src and "cli.fit_options(" in src
+    assert "--lambda-f" not in src and "--quality" not in src
+
+
+def test_animated_gif_is_posed_from_its_first_frame(tmp_path, capsys):
+    """OpenCV's image codecs refuse GIF: the first frame is read (FFmpeg), the second
+    (mirrored) frame is not what gets fitted."""
+    import cv2
+    from sketch2pose_addon.core.image_io import load_image
+    src = cv2.imread(str(EXAMPLE), cv2.IMREAD_GRAYSCALE)
+    gif = tmp_path / "anim.gif"            # OpenCV writes no GIF: written here by hand
+    _write_gif(gif, [src, np.ascontiguousarray(src[:, ::-1])])
+    first = load_image(gif)
+    assert first.shape == src.shape + (3,)
+    assert np.abs(first[:, :, 0].astype(int) - src).max() <= 1           # the first frame
+    assert (first[:, :, 0] == first[:, :, 2]).all()
+    good = _write(tmp_path / "good.json", {"keypoints": {k: v + [1.0] for k, v in CHAR1.items()}})
+    rc = cli.main([str(gif), "--out", str(tmp_path / "o"), "--keypoints", good,
+                   "--mode", "reprojection", *FAST])
+    assert rc == 0, capsys.readouterr().err
+    assert json.loads((tmp_path / "o" / "anim.json").read_text())["image"]["width"] == 508
+
+
+def _write_gif(path, frames_grey):
+    """A minimal animated GIF89a of grey frames (a 256-grey palette, so lossless): one LZW
+    stream per frame with a clear code before every 254 codes (the code size stays 9 bits)."""
+    h, w = frames_grey[0].shape[:2]
+    pal = np.repeat(np.arange(256, dtype=np.uint8)[:, None], 3, 1)
+    out = bytearray(b"GIF89a" + w.to_bytes(2, "little") + h.to_bytes(2, "little")
+                    + bytes([0xF7, 0, 0]) + pal.tobytes())
+    out += b"\x21\xff\x0bNETSCAPE2.0\x03\x01\x00\x00\x00"            # loop forever
+    for idx in frames_grey:
+        out += b"\x21\xf9\x04\x00\x0a\x00\x00\x00"                    # 0.1 s per frame
+        out += b"\x2c" + bytes(4) + w.to_bytes(2, "little") + h.to_bytes(2, "little") + b"\x00"
+        out += b"\x08"                                                # LZW minimum code size
+        codes, bits, nbits = bytearray(), 0, 0
+        clear, end = 256, 257
+
+        def put(code):
+            nonlocal bits, nbits
+            bits |= code << nbits
+            nbits += 9
+            while nbits >= 8:
+                codes.append(bits & 0xFF)
+                bits >>= 8
+                nbits -= 8
+
+        flat = idx.ravel()
+        for i in range(0, len(flat), 254):
+            put(clear)
+            for v in flat[i:i + 254]:
+                put(int(v))
+        put(end)
+        if nbits:
+            codes.append(bits & 0xFF)
+        for i in range(0, len(codes), 255):
+            chunk = codes[i:i + 255]
+            out += bytes([len(chunk)]) + chunk
+        out += b"\x00"
+    out += b"\x3b"
+    path.write_bytes(bytes(out))
