@@ -202,7 +202,10 @@ INDIRECT_IMPORTS = ("embreex.rtcore_scene",)
 # Imported only inside try/except with a fallback (EXIF orientation of phone photos).
 OPTIONAL_IMPORTS = ("PIL",)
 # Brought by Blender itself (bpy, mathutils, bpy_extras) or by Blender's Python (numpy).
-BLENDER_MODULES = ("bpy", "mathutils", "bpy_extras", "numpy", "sketch2pose_addon", "retarget")
+BLENDER_MODULES = ("bpy", "bpy_extras", "bpy_types", "bmesh", "mathutils", "gpu", "gpu_extras",
+                   "blf", "bgl", "bl_math", "bl_ui", "bl_operators", "addon_utils", "idprop",
+                   "imbuf", "aud", "freestyle", "rna_prop_ui", "numpy",
+                   "sketch2pose_addon", "retarget")
 
 PLATFORMS = {
     # Blender 4.2+ needs glibc 2.28 on Linux: manylinux_2_28 and everything older
