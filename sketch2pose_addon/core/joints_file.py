@@ -78,6 +78,20 @@ def scale_to_image(keypoints: np.ndarray, file_size, image_size) -> np.ndarray:
 
 
 def joints_for_image(path, image_size) -> np.ndarray:
-    """The joints of ``path`` in the pixels of the image fitted (``image_size`` = (w, h))."""
+    """The joints of ``path`` in the pixels of the image fitted (``image_size`` = (w, h)).
+    Raises InputError (naming the file) for joints the fit refuses, and when a drawn joint lies
+    far outside the image (more than the image's own width or height beyond its border): a
+    file written for another image."""
+    from .pipeline import check_keypoints        # too few joints, collapsed, no bone...
     kp, size = load_joints_file(path)
-    return scale_to_image(kp, size, image_size)
+    kp = scale_to_image(kp, size, image_size)
+    check_keypoints(kp, str(Path(path)))           # ... named after the joints file
+    w, h = image_size
+    drawn = kp[:, 2] > 0
+    out = drawn & ((kp[:, 0] < -w) | (kp[:, 0] > 2 * w) | (kp[:, 1] < -h) | (kp[:, 1] > 2 * h))
+    if out.any():
+        i = int(np.nonzero(out)[0][0])
+        raise InputError(f"{Path(path)}: joint {KEYPOINT_NAMES[i]!r} at ({kp[i, 0]:.0f}, "
+                         f"{kp[i, 1]:.0f}) lies far outside the {w}x{h} image (joints of "
+                         "another image? give its size as \"image\": {\"width\", \"height\"})")
+    return kp
