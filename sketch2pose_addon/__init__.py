@@ -60,8 +60,8 @@ def _retarget_ui():
 
 def register():
     _add_checkout_venv()
-    from . import operators, preferences, properties, ui
-    modules = [preferences, properties, operators, ui]
+    from . import correct, operators, preferences, properties, ui
+    modules = [preferences, properties, operators, correct, ui]
     rt = _retarget_ui()
     if rt is not None:
         modules.append(rt)

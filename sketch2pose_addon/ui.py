@@ -76,6 +76,64 @@ class SKETCH2POSE_PT_options(bpy.types.Panel):
         layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
 
 
+class SKETCH2POSE_PT_correct(bpy.types.Panel):
+    """Depth flips, facing, alternatives, edited joints and pins (``correct.py``)."""
+    bl_label = "Correct the Pose"
+    bl_parent_id = "SKETCH2POSE_PT_main"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Sketch2Pose"
+
+    @classmethod
+    def poll(cls, context):
+        return operators._result_armature(context) is not None
+
+    def draw(self, context):
+        from . import correct
+        layout = self.layout
+        arm = operators._result_armature(context)
+        pb = context.active_pose_bone
+        if pb is not None and pb.id_data == arm:
+            row = layout.row(align=True)
+            joint = correct.keypoint_of_bone(pb.name)
+            sub = row.row(align=True)
+            sub.enabled = joint is not None
+            op = sub.operator("sketch2pose.flip_depth", icon="ARROW_LEFTRIGHT",
+                              text=f"Flip {pb.name.replace('_', ' ')}")
+            if joint is not None:
+                op.joint = joint
+            row.prop(pb, "sketch2pose_pinned", toggle=True,
+                     icon="PINNED" if pb.sketch2pose_pinned else "UNPINNED")
+        col = layout.column(align=True)
+        col.label(text="Flip Depth (toward / away from the viewer):")
+        for label, part in correct.LIMB_BUTTONS:
+            row = col.row(align=True)
+            row.label(text=label)
+            for side in ("left", "right"):
+                row.operator("sketch2pose.flip_depth", text=side.capitalize()).joint = \
+                    f"{side}_{part}"
+        row = col.row(align=True)
+        row.operator("sketch2pose.flip_depth", text="Torso").joint = "neck"
+        row.operator("sketch2pose.flip_depth", text="Head").joint = "head"
+        row = layout.row(align=True)
+        row.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
+        row.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
+        correct_settings = context.scene.sketch2pose_correct
+        joints = correct.joints_object(context)
+        row = layout.row(align=True)
+        if joints is not None and context.edit_object == joints:
+            row.operator("sketch2pose.mark_joints", text="Not Drawn").drawn = False
+            row.operator("sketch2pose.mark_joints", text="Drawn").drawn = True
+            row = layout.row(align=True)
+        else:
+            row.operator("sketch2pose.edit_joints", icon="EDITMODE_HLT")
+        row.operator("sketch2pose.refit", icon="FILE_REFRESH")
+        row = layout.row(align=True)
+        row.prop(correct_settings, "auto_refit")
+        row.operator("sketch2pose.pin_bones", text="", icon="PINNED").pin = True
+        row.operator("sketch2pose.pin_bones", text="", icon="UNPINNED").pin = False
+
+
 class SKETCH2POSE_PT_adjust(bpy.types.Panel):
     bl_label = "Hands and Head"
     bl_parent_id = "SKETCH2POSE_PT_main"
@@ -141,7 +199,8 @@ def draw_object_menu(self, context):
     self.layout.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
 
 
-CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_adjust,
+CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_correct,
+           SKETCH2POSE_PT_adjust,
            SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
 
 

@@ -32,8 +32,8 @@ import numpy as np
 import torch
 
 from .errors import InputError
-from .joint_names import (KEYPOINT_INDEX, KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,
-                          KEYPOINT_TO_SMPLX, SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES,
+from .joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
+                          KEYPOINT_SMPLX_INDICES, SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES,
                           SMPLX_PARENTS, mirror_name)
 
 DEPTH_VALUES = ("toward", "away")
@@ -48,21 +48,9 @@ LIMB_JOINTS = ("left_elbow", "left_wrist", "right_elbow", "right_wrist",
 N_BODY = 22
 RESOLVE_ITERATIONS = 40     # final-fit iterations of a warm-started re-solve (within 1 s)
 
-# keypoint a bone ends at -> its index in SKETCH_BONES, and its parent keypoint
-BONE_INDEX = {b: i for i, (_, b) in enumerate(SKETCH_BONES)}
-DEPTH_JOINTS = tuple(BONE_INDEX)             # every keypoint but the pelvis
-
-
-def _governing_joint(parent: str, child: str) -> str:
-    """The SMPL-X joint whose rotation turns the sketch bone parent -> child."""
-    if parent == "pelvis" and child == "spine":
-        return "spine1"
-    if parent == "neck" and child.endswith("_shoulder"):
-        return child.replace("shoulder", "collar")
-    return KEYPOINT_TO_SMPLX[parent]
-
-
-GOVERNING_JOINT = {b: _governing_joint(a, b) for a, b in SKETCH_BONES}
+# keypoint a bone ends at -> its index in SKETCH_BONES
+BONE_INDEX = {b: i for i, b in enumerate(BONE_END_JOINTS)}
+DEPTH_JOINTS = BONE_END_JOINTS               # every keypoint but the pelvis
 
 
 # ----------------------------------------------------------------------------- checks
@@ -194,13 +182,13 @@ def flip_bone(body, go, bp, joint: str, sign: str | None = None, steps: int = 3)
     """The pose with the sketch bone ending at ``joint`` reflected through the screen plane
     (its viewer-z negated; ``sign`` "toward" / "away": only if it points the other way).
 
-    The bone's governing joint turns by the smallest rotation that takes the bone to its
-    reflection; its children are counter-rotated so every other bone keeps its world
-    direction. Returns (global_orient (3,), body_pose (63,)) numpy."""
+    The joint that turns the bone (``BONE_ROTATED_BY``) turns by the smallest rotation taking
+    the bone to its reflection; its children are counter-rotated so every other bone keeps
+    its world direction. Returns (global_orient (3,), body_pose (63,)) numpy."""
     go, bp = _as_pose(go, bp)
     i = BONE_INDEX[joint]
     pa, ch = (KEYPOINT_SMPLX_INDICES[KEYPOINT_INDEX[n]] for n in SKETCH_BONES[i])
-    g = SMPLX_INDEX[GOVERNING_JOINT[joint]]
+    g = SMPLX_INDEX[BONE_ROTATED_BY[joint]]
     children = [c for c in range(N_BODY) if SMPLX_PARENTS[c] == g]
     R, p, local = _world_frames(body, go, bp)
     d0 = p[ch] - p[pa]
@@ -328,7 +316,7 @@ def pinned_bone_mask(pins: dict) -> np.ndarray:
     """(17,) bool: False for the sketch bones a pinned joint turns (the artist overrides the
     drawing there)."""
     pinned = set(pins or ())
-    return np.array([GOVERNING_JOINT[b] not in pinned for _, b in SKETCH_BONES])
+    return np.array([BONE_ROTATED_BY[b] not in pinned for _, b in SKETCH_BONES])
 
 
 def pinned_keypoints(pins: dict) -> list:

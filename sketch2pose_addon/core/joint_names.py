@@ -62,6 +62,20 @@ SKETCH_BONES = (
 )
 SKETCH_BONE_INDICES = tuple((KEYPOINT_INDEX[a], KEYPOINT_INDEX[b]) for a, b in SKETCH_BONES)
 
+
+def _rotated_by(parent: str, child: str) -> str:
+    if parent == "pelvis" and child == "spine":
+        return "spine1"
+    if parent == "neck" and child.endswith("_shoulder"):
+        return child.replace("shoulder", "collar")
+    return KEYPOINT_TO_SMPLX[parent]
+
+
+# A sketch bone is named by the keypoint it ends at ("left_wrist" = the left forearm, "neck" =
+# the torso); BONE_ROTATED_BY: the SMPL-X joint (= Blender bone) whose rotation turns it.
+BONE_END_JOINTS = tuple(b for _, b in SKETCH_BONES)
+BONE_ROTATED_BY = {b: _rotated_by(a, b) for a, b in SKETCH_BONES}
+
 # Paper Sec. 4.4: foreshortening is normalised separately over the upper and lower body.
 UPPER_BODY_BONES = tuple(b for b in SKETCH_BONES
                          if not any(s in b[1] for s in ("hip", "knee", "ankle", "toe")))

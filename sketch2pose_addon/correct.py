@@ -1,0 +1,548 @@
+"""Correcting the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
+
+Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
+``sketch2pose.flip_facing``, ``sketch2pose.refit``, ``sketch2pose.next_solution``, and the
+helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
+``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
+
+Each re-solve is warm-started from the shown pose (``core.corrections``) and runs on the main
+thread: it takes well under a second (tests/bench/README.md), less than the round trip of a
+background job. The result goes into the scene through ``scene.apply_result_steps``, as a fit
+does. A bone is pinned by its ``sketch2pose_pinned`` flag (Pose Mode, the panel's Pin): a
+re-solve keeps its rotation as the artist set it.
+
+The joints object is a mesh of the 18 keypoints (vertex i = ``KEYPOINT_NAMES[i]``) on the
+sketch; joints in its "Not Drawn" vertex group are fitted as not drawn. Leaving its Edit Mode
+refits at once when "Refit After Edit" is on and the last re-solve took under a second.
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
+
+from . import operators, preferences, scene
+from .core.errors import InputError
+from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
+                               SKETCH_BONES, SMPLX_JOINT_NAMES, mirror_name)
+
+JOINTS_EDIT_NAME = "Sketch2Pose Joints"
+NOT_DRAWN_GROUP = "Not Drawn"
+PROP_ALTERNATIVES = "sketch2pose_alternatives"   # on the armature: JSON list of result texts
+AUTO_REFIT_MAX_S = 1.0       # refit after an edit automatically while a re-solve is this fast
+LIMB_BUTTONS = (("Upper Arm", "elbow"), ("Forearm", "wrist"), ("Thigh", "knee"),
+                ("Shin", "ankle"))
+
+
+DEPTH_ITEMS = [(j, j.replace("_", " ").title(), f"The bone that ends at the {j.replace('_', ' ')}")
+               for j in BONE_END_JOINTS]
+
+
+# ---------------------------------------------------------------------------------- reading
+def stored_result(arm):
+    """The result stored on the armature, contacts included (``scene.PROP_RESULT``)."""
+    from .core.result import ContactRegion
+    res = scene.result_from_prop(arm)
+    if res is None:
+        return None
+    d = json.loads(arm[scene.PROP_RESULT])
+    res.contacts = [ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2))
+                    for c in d.get("contacts", [])]
+    return res
+
+
+def pins_of(arm) -> dict:
+    """The pinned bones' rotations, as SMPL-X local axis-angle (the inverse of
+    ``scene.apply_pose``: R = C^T B Q B^T C)."""
+    from scipy.spatial.transform import Rotation
+    pins = {}
+    for name in SMPLX_JOINT_NAMES[:22]:
+        pb = arm.pose.bones.get(name)
+        if pb is None or not getattr(pb, "sketch2pose_pinned", False):
+            continue
+        B = np.array(pb.bone.matrix_local.to_3x3())
+        Q = np.array(pb.matrix_basis.to_3x3())
+        R = scene.C.T @ (B @ Q @ B.T) @ scene.C
+        pins[name] = Rotation.from_matrix(R).as_rotvec()
+    return pins
+
+
+def fit_options(context):
+    """The panel's fit settings as the core's FitOptions (as ``operators.make_request``)."""
+    import dataclasses
+    pipeline = operators.import_core(networks=False, contacts=False)
+    settings = context.scene.sketch2pose
+    wanted = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
+                  use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                  body_path=preferences.body_path(context))
+    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
+    return pipeline.FitOptions(**{k: v for k, v in wanted.items() if k in names})
+
+
+def keypoint_of_bone(bone_name: str) -> str | None:
+    """The sketch bone a Blender (SMPL-X) bone turns, by the keypoint it ends at: the bone
+    ``left_elbow`` (elbow to wrist) is the forearm, ``left_wrist``."""
+    for joint, rotated_by in BONE_ROTATED_BY.items():
+        if rotated_by == bone_name:
+            return joint
+    return None
+
+
+# ---------------------------------------------------------------------------------- joints
+def joints_object(context):
+    """The editable joints mesh of this scene, or None (never made, or deleted)."""
+    obj = context.scene.sketch2pose_correct.joints
+    if obj is None or obj.name not in context.scene.objects or obj.type != "MESH":
+        return None
+    return obj
+
+
+def _pixels_to_blender(result, kp) -> np.ndarray:
+    s, bx, by = scene.image_similarity(result)
+    z = scene._image_plane_depth(result) + 0.02
+    kp = np.asarray(kp, float)
+    viewer = np.stack([s * kp[:, 0] + bx, -s * kp[:, 1] + by, np.full(len(kp), z)], 1)
+    return scene.to_blender(viewer)
+
+
+def _blender_to_pixels(result, co) -> np.ndarray:
+    s, bx, by = scene.image_similarity(result)
+    v = scene.from_blender(co)
+    return np.stack([(v[:, 0] - bx) / s, (by - v[:, 1]) / s], 1)
+
+
+def _joint_positions(result) -> np.ndarray:
+    """Pixels of each keypoint: the drawn ones where drawn, the others where the fit put them."""
+    from .core.corrections import keypoint_joints
+    kp = np.asarray(result.keypoints, float)
+    s, bx, by = scene.image_similarity(result)
+    fitted = keypoint_joints(result.joints_3d)
+    px = np.stack([(fitted[:, 0] - bx) / s, (by - fitted[:, 1]) / s], 1)
+    return np.where(kp[:, 2:3] > 0, kp[:, :2], px)
+
+
+def ensure_joints_edit(context, result, obj=None):
+    """The editable joints mesh over the sketch, placed from ``result`` (kept in Edit Mode)."""
+    co = _pixels_to_blender(result, _joint_positions(result))
+    drawn = np.asarray(result.keypoints, float)[:, 2] > 0
+    if obj is not None and (obj.name not in bpy.data.objects or obj.type != "MESH"
+                            or len(obj.data.vertices) != len(KEYPOINT_NAMES)):
+        obj = None
+    if obj is None:
+        mesh = bpy.data.meshes.new(JOINTS_EDIT_NAME)
+        mesh.from_pydata(co.tolist(), [(KEYPOINT_INDEX[a], KEYPOINT_INDEX[b])
+                                       for a, b in SKETCH_BONES], [])
+        mesh.update()
+        obj = bpy.data.objects.new(JOINTS_EDIT_NAME, mesh)
+        scene.ensure_collection(context.scene).objects.link(obj)
+        obj.show_in_front = True
+        obj.display_type = "WIRE"
+        obj.color = (0.1, 0.8, 1.0, 1.0)
+        obj.vertex_groups.new(name=NOT_DRAWN_GROUP)
+    group = obj.vertex_groups.get(NOT_DRAWN_GROUP) or obj.vertex_groups.new(name=NOT_DRAWN_GROUP)
+    if obj.mode == "EDIT":
+        import bmesh
+        bm = bmesh.from_edit_mesh(obj.data)
+        bm.verts.ensure_lookup_table()
+        deform = bm.verts.layers.deform.verify()
+        for v, c, d in zip(bm.verts, co, drawn):
+            v.co = c
+            if d:
+                v[deform].pop(group.index, None)
+            else:
+                v[deform][group.index] = 1.0
+        bmesh.update_edit_mesh(obj.data)
+    else:
+        obj.data.vertices.foreach_set("co", co.astype(np.float32).ravel())
+        obj.data.update()
+        group.remove(list(range(len(KEYPOINT_NAMES))))
+        undrawn = [i for i in range(len(KEYPOINT_NAMES)) if not drawn[i]]
+        if undrawn:
+            group.add(undrawn, 1.0, "REPLACE")
+    obj["sketch2pose_fitted"] = _joints_signature(co, drawn)
+    return obj
+
+
+def _joints_signature(co, drawn) -> str:
+    return json.dumps([np.round(np.asarray(co, float), 4).tolist(), [bool(d) for d in drawn]])
+
+
+def read_joints_edit(obj, result) -> np.ndarray:
+    """The artist's joints (18, 3): pixels and confidence (0 for "Not Drawn"; a joint the
+    artist marked drawn again gets confidence 1)."""
+    if obj.mode == "EDIT":
+        obj.update_from_editmode()
+    n = len(KEYPOINT_NAMES)
+    co = np.empty(n * 3, np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    co = co.reshape(n, 3) @ np.array(obj.matrix_world.to_3x3()).T + np.array(
+        obj.matrix_world.translation)
+    group = obj.vertex_groups.get(NOT_DRAWN_GROUP)
+    undrawn = np.zeros(n, bool)
+    if group is not None:
+        for v in obj.data.vertices:
+            undrawn[v.index] = any(g.group == group.index and g.weight > 0.5 for g in v.groups)
+    kp = np.asarray(result.keypoints, float).copy()
+    was_drawn = kp[:, 2] > 0
+    px = _blender_to_pixels(result, co)
+    moved = ~undrawn & (~was_drawn | (np.linalg.norm(px - kp[:, :2], axis=1) > 0.5))
+    kp[moved, :2] = px[moved]
+    kp[:, 2] = np.where(undrawn, 0.0, np.where(was_drawn, kp[:, 2], 1.0))
+    return kp
+
+
+def joints_edited(obj) -> bool:
+    """Whether the joints mesh differs from where the last fit put it."""
+    if obj is None or obj.name not in bpy.data.objects:
+        return False
+    n = len(obj.data.vertices)
+    co = np.empty(n * 3, np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    group = obj.vertex_groups.get(NOT_DRAWN_GROUP)
+    drawn = [not (group is not None and any(g.group == group.index and g.weight > 0.5
+                                            for g in v.groups)) for v in obj.data.vertices]
+    return _joints_signature(co.reshape(n, 3), drawn) != obj.get("sketch2pose_fitted")
+
+
+# ---------------------------------------------------------------------------------- applying
+def apply_result(context, result, seconds: float, message: str):
+    """Put a corrected result into the scene (as a fit does) and report it."""
+    settings = context.scene.sketch2pose
+    correct = context.scene.sketch2pose_correct
+    rest = operators.rest_body(preferences.body_path(context), result.smplx.get("betas"))
+    arm = settings.armature
+    pinned = {pb.name for pb in arm.pose.bones if getattr(pb, "sketch2pose_pinned", False)}
+    image = settings.reference.data if settings.reference is not None else None
+    scene.run_steps(scene.apply_result_steps(context, settings, result, rest, image=image))
+    for name in pinned:                          # a rebuilt armature keeps the pins
+        pb = settings.armature.pose.bones.get(name)
+        if pb is not None:
+            pb.sketch2pose_pinned = True
+    if joints_object(context) is not None:
+        correct.joints = ensure_joints_edit(context, result, correct.joints)
+    correct.last_solve_s = seconds
+    status = context.window_manager.sketch2pose_job
+    status.message, status.message_is_error = f"{message} ({seconds:.2f} s)", False
+
+
+_TOWARD = {"toward": "toward the viewer", "away": "away from the viewer"}
+
+
+def _bone_label(joint: str) -> str:
+    names = {"elbow": "upper arm", "wrist": "forearm", "knee": "thigh", "ankle": "shin",
+             "toe": "foot", "shoulder": "shoulder", "hip": "hip"}
+    if joint == "neck":
+        return "torso"
+    if joint in ("head", "spine"):
+        return "head" if joint == "head" else "lower torso"
+    side, part = joint.split("_", 1)
+    return f"{side} {names.get(part, part)}"
+
+
+class _CorrectionOperator:
+    """Shared poll and error handling: a result must be in the scene, no job running."""
+
+    @classmethod
+    def poll(cls, context):
+        if operators.current_job() is not None:
+            cls.poll_message_set("A sketch is being posed")
+            return False
+        if operators._result_armature(context) is None:
+            cls.poll_message_set("Pose a sketch first")
+            return False
+        return True
+
+    def execute(self, context):
+        arm = operators._result_armature(context)
+        try:
+            operators.import_core(networks=False, contacts=context.scene.sketch2pose.use_contacts)
+            result = stored_result(arm)
+            t0 = time.perf_counter()
+            out, message = self.correct(context, arm, result)
+            if out is None:
+                return {"CANCELLED"}
+            apply_result(context, out, time.perf_counter() - t0, message)
+        except (InputError, ValueError, ImportError) as e:
+            status = context.window_manager.sketch2pose_job
+            status.message, status.message_is_error = str(e), True
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, context.window_manager.sketch2pose_job.message)
+        return {"FINISHED"}
+
+
+class SKETCH2POSE_OT_flip_depth(_CorrectionOperator, bpy.types.Operator):
+    """Flip the bone ending at this joint through the screen plane (toward <-> away from the
+    viewer): its screen direction stays, the rest of the pose is re-solved"""
+    bl_idname = "sketch2pose.flip_depth"
+    bl_label = "Flip Depth"
+    bl_options = {"REGISTER", "UNDO"}
+
+    joint: EnumProperty(name="Joint", items=DEPTH_ITEMS,
+                        description="The keypoint the bone ends at (left_wrist = left forearm)")
+
+    def correct(self, context, arm, result):
+        from .core import corrections
+        out = corrections.flip_depth(result, self.joint, fit_options(context), pins=pins_of(arm))
+        value = corrections.depth_of(out.joints_3d, self.joint)
+        return out, f"Flipped the {_bone_label(self.joint)}: now {_TOWARD[value]}"
+
+
+class SKETCH2POSE_OT_flip_facing(_CorrectionOperator, bpy.types.Operator):
+    """Turn the figure to the other facing (seen from the front <-> from the back): the
+    joints' left and right are swapped and the pose re-solved"""
+    bl_idname = "sketch2pose.flip_facing"
+    bl_label = "Flip Facing"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def correct(self, context, arm, result):
+        from .core import corrections
+        pins = pins_of(arm)
+        out = corrections.flip_facing(result, fit_options(context), pins=pins)
+        for pb in arm.pose.bones:           # pins follow the mirrored labels
+            if pb.name in pins:
+                pb.sketch2pose_pinned = False
+        for name in pins:
+            arm.pose.bones[mirror_name(name)].sketch2pose_pinned = True
+        return out, f"Facing {_TOWARD[out.extras['facing']['value']]}"
+
+
+class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
+    """Re-solve the pose from the edited joints and the pinned bones, starting from the
+    shown pose"""
+    bl_idname = "sketch2pose.refit"
+    bl_label = "Refit"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def correct(self, context, arm, result):
+        from .core import corrections
+        joints = joints_object(context)
+        kp = np.asarray(result.keypoints, float)
+        edited = set((result.extras or {}).get("edited_joints") or [])
+        if joints is not None:
+            new = read_joints_edit(joints, result)
+            moved = (np.linalg.norm(new[:, :2] - kp[:, :2], axis=1) > 0.5) | (
+                (new[:, 2] > 0) != (kp[:, 2] > 0))
+            edited |= {KEYPOINT_NAMES[i] for i in np.nonzero(moved)[0]}
+            kp = new
+        keep = corrections.held_depths(result, except_joints=tuple(edited) + tuple(
+            b for a, b in SKETCH_BONES if a in edited))
+        out = corrections.resolve(result, fit_options(context), keypoints=kp, pins=pins_of(arm),
+                                  keep=keep, rough_iterations=None)
+        if edited:
+            out.extras["edited_joints"] = sorted(edited)
+        return out, "Refitted" + (" (edited: " + ", ".join(
+            n.replace("_", " ") for n in sorted(edited)) + ")" if edited else "")
+
+
+class SKETCH2POSE_OT_next_solution(_CorrectionOperator, bpy.types.Operator):
+    """Show the next of the lowest-energy depth readings of the drawing (computed on the
+    first press from flips of the most foreshortened limbs)"""
+    bl_idname = "sketch2pose.next_solution"
+    bl_label = "Next Solution"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def correct(self, context, arm, result):
+        from .core import corrections
+        current = arm[scene.PROP_RESULT]
+        texts = json.loads(arm.get(PROP_ALTERNATIVES) or "[]")
+        if current not in texts:
+            alts = corrections.alternatives(result, fit_options(context), pins=pins_of(arm))
+            texts = [current if r is result else scene.result_to_prop(r) for r in alts]
+            if current not in texts:
+                texts.insert(0, current)
+        if len(texts) < 2:
+            self.report({"INFO"}, "No other depth reading: every limb lies near the screen")
+            return None, ""
+        i = (texts.index(current) + 1) % len(texts)
+        out = _result_from_text(texts[i])
+        arm[PROP_ALTERNATIVES] = json.dumps(texts)
+        return out, f"Solution {i + 1} of {len(texts)}"
+
+
+def _result_from_text(text):
+    from .core.result import ContactRegion, PoseResult, check_smplx
+    d = json.loads(text)
+    kp = np.array([d["keypoints"].get(n, [0, 0, 0]) for n in KEYPOINT_NAMES], float)
+    j3 = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES], float)
+    return PoseResult(image_path=d["image"]["path"],
+                      image_size=(d["image"]["width"], d["image"]["height"]),
+                      keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
+                      contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float))
+                                for c in d.get("contacts", [])],
+                      timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
+
+
+class SKETCH2POSE_OT_edit_joints(operators._ResultOperator, bpy.types.Operator):
+    """Show the drawn joints as points on the sketch and edit them (Edit Mode: move them,
+    mark them not drawn); then Refit"""
+    bl_idname = "sketch2pose.edit_joints"
+    bl_label = "Edit Joints"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        correct = context.scene.sketch2pose_correct
+        result = stored_result(operators._result_armature(context))
+        if context.mode != "OBJECT":
+            bpy.ops.object.mode_set(mode="OBJECT")
+        obj = ensure_joints_edit(context, result, joints_object(context))
+        correct.joints = obj
+        for o in context.view_layer.objects:
+            o.select_set(False)
+        obj.hide_set(False)
+        obj.select_set(True)
+        context.view_layer.objects.active = obj
+        bpy.ops.object.mode_set(mode="EDIT")
+        return {"FINISHED"}
+
+
+class SKETCH2POSE_OT_mark_joints(bpy.types.Operator):
+    """Mark the selected joints as not drawn (the fit places them) or as drawn"""
+    bl_idname = "sketch2pose.mark_joints"
+    bl_label = "Mark Joints"
+    bl_options = {"REGISTER", "UNDO"}
+
+    drawn: BoolProperty(name="Drawn", default=False)
+
+    @classmethod
+    def poll(cls, context):
+        obj = joints_object(context)
+        return obj is not None and context.edit_object == obj
+
+    def execute(self, context):
+        import bmesh
+        obj = context.edit_object
+        group = obj.vertex_groups.get(NOT_DRAWN_GROUP) or obj.vertex_groups.new(
+            name=NOT_DRAWN_GROUP)
+        bm = bmesh.from_edit_mesh(obj.data)
+        deform = bm.verts.layers.deform.verify()
+        n = 0
+        for v in bm.verts:
+            if v.select:
+                n += 1
+                if self.drawn:
+                    v[deform].pop(group.index, None)
+                else:
+                    v[deform][group.index] = 1.0
+        bmesh.update_edit_mesh(obj.data)
+        if n == 0:
+            self.report({"WARNING"}, "Select joints first")
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class SKETCH2POSE_OT_pin_bones(operators._ResultOperator, bpy.types.Operator):
+    """Pin (or unpin) the selected bones: a re-solve keeps their rotations as set by hand"""
+    bl_idname = "sketch2pose.pin_bones"
+    bl_label = "Pin Bones"
+    bl_options = {"REGISTER", "UNDO"}
+
+    pin: BoolProperty(name="Pin", default=True)
+
+    def execute(self, context):
+        arm = operators._result_armature(context)
+        bones = [pb for pb in arm.pose.bones if pb.bone.select]
+        if not bones and context.active_pose_bone is not None:
+            bones = [context.active_pose_bone]
+        bones = [pb for pb in bones if pb.name in SMPLX_JOINT_NAMES[:22]]
+        if not bones:
+            self.report({"WARNING"}, "Select body bones in Pose Mode first")
+            return {"CANCELLED"}
+        for pb in bones:
+            pb.sketch2pose_pinned = self.pin
+        return {"FINISHED"}
+
+
+# ---------------------------------------------------------------------------------- auto refit
+_SEEN = {"signature": None}   # joints as they were after an undo: not an edit to refit
+
+
+def _joints_now(obj) -> str:
+    n = len(obj.data.vertices)
+    co = np.empty(n * 3, np.float32)
+    obj.data.vertices.foreach_get("co", co)
+    return json.dumps(np.round(co, 4).tolist()) + str(
+        [len(v.groups) for v in obj.data.vertices])
+
+
+def _on_undo(scene_, *args):
+    obj = getattr(getattr(scene_, "sketch2pose_correct", None), "joints", None)
+    if obj is not None and obj.name in bpy.data.objects and obj.type == "MESH":
+        _SEEN["signature"] = _joints_now(obj)
+
+
+def _on_depsgraph_update(scene_, depsgraph):
+    """Leaving the joints' Edit Mode with moved joints refits (when a re-solve is fast)."""
+    correct = getattr(scene_, "sketch2pose_correct", None)
+    if correct is None or not correct.auto_refit or correct.joints is None:
+        return
+    obj = correct.joints
+    if (obj.name not in scene_.objects or obj.type != "MESH" or obj.mode != "OBJECT"
+            or operators.current_job()):
+        return
+    if correct.last_solve_s > AUTO_REFIT_MAX_S or not joints_edited(obj):
+        return
+    if _joints_now(obj) == _SEEN["signature"]:
+        return
+    if not bpy.app.timers.is_registered(_auto_refit):
+        bpy.app.timers.register(_auto_refit, first_interval=0.05)
+
+
+def _auto_refit():
+    ctx = bpy.context
+    if operators._result_armature(ctx) is None or ctx.mode != "OBJECT":
+        return None
+    if joints_object(ctx) is None or not joints_edited(joints_object(ctx)):
+        return None
+    try:
+        win = ctx.window_manager.windows[0] if ctx.window_manager.windows else None
+        kw = {"window": win} if win is not None else {}
+        with ctx.temp_override(**kw):
+            bpy.ops.sketch2pose.refit()
+    except RuntimeError as e:
+        print(f"Sketch2Pose: refit after edit: {e}")
+    return None
+
+
+class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
+    joints: PointerProperty(name="Joints", type=bpy.types.Object,
+                            description="The editable drawn joints over the sketch")
+    auto_refit: BoolProperty(name="Refit After Edit", default=True,
+                             description="Refit when leaving the joints' Edit Mode, while a "
+                                         "re-solve takes under a second")
+    last_solve_s: FloatProperty(name="Last Re-solve", default=0.0, unit="TIME_ABSOLUTE",
+                                description="Seconds the last correction took")
+
+
+CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
+           SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_edit_joints,
+           SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    bpy.types.Scene.sketch2pose_correct = PointerProperty(type=Sketch2PoseCorrectSettings)
+    bpy.types.PoseBone.sketch2pose_pinned = BoolProperty(
+        name="Pin", default=False,
+        description="Keep this bone's rotation when the pose is re-solved (Sketch2Pose)")
+    bpy.app.handlers.depsgraph_update_post.append(_on_depsgraph_update)
+    bpy.app.handlers.undo_post.append(_on_undo)
+    bpy.app.handlers.redo_post.append(_on_undo)
+
+
+def unregister():
+    for handlers, fn in ((bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
+                         (bpy.app.handlers.undo_post, _on_undo),
+                         (bpy.app.handlers.redo_post, _on_undo)):
+        if fn in handlers:
+            handlers.remove(fn)
+    if bpy.app.timers.is_registered(_auto_refit):
+        bpy.app.timers.unregister(_auto_refit)
+    del bpy.types.PoseBone.sketch2pose_pinned
+    del bpy.types.Scene.sketch2pose_correct
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

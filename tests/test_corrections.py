@@ -1,0 +1,420 @@
+"""Correcting a fitted pose: depth flips, facing, edited joints, pins, alternatives.
+
+The core (``core/corrections.py``) on char1's hand-made joints, the command line's ``--depth``
+and ``--facing``, and the add-on's operators in the bpy module: each changes what it says and
+nothing else, and one undo step restores the pose.
+"""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import bpy
+import numpy as np
+import pytest
+import torch
+
+import sketch2pose_addon as addon
+from sketch2pose_addon.core import corrections as C
+from sketch2pose_addon.core import pipeline
+from sketch2pose_addon.core.errors import InputError
+from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_NAMES, SKETCH_BONES,
+                                                SMPLX_INDEX, SMPLX_JOINT_NAMES, mirror_name)
+
+torch.set_num_threads(1)
+ROOT = Path(__file__).resolve().parent.parent
+SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
+SIZE = (508, 602)
+FEW_DEG = 5.0          # "a few degrees" of screen direction
+
+
+def char1_keypoints():
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples"
+                      / "char1.annotation.json").read_text())["keypoints"]
+    return np.array([list(ann[n]) + [1.0] if n in ann and not n.endswith("_toe") else [0, 0, 0]
+                     for n in KEYPOINT_NAMES], float)
+
+
+def drawn_bones(kp):
+    return np.array([kp[KEYPOINT_INDEX[a], 2] > 0 and kp[KEYPOINT_INDEX[b], 2] > 0
+                     for a, b in SKETCH_BONES])
+
+
+def angle_change(a, b):
+    """|a - b| of screen angles in degrees, wrapped."""
+    return np.abs((np.asarray(b) - np.asarray(a) + 180.0) % 360.0 - 180.0)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    return pipeline.pose_from_keypoints(char1_keypoints(), SIZE, image_path=str(SKETCH))
+
+
+# ------------------------------------------------------------------------------ the core
+def test_flip_bone_negates_depth_and_keeps_every_other_world_direction(fitted):
+    body = pipeline.get_body()
+    go, bp = fitted.smplx["global_orient"], fitted.smplx["body_pose"]
+    for joint in ("left_wrist", "right_elbow", "left_knee", "right_ankle", "head"):
+        go2, bp2 = C.flip_bone(body, go, bp, joint)
+        with torch.no_grad():
+            _, j = body.forward(torch.tensor(go2[None]).float(), torch.tensor(bp2[None]).float(),
+                                return_verts=False)
+        before = C.keypoint_joints(fitted.joints_3d)
+        after = C.keypoint_joints(j[0].numpy())
+        b0 = np.array([before[KEYPOINT_INDEX[c]] - before[KEYPOINT_INDEX[a]]
+                       for a, c in SKETCH_BONES])
+        b1 = np.array([after[KEYPOINT_INDEX[c]] - after[KEYPOINT_INDEX[a]]
+                       for a, c in SKETCH_BONES])
+        i = C.BONE_INDEX[joint]
+        assert np.allclose(b1[i], b0[i] * [1, 1, -1], atol=1e-4)   # reflected in the screen
+        others = np.delete(np.arange(len(b0)), i)
+        assert np.allclose(b1[others], b0[others], atol=1e-4)      # nothing else turns
+        # the sign option only flips a bone pointing the other way
+        sign = "toward" if b0[i, 2] > 0 else "away"
+        same = C.flip_bone(body, go, bp, joint, sign=sign)
+        assert np.allclose(same[1], bp) and np.allclose(same[0], go)
+
+
+def test_mirror_pose_projects_onto_the_swapped_labels(fitted):
+    body = pipeline.get_body()
+    go, bp = C.mirror_pose(fitted.smplx["global_orient"], fitted.smplx["body_pose"])
+    with torch.no_grad():
+        _, j = body.forward(torch.tensor(go[None]).float(), torch.tensor(bp[None]).float(),
+                            return_verts=False)
+        _, j0 = body.forward(torch.as_tensor(fitted.smplx["global_orient"])[None],
+                             torch.as_tensor(fitted.smplx["body_pose"])[None], return_verts=False)
+    j, j0 = j[0].numpy(), j0[0].numpy()
+    m = [SMPLX_INDEX[mirror_name(n)] for n in SMPLX_JOINT_NAMES[:22]]
+    # same drawing (x, y), depth inverted, sides swapped
+    assert np.allclose(j[:22, :2], j0[m, :2], atol=1e-4)
+    rel = (j[:22] - j[0]) - (j0[m] - j0[0]) * [1, 1, -1]
+    assert np.abs(rel).max() < 1e-4
+    assert C.facing_of(j)[0] != C.facing_of(j0)[0]
+    kp = char1_keypoints()
+    km = C.mirror_keypoints(kp)
+    assert np.allclose(km[KEYPOINT_INDEX["left_wrist"]], kp[KEYPOINT_INDEX["right_wrist"]])
+    assert np.allclose(C.mirror_keypoints(km), kp)
+
+
+def test_depth_choice_holds_in_the_fit_with_the_drawing_kept(fitted):
+    kp = char1_keypoints()
+    drawn = drawn_bones(kp)
+    for joint in ("left_wrist", "right_knee"):
+        before = C.depth_of(fitted.joints_3d, joint)
+        want = C.opposite(before)
+        res = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(depth={joint: want}))
+        assert C.depth_of(res.joints_3d, joint) == want
+        assert abs(C.bone_depths(res.joints_3d)[C.BONE_INDEX[joint]]) >= C.DEPTH_MARGIN - 0.02
+        assert res.extras["depth"] == {joint: want}
+        change = angle_change(C.screen_directions(fitted.joints_3d),
+                              C.screen_directions(res.joints_3d))
+        assert change[C.BONE_INDEX[joint]] < FEW_DEG
+        assert np.median(change[drawn]) < FEW_DEG
+
+
+def test_flip_depth_resolves_warm_within_a_few_degrees(fitted):
+    kp = char1_keypoints()
+    drawn = drawn_bones(kp)
+    for joint in ("left_wrist", "right_elbow", "left_ankle"):
+        out = C.flip_depth(fitted, joint)
+        i = C.BONE_INDEX[joint]
+        z0, z1 = C.bone_depths(fitted.joints_3d)[i], C.bone_depths(out.joints_3d)[i]
+        assert np.sign(z0) != np.sign(z1) and abs(z1) >= C.DEPTH_MARGIN - 0.02
+        change = angle_change(C.screen_directions(fitted.joints_3d),
+                              C.screen_directions(out.joints_3d))
+        assert change[i] < FEW_DEG, change[i]
+        others = drawn.copy()
+        others[i] = False
+        assert change[others].max() < FEW_DEG, dict(zip(np.array(C.DEPTH_JOINTS)[others],
+                                                        change[others].round(1)))
+        assert out.extras["depth"] == {joint: "toward" if z1 > 0 else "away"}
+        # flipping again goes back to the first reading
+        back = C.flip_depth(out, joint)
+        assert np.sign(C.bone_depths(back.joints_3d)[i]) == np.sign(z0)
+
+
+def test_facing_choices(fitted):
+    kp = char1_keypoints()
+    away = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="away"))
+    toward = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="toward"))
+    assert C.facing_of(away.joints_3d)[0] == "away" and away.extras["facing"]["value"] == "away"
+    assert C.facing_of(toward.joints_3d)[0] == "toward"
+    # the mirrored reading swaps the labels: the character's left wrist is drawn on the left
+    assert np.allclose(away.keypoints[KEYPOINT_INDEX["left_wrist"]],
+                       kp[KEYPOINT_INDEX["right_wrist"]])
+    # a confident network facing decides alone
+    net = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto",
+                                                                     facing_prob=0.1))
+    assert net.extras["facing"] == {"value": "away", "confidence": pytest.approx(0.9),
+                                    "source": "network"}
+    # without it, both readings and the lower energy: char1 is drawn facing the viewer
+    auto = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto"))
+    assert auto.extras["facing"]["value"] == "toward"
+    assert auto.extras["facing"]["source"] == "energy"
+    assert 0.5 <= auto.extras["facing"]["confidence"] <= 1.0
+    # flip_facing turns a result to the other reading
+    flipped = C.flip_facing(fitted)
+    assert C.facing_of(flipped.joints_3d)[0] != C.facing_of(fitted.joints_3d)[0]
+
+
+def test_bad_choices_are_refused():
+    with pytest.raises(InputError, match="pelvis"):
+        C.parse_depth(["pelvis=toward"])
+    with pytest.raises(InputError, match="toward"):
+        C.parse_depth(["left_wrist=up"])
+    with pytest.raises(InputError, match="JOINT=toward"):
+        C.parse_depth(["left_wrist"])
+    with pytest.raises(InputError, match="facing"):
+        pipeline.FitOptions(facing="sideways").check()
+    with pytest.raises(InputError, match="pin"):
+        pipeline.FitOptions(pins={"left_index1": [0, 0, 0]}).check()
+
+
+def test_pinned_rotation_is_kept_and_its_bone_leaves_the_drawing(fitted):
+    pin = np.array([0.3, -0.6, 0.2])
+    n = SMPLX_INDEX["left_elbow"] - 1
+    out = C.resolve(fitted, pins={"left_elbow": pin}, rough_iterations=10)
+    assert np.allclose(out.smplx["body_pose"].reshape(21, 3)[n], pin, atol=1e-6)
+    assert out.extras["pinned"] == ["left_elbow"]
+    assert not C.pinned_bone_mask({"left_elbow": pin})[C.BONE_INDEX["left_wrist"]]
+    assert C.pinned_keypoints({"left_elbow": pin}) == ["left_wrist"]
+
+
+def test_alternatives_are_distinct_readings_lowest_energy_first(fitted):
+    alts = C.alternatives(fitted, k=4)
+    assert 2 <= len(alts) <= 4
+    readings = [C.depth_reading(a) for a in alts]
+    assert len(set(readings)) == len(readings)
+    assert C.depth_reading(fitted) in readings
+    energies = [a.extras["reading_energy"] for a in alts]
+    assert energies == sorted(energies)
+
+
+# ------------------------------------------------------------------------------ command line
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "sketch2pose_addon.cli", *map(str, args),
+                           "--threads", "1"], capture_output=True, text=True, cwd=ROOT,
+                          env={"PYTHONPATH": str(ROOT), "PATH": "", "OMP_NUM_THREADS": "1"})
+
+
+def test_cli_depth_and_facing_are_recorded_and_reproduced(tmp_path):
+    joints = tmp_path / "char1_joints.json"
+    kp = char1_keypoints()
+    joints.write_text(json.dumps({"keypoints": {n: kp[i].tolist() for i, n in
+                                                enumerate(KEYPOINT_NAMES) if kp[i, 2] > 0}}))
+    out = _cli(SKETCH, "--keypoints", joints, "--out", tmp_path / "a",
+               "--depth", "left_wrist=away", "--depth", "right_knee=away", "--facing", "toward")
+    assert out.returncode == 0, out.stderr
+    a = json.loads((tmp_path / "a" / "char1.json").read_text())
+    assert a["extras"]["depth"] == {"left_wrist": "away", "right_knee": "away"}
+    assert a["extras"]["facing"]["value"] == "toward"
+    j = np.array([a["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
+    assert C.depth_of(j, "left_wrist") == "away" and C.depth_of(j, "right_knee") == "away"
+    assert C.facing_of(j)[0] == "toward"
+    # the result file as the joints file fits again the same way
+    again = _cli(SKETCH, "--keypoints", tmp_path / "a" / "char1.json", "--out", tmp_path / "b")
+    assert again.returncode == 0, again.stderr
+    b = json.loads((tmp_path / "b" / "char1.json").read_text())
+    assert b["extras"]["depth"] == a["extras"]["depth"]
+    assert b["extras"]["facing"]["value"] == "toward"
+    assert np.allclose(b["smplx"]["body_pose"], a["smplx"]["body_pose"], atol=1e-4)
+    # a flag on the command line wins over the file
+    away = _cli(SKETCH, "--keypoints", tmp_path / "a" / "char1.json", "--out", tmp_path / "c",
+                "--facing", "away")
+    assert away.returncode == 0, away.stderr
+    c = json.loads((tmp_path / "c" / "char1.json").read_text())
+    assert c["extras"]["facing"]["value"] == "away"
+    assert C.facing_of(np.array([c["joints_3d"][n] for n in SMPLX_JOINT_NAMES]))[0] == "away"
+
+
+def test_cli_refuses_a_bad_depth(tmp_path):
+    out = _cli(SKETCH, "--out", tmp_path, "--depth", "left_wrist=sideways")
+    assert out.returncode == 2 and "left_wrist='sideways'" in out.stderr
+    out = _cli(SKETCH, "--out", tmp_path, "--depth", "tail=toward")
+    assert out.returncode == 2 and "'tail' is not a keypoint" in out.stderr
+    assert not any(tmp_path.iterdir())
+
+
+# ------------------------------------------------------------------------------ the add-on
+@pytest.fixture(scope="module")
+def posed(tmp_path_factory):
+    kp = char1_keypoints()
+    path = tmp_path_factory.mktemp("joints") / "char1_joints.json"
+    path.write_text(json.dumps({"keypoints": {n: kp[i].tolist() for i, n in
+                                              enumerate(KEYPOINT_NAMES) if kp[i, 2] > 0}}))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    addon.register()
+    s = bpy.context.scene.sketch2pose
+    s.image_source, s.image_path, s.keypoints_path = "FILE", str(SKETCH), str(path)
+    assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    yield
+    addon.unregister()
+
+
+def _arm():
+    """The result armature, looked up afresh: an undo replaces every data-block, so no
+    reference may be kept across one."""
+    return bpy.context.scene.sketch2pose.armature
+
+
+def _state(arm):
+    """Every pose bone's matrix and the stored result text."""
+    from sketch2pose_addon import scene
+    bpy.context.view_layer.update()
+    return ({pb.name: np.array(pb.matrix) for pb in arm.pose.bones}, arm[scene.PROP_RESULT])
+
+
+def _same_state(a, b):
+    return a[1] == b[1] and all(np.allclose(a[0][n], b[0][n], atol=1e-6) for n in a[0])
+
+
+def _scene_joints(arm):
+    """The armature's keypoints in the viewer frame (what the artist sees in Front view)."""
+    from sketch2pose_addon import scene
+    return scene.from_blender(scene.joints_world(arm))
+
+
+def _run(op, **kw):
+    """Run an operator as the UI does: the bpy module pushes no undo step by itself, the UI
+    pushes one after each operator flagged UNDO."""
+    assert {"REGISTER", "UNDO"} <= _op_class(op).bl_options
+    assert op(**kw) == {"FINISHED"}
+    bpy.ops.ed.undo_push(message=op.get_rna_type().name)
+
+
+def _op_class(op):
+    from sketch2pose_addon import correct
+    name = op.idname_py().split(".")[1]
+    return next(c for c in correct.CLASSES if getattr(c, "bl_idname", "") == f"sketch2pose.{name}")
+
+
+def _undo_restores(before):
+    """One undo step takes the scene back to ``before``; redo brings the change back."""
+    after = _state(_arm())
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
+    bpy.ops.ed.redo()
+    assert _same_state(_state(_arm()), after)
+
+
+def test_operators_are_registered(posed):
+    for op in ("flip_depth", "flip_facing", "refit", "next_solution"):
+        assert getattr(bpy.ops.sketch2pose, op).poll()
+    assert bpy.ops.sketch2pose.flip_depth.get_rna_type().bl_rna.properties[
+        "joint"].enum_items.get("left_wrist") is not None
+
+
+def test_flip_depth_operator_flips_one_bone_and_undoes(posed):
+    from sketch2pose_addon import scene
+    arm = _arm()
+    kp = scene.result_from_prop(arm).keypoints
+    bpy.ops.ed.undo_push(message="before flip")
+    before = _state(arm)
+    j0 = _scene_joints(arm)
+    _run(bpy.ops.sketch2pose.flip_depth, joint="left_wrist")
+    j1 = _scene_joints(arm)
+    i = C.BONE_INDEX["left_wrist"]
+    assert np.sign(C.bone_depths(j0)[i]) != np.sign(C.bone_depths(j1)[i])
+    change = angle_change(C.screen_directions(j0), C.screen_directions(j1))
+    others = drawn_bones(kp)
+    others[i] = False
+    assert change[i] < FEW_DEG and change[others].max() < FEW_DEG, change.round(1)
+    assert others.sum() >= 10
+    res = scene.result_from_prop(arm)
+    assert res.extras["depth"]["left_wrist"] == C.depth_of(j1, "left_wrist")
+    # the shown pose is the stored result
+    assert np.abs(j1 - res.joints_3d).max() < 1e-3
+    assert bpy.context.scene.sketch2pose_correct.last_solve_s < 5.0
+    _undo_restores(before)
+
+
+def test_flip_facing_operator(posed):
+    arm = _arm()
+    bpy.ops.ed.undo_push(message="before facing")
+    before = _state(arm)
+    j0 = _scene_joints(arm)
+    _run(bpy.ops.sketch2pose.flip_facing)
+    j1 = _scene_joints(arm)
+    assert C.facing_of(j0)[0] != C.facing_of(j1)[0]
+    # the same drawing: the character's left is now where its right was drawn
+    m = [SMPLX_INDEX[mirror_name(n)] for n in SMPLX_JOINT_NAMES]
+    d0 = C.screen_directions(j0[m])
+    d1 = C.screen_directions(j1)
+    kp = char1_keypoints()
+    assert np.median(angle_change(d0, d1)[drawn_bones(kp)]) < FEW_DEG
+    _undo_restores(before)
+
+
+def test_dragged_joint_refits_and_is_recorded(posed):
+    from sketch2pose_addon import correct, scene
+    arm = _arm()
+    assert bpy.ops.sketch2pose.edit_joints() == {"FINISHED"}
+    obj = correct.joints_object(bpy.context)
+    assert obj is not None and obj.mode == "EDIT" and len(obj.data.vertices) == 18
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.ed.undo_push(message="before drag")
+    before = _state(arm)
+    res = scene.result_from_prop(arm)
+    # drag the left wrist 60 px down on the sketch, mark the left ankle not drawn
+    i, k = KEYPOINT_INDEX["left_wrist"], KEYPOINT_INDEX["left_ankle"]
+    target = res.keypoints[i, :2] + [0.0, 60.0]
+    obj.data.vertices[i].co = correct._pixels_to_blender(res, target[None])[0]
+    obj.vertex_groups[correct.NOT_DRAWN_GROUP].add([k], 1.0, "REPLACE")
+    assert correct.joints_edited(obj)
+    _run(bpy.ops.sketch2pose.refit)
+    out = scene.result_from_prop(arm)
+    assert np.allclose(out.keypoints[i, :2], target, atol=0.5)
+    assert out.keypoints[k, 2] == 0
+    assert out.extras["edited_joints"] == ["left_ankle", "left_wrist"]
+    # the forearm now follows the dragged joint on screen
+    j = _scene_joints(arm)
+    e = KEYPOINT_INDEX["left_elbow"]
+    drawn = out.keypoints[i, :2] - out.keypoints[e, :2]
+    want = np.degrees(np.arctan2(-drawn[1], drawn[0]))
+    assert angle_change(want, C.screen_directions(j)[C.BONE_INDEX["left_wrist"]]) < 8.0
+    assert not correct.joints_edited(obj)       # the joints object moved with the new fit
+    _undo_restores(before)
+
+
+def test_pinned_bone_keeps_its_hand_set_rotation(posed):
+    from mathutils import Quaternion
+    arm = _arm()
+    pb = arm.pose.bones["left_elbow"]
+    bpy.ops.ed.undo_push(message="before pin")
+    pb.rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.8) @ pb.rotation_quaternion
+    pb.sketch2pose_pinned = True
+    set_by_hand = np.array(pb.rotation_quaternion)
+    try:
+        assert bpy.ops.sketch2pose.flip_depth(joint="left_elbow") == {"FINISHED"}
+        q = np.array(arm.pose.bones["left_elbow"].rotation_quaternion)
+        assert min(np.abs(q - set_by_hand).max(), np.abs(q + set_by_hand).max()) < 1e-4
+        assert arm.pose.bones["left_elbow"].sketch2pose_pinned
+        from sketch2pose_addon import scene
+        assert scene.result_from_prop(arm).extras["pinned"] == ["left_elbow"]
+    finally:
+        arm.pose.bones["left_elbow"].sketch2pose_pinned = False
+        bpy.ops.ed.undo_push(message="unpinned")
+
+
+def test_next_solution_cycles_through_distinct_readings(posed):
+    from sketch2pose_addon import scene
+    arm = _arm()
+    first = arm[scene.PROP_RESULT]
+    seen = [C.depth_reading(scene.result_from_prop(arm))]
+    bpy.ops.ed.undo_push(message="before next")
+    before = _state(arm)
+    _run(bpy.ops.sketch2pose.next_solution)
+    second = _state(arm)
+    seen.append(C.depth_reading(scene.result_from_prop(arm)))
+    assert seen[1] != seen[0]
+    n = len(json.loads(arm["sketch2pose_alternatives"]))
+    for _ in range(n - 1):
+        _run(bpy.ops.sketch2pose.next_solution)
+        seen.append(C.depth_reading(scene.result_from_prop(arm)))
+    assert arm[scene.PROP_RESULT] == first          # round the cycle, back to the start
+    assert len(set(seen[:-1])) == n
+    for _ in range(n):
+        bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
+    bpy.ops.ed.redo()
+    assert _same_state(_state(_arm()), second)
