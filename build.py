@@ -127,21 +127,70 @@ def test(args) -> None:
     run(PY, "-m", "pytest", "-q", "tests", *args, cwd=ROOT, env=env)
 
 
-# Test files of tests/ that run in .venv313 (Python 3.13, numpy 2.x, bpy 5.2.3). The others
-# need torch, which .venv313 does not have; test313 lists them by name as not run.
-TESTS_313 = ("tests/test_retarget.py", "tests/test_sketchnet.py", "tests/test_layout.py",
-             "tests/test_install.py")
+TORCH_PROBE = textwrap.dedent(r'''
+    # pytest plugin for test313: records each test's outcome, and whether it failed (or was
+    # skipped) only because torch is missing -- in the test process or in a process whose
+    # result the test was handed (a fixture's subprocess.CompletedProcess).
+    import os, subprocess
+    import pytest
+    MARKS = ("No module named 'torch'", "No module named \\'torch\\'",
+             "could not import 'torch'")
+    def _texts(obj, depth=0):
+        if isinstance(obj, subprocess.CompletedProcess):
+            yield f"{obj.stdout}{obj.stderr}"
+        elif isinstance(obj, (tuple, list)) and depth < 3:
+            for o in obj:
+                yield from _texts(o, depth + 1)
+    def _log(kind, nodeid):
+        with open(os.environ["S2P_TEST313_LOG"], "a") as f:
+            f.write(f"{kind} {nodeid}\n")
+    def _kind(text):
+        return "torch" if any(m in text for m in MARKS) else "failed"
+    def pytest_collectreport(report):
+        if report.failed or report.skipped:
+            _log(_kind(str(report.longrepr)), report.nodeid)
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_makereport(item, call):
+        rep = (yield).get_result()
+        if rep.failed or rep.skipped:
+            text = str(rep.longrepr) + "".join(
+                t for v in getattr(item, "funcargs", {}).values() for t in _texts(v))
+            _log(_kind(text), item.nodeid)
+        elif rep.when == "call":
+            _log("passed", item.nodeid)
+''')
 
 
 def test313(args) -> None:
+    """The whole test suite in .venv313 (Python 3.13, numpy 2.x, bpy 5.2.3, no torch). A test
+    that fails only because torch is missing there is listed by name as not run; any other
+    failure fails the command. (tests/test_install.py drives .venv's bpy 5.0.1 and bpy 4.2
+    itself; the Python 3.13 install test is ``build.py package --target linux-x64-py313``.)"""
     setup313()
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    files = [f for f in TESTS_313 if (ROOT / f).exists()]
-    not_run = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_*.py")
-                     if str(p.relative_to(ROOT)) not in files)
-    print("not run in .venv313 (they need torch):", ", ".join(not_run) or "none", flush=True)
-    run(PY313, "-m", "pytest", "-q", *files, *args, cwd=ROOT, env=env)
-    print("not run in .venv313 (they need torch):", ", ".join(not_run) or "none")
+    files = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_*.py")
+                   if p.name != "test_install.py")
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "s2p_torch_probe.py").write_text(TORCH_PROBE)
+        log = Path(tmp) / "outcomes.txt"
+        log.touch()
+        env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{tmp}", S2P_TEST313_LOG=str(log))
+        run(PY313, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "s2p_torch_probe",
+            "--continue-on-collection-errors", *files, *args, cwd=ROOT, env=env, check=False)
+        outcomes = {}
+        for line in log.read_text().splitlines():
+            kind, nodeid = line.split(" ", 1)
+            if outcomes.get(nodeid) != "failed":    # a failed phase wins over the others
+                outcomes[nodeid] = kind
+    by_kind = {k: sorted(n for n, v in outcomes.items() if v == k)
+               for k in ("passed", "torch", "failed")}
+    print(f"\n.venv313 (Python 3.13, numpy 2.x, bpy 5.2.3): {len(by_kind['passed'])} passed; "
+          f"{len(by_kind['torch'])} not run, they need torch, which .venv313 does not have:")
+    for n in by_kind["torch"]:
+        print("  not run:", n)
+    for n in by_kind["failed"]:
+        print("  FAILED:", n)
+    if by_kind["failed"] or not by_kind["passed"]:
+        sys.exit(1)
 
 
 def package(args) -> None:
