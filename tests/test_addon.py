@@ -6,11 +6,11 @@ way the timer would (``operators.pump_job``); the plain operator call runs the j
 import json
 from pathlib import Path
 
+import bpy
 import numpy as np
 import pytest
+import torch
 
-bpy = pytest.importorskip("bpy")
-torch = pytest.importorskip("torch")
 torch.set_num_threads(1)
 
 import sketch2pose_addon as addon  # noqa: E402
@@ -20,10 +20,6 @@ from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SMPLX_INDEX,  # 
 
 ROOT = Path(__file__).resolve().parent.parent
 SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
-
-
-def networks_installed():
-    return any((ROOT / "models").glob("*.onnx"))
 
 
 @pytest.fixture(scope="module")
@@ -308,30 +304,54 @@ def test_corrupt_image_is_reported_and_changes_nothing(posed, joints_file, tmp_p
     assert _scene_snapshot() == before
 
 
-@pytest.mark.skipif(not networks_installed(), reason="sketch networks not installed")
 def test_sketch_image_through_the_networks(posed, joints_file):
-    """No joints file: the networks read the sketch. Either the pose comes in (55 bones on
-    the fitted joints) or the user gets the networks' one-line reason and the scene is kept."""
+    """No joints file: the committed ONNX networks read the bundled sketch inside Blender and
+    the armature takes the pose fitted to the joints they found, which lie on the drawing."""
     from sketch2pose_addon import scene
-    before = _scene_snapshot()
     _use_sketch(None)
     try:
-        try:
-            outcome = bpy.ops.sketch2pose.pose_from_sketch()
-        except RuntimeError as e:
-            outcome = str(e)
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
     finally:
         _use_sketch(joints_file)
-    if outcome == {"FINISHED"}:
-        result = scene.result_from_prop(posed.armature)
-        assert result.keypoints[:, 2].max() > 0 and result.extras.get("figure_confidence")
-        expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
-        assert np.abs(scene.joints_world(posed.armature) - expected).max() < 1e-3
-    else:
-        status = bpy.context.window_manager.sketch2pose_job
-        assert status.message_is_error and "char1.png" in status.message, outcome
-        assert "Traceback" not in status.message
-        assert _scene_snapshot() == before
+    result = scene.result_from_prop(posed.armature)
+    assert result.extras.get("figure_confidence", 0) >= 0.5
+    assert "keypoints" in result.timings_s and result.timings_s["keypoints"] > 0
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json")
+                     .read_text())["keypoints"]
+    names = [n for n in KEYPOINT_NAMES if n in ann and not n.endswith("_toe")]
+    found = result.keypoints[[KEYPOINT_NAMES.index(n) for n in names]]
+    drawn = np.array([ann[n] for n in names], float)
+    near = np.linalg.norm(found[:, :2] - drawn, axis=1) < 0.1 * 500      # PCK@0.1 of the figure
+    assert (found[:, 2] > 0).sum() >= 12 and near.mean() >= 0.6, near
+    expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+    assert np.abs(scene.joints_world(posed.armature) - expected).max() < 1e-3
+    assert bpy.context.window_manager.sketch2pose_job.message.startswith("Posed")
+
+
+def test_joints_file_of_another_image_size_fits_as_in_the_cli(posed, tmp_path):
+    """A joints file written for a copy of the sketch twice as big: the panel scales it onto
+    the sketch like the command line does -- the same pose (measured before the fix: 586 mm
+    apart)."""
+    from sketch2pose_addon import cli, scene
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json")
+                     .read_text())["keypoints"]
+    kp = {n: [2 * ann[n][0], 2 * ann[n][1], 1.0] for n in KEYPOINT_NAMES
+          if n in ann and not n.endswith("_toe")}
+    big = tmp_path / "big.json"
+    big.write_text(json.dumps({"image": {"width": 1016, "height": 1204}, "keypoints": kp}))
+    _use_sketch(big)
+    posed.mode = "REPROJECTION"
+    try:
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    finally:
+        posed.mode = "SKETCH2POSE"
+    panel = scene.result_from_prop(posed.armature)
+    assert np.allclose(panel.keypoints[KEYPOINT_NAMES.index("left_wrist")], [449, 278, 1])
+    assert cli.main([str(SKETCH), "--out", str(tmp_path / "cli"), "--keypoints", str(big),
+                     "--mode", "reprojection", "--threads", "1"]) == 0
+    d = json.loads((tmp_path / "cli" / "char1.json").read_text())
+    j = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
+    assert np.abs(j - panel.joints_3d).max() < 1e-4          # metres: the same fit
 
 
 def test_sketch_from_an_image_in_the_blend(posed, joints_file):
@@ -395,3 +415,26 @@ def test_exports(posed, tmp_path):
         curves = [fc for layer in action.layers for strip in layer.strips
                   for bag in strip.channelbags for fc in bag.fcurves]
     assert len(curves) == 55 * 4 + 3
+
+
+# ------------------------------------------------------------------------------ undo (last:
+# undo reloads the scene, so the module's data-block references end here)
+def test_one_undo_step_removes_the_whole_result_and_redo_brings_it_back(posed, joints_file):
+    """The threaded job (as in the UI) pushes one undo step when the result is in: one undo
+    gives back the scene as it was before the press, one redo the new pose."""
+    from sketch2pose_addon import operators
+    posed.mode = "REPROJECTION"
+    bpy.ops.ed.undo_push(message="before the press")
+    before = _scene_snapshot()
+    assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
+    job = operators.current_job()
+    while operators.pump_job() is not None:
+        job.thread.join(0.01)
+    assert job.outcome == "finished", job.message
+    after = _scene_snapshot()
+    assert after != before                                    # the pose changed
+    bpy.ops.ed.undo()
+    assert _scene_snapshot() == before
+    assert bpy.context.scene.sketch2pose.mode == "REPROJECTION"
+    bpy.ops.ed.redo()
+    assert _scene_snapshot() == after

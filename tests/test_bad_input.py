@@ -350,18 +350,40 @@ def test_two_jobs_at_once(posed):
     assert job.outcome == "finished", job.message
 
 
-def test_cancel_while_the_result_is_applied(posed):
-    """Cancel pressed once the result has started going into the scene: the scene ends as it
-    was before the job, with a message that says so."""
+def test_cancel_after_the_fit_before_the_result_is_in(posed):
+    """Cancel pressed when the fit is done but its result is not yet in the scene: the result
+    is dropped, the message says the scene was not changed, and it was not."""
     operators, job = _start_thread_job()
     before = snapshot()
-    reached = _pump_until(operators, job, lambda: job.steps is not None or job.outcome)
-    assert reached and job.steps is not None, "the result went in without a slice to cancel"
+    job.thread.join(120)                       # the worker is done; nothing pumped yet
+    assert not job.thread.is_alive()
     assert bpy.ops.sketch2pose.cancel() == {"FINISHED"}
     _pump_until(operators, job, lambda: False)
     assert job.outcome == "cancelled", job.message
     assert "not changed" in job.message.lower()
     assert snapshot() == before
+
+
+def test_cancel_while_the_result_is_applied(posed):
+    """Cancel pressed while the result goes into the scene (between two timer slices): the
+    scene is never left half-changed -- either as it was (cancelled) or the whole result."""
+    s, _ = posed
+    operators, job = _start_thread_job()
+    before = snapshot()
+    _pump_until(operators, job, lambda: job.steps is not None or job.outcome)
+    if job.outcome is None:
+        bpy.ops.sketch2pose.cancel()
+    _pump_until(operators, job, lambda: False)
+    if job.outcome == "cancelled":
+        assert "not changed" in job.message.lower() and snapshot() == before
+    else:
+        from sketch2pose_addon import scene
+        assert job.outcome == "finished", job.message
+        res = scene.result_from_prop(s.armature)
+        assert res is not None and res.extras.get("mode") == "reprojection"
+        expected = res.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
+        assert np.abs(scene.joints_world(s.armature) - expected).max() < 1e-3
+        assert s.body is not None and s.reference is not None and s.joints_2d is not None
 
 
 def test_unregistering_mid_job(posed):
