@@ -10,8 +10,8 @@ from sketch2pose_addon.core import losses, pipeline
 from sketch2pose_addon.core.errors import Cancelled, InputError
 from sketch2pose_addon.core.foreshortening import (LOWER_MASK, UPPER_MASK, bone_screen_angles,
                                                    target_foreshortening, transform_angle)
-from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, SKETCH_BONES
-from sketch2pose_addon.core.rough_fit import KP_IDX, body_joints
+from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES, SKETCH_BONES
+from sketch2pose_addon.core.rough_fit import body_joints
 
 torch.set_num_threads(1)
 IMAGE = (512, 512)
@@ -175,7 +175,7 @@ def known_pose():
     body = pipeline.get_body()
     go, bp = _test_pose()
     with torch.no_grad():
-        gt = body_joints(body, go, bp)[0, KP_IDX].numpy()
+        gt = body_joints(body, go, bp)[0, list(KEYPOINT_SMPLX_INDICES)].numpy()
     return gt - gt[KEYPOINT_INDEX["pelvis"]], _project(gt - gt[KEYPOINT_INDEX["pelvis"]])
 
 
@@ -186,7 +186,7 @@ def known_pose():
 def test_fit_recovers_a_known_pose(known_pose, mode, limit):
     gt, kp = known_pose
     r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(mode=mode))
-    pred = r.joints_3d[list(KP_IDX)]
+    pred = r.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
     err = _bone_error_deg(pred, gt)
     assert err < limit, f"{mode}: mean bone-direction error {err:.1f} deg"
     # the fitted skeleton lands on the drawing through the reported camera
@@ -210,7 +210,7 @@ def test_missing_joints_are_dropped(known_pose):
     for name in ("spine", "left_toe", "right_toe"):
         kp[KEYPOINT_INDEX[name]] = [0.0, 0.0, 0.0]        # not drawn (and a bogus position)
     r = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(final_iterations=30))
-    pred = r.joints_3d[list(KP_IDX)]
+    pred = r.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
     assert _bone_error_deg(pred, gt) < 30.0
     assert np.isfinite(r.joints_3d).all()
 
@@ -228,7 +228,7 @@ def test_unsure_joints_are_not_fitted(known_pose):
     kp[w, 2] = 1.0                                         # the same point, sure: it pulls
     r_sure = pipeline.pose_from_keypoints(kp, IMAGE, opt)
     assert r_sure.extras["joints_not_fitted"] == []
-    err = {k: _bone_error_deg(x.joints_3d[list(KP_IDX)], gt) for k, x in (("unsure", r), ("sure", r_sure))}
+    err = {k: _bone_error_deg(x.joints_3d[list(KEYPOINT_SMPLX_INDICES)], gt) for k, x in (("unsure", r), ("sure", r_sure))}
     assert err["unsure"] < err["sure"], err
 
 
