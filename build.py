@@ -609,8 +609,21 @@ INSTALL_TEST = textwrap.dedent(r'''
         except RuntimeError as e:
             message = str(e)
         prefs = import_module(mod + ".preferences")
-        assert prefs.TORCH_REQUIREMENT in message, message
+        assert prefs.TORCH_REQUIREMENT in message and prefs.TORCH_INDEX in message, message
         assert len(bpy.data.objects) == before
+        # the add-on preferences show the same command, and a Copy button for it
+        shown = []
+        class Layout:
+            def label(self, text="", **kw): shown.append(text)
+            def operator(self, idname, **kw): shown.append(idname)
+            def prop(self, *a, **kw): pass
+            def box(self): return self
+        addon_prefs = bpy.context.preferences.addons[mod].preferences
+        fake = type("Prefs", (), {"layout": Layout(), "body": "FREE", "smplx_path": "",
+                                  "site_packages": ""})()
+        type(addon_prefs).draw(fake, bpy.context)
+        assert prefs.torch_install_command() in shown, shown
+        assert prefs.CopyTorchCommand.bl_idname in shown, shown
         report.update(torch_advice=message)
     report["seconds"] = round(time.time() - t0, 1)
     print(json.dumps(report))
