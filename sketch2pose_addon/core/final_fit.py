@@ -15,8 +15,8 @@ import torch
 from .errors import Cancelled
 from .foreshortening import target_foreshortening
 from .losses import (angle_prior, bone_vectors, foreshortening_loss, parallel_loss,
-                     regularity_loss, regularity_targets, drawn_bones, BONE_CHILDREN,
-                     BONE_PARENTS)
+                     parallel_weights, regularity_loss, regularity_targets, drawn_bones,
+                     BONE_CHILDREN, BONE_PARENTS)
 from .rough_fit import KP_IDX, RoughFit, body_joints, smplx_params
 
 
@@ -39,6 +39,11 @@ class FinalTerms:
     phi_source: str = "rough"             # bone-screen angles of the "rough" fit | "lifter"
     regularity_gate_deg: float | None = 15.0  # tie a pair only if the rough fit's 3D bones
     #                                           are this close already (None: always)
+    # E_parallel under joint-placement noise (losses.parallel_weights / parallel_loss):
+    parallel_confidence: bool = True      # weight a bone by its joints' smaller confidence
+    parallel_noise: float = 0.0           # expected joint error across a bone, x figure size
+    parallel_tolerance: float = 0.2       # radians: the share a bone's direction gets
+    parallel_robust: float | None = None  # Geman-McClure scale (sine of an angle), None: L2
 
 
 def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
@@ -77,6 +82,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     if bone_mask is not None:
         valid = valid & np.asarray(bone_mask, bool)
     drawn = drawn_bones_viewer(kp, parents)
+    w_parallel = parallel_weights(kp, parents, valid, terms.parallel_noise,
+                                  terms.parallel_tolerance, terms.parallel_confidence)
     rough_j = rough.joints_viewer[list(KP_IDX)]
     rough_bones = rough_j[BONE_CHILDREN.numpy()] - rough_j[parents]
     lifter_pose = rough.extras.get("lifter_pose")
@@ -123,7 +130,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
         b2 = b3[..., :2]
         parts = {}
         if terms.parallel:
-            parts["parallel"] = parallel_loss(b2, drawn, valid)
+            parts["parallel"] = parallel_loss(b2, drawn, w_parallel,
+                                              robust=terms.parallel_robust)
         if terms.foreshortening:
             parts["foreshortening"] = terms.lambda_f * foreshortening_loss(b2, lengths, phi, valid)
         if terms.regularity:

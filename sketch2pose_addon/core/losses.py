@@ -59,16 +59,55 @@ def reprojection_loss(pred2d, target2d, weights) -> torch.Tensor:
     return _masked_sum(d, weights)
 
 
-def parallel_loss(pred_bones2d, drawn_bones2d, valid, eps: float = 1e-9) -> torch.Tensor:
-    """E_parallel = sum_i (b_i^2D / |b_i^2D| . n_i)^2, n_i the normal of the drawn bone i.
+def parallel_loss(pred_bones2d, drawn_bones2d, valid, eps: float = 1e-9,
+                  robust: float | None = None) -> torch.Tensor:
+    """E_parallel = sum_i w_i rho((b_i^2D / |b_i^2D| . n_i)^2), n_i the normal of the drawn
+    bone i: the squared sine of the angle between the bone and the drawn line.
 
     Only the line matters (as in the paper); the rough fit starts on the right side of it.
+    ``valid`` (17,): bool mask or per-bone weights w_i (see ``parallel_weights``). ``robust``:
+    None for rho(x) = x (the paper), or a scale tau (the sine of an angle): Geman-McClure
+    rho(x) = tau^2 x / (x + tau^2), quadratic below tau and bounded above, so a bone drawn
+    through a misplaced joint stops pulling once it is far off.
     """
     drawn = torch.as_tensor(drawn_bones2d, dtype=pred_bones2d.dtype)
     n = torch.stack([-drawn[:, 1], drawn[:, 0]], -1)
     n = n / (n.norm(dim=-1, keepdim=True) + eps)
     b = pred_bones2d / torch.sqrt((pred_bones2d ** 2).sum(-1, keepdim=True) + eps)
-    return _masked_sum(((b * n).sum(-1)) ** 2, valid)
+    x = ((b * n).sum(-1)) ** 2
+    if robust is not None:
+        t2 = float(robust) ** 2
+        x = t2 * x / (x + t2)
+    return _masked_sum(x, valid)
+
+
+def parallel_weights(keypoints, parents=None, valid=None, noise: float = 0.0,
+                     tolerance: float = 0.2, confidence: bool = True) -> np.ndarray:
+    """Per-bone weights (17,) of E_parallel from how well each drawn direction is known.
+
+    A joint placed with an error of sigma pixels (across the bone) turns a bone of drawn
+    length l by about sigma / l radians; against a tolerance tau (radians) the bone gets the
+    inverse-variance share w = l^2 / (l^2 + (sigma / tau)^2), so long bones keep weight ~1 and
+    a short forearm or foot drawn from detected joints lets the lifter and the prior decide.
+    sigma = ``noise`` x the figure's size (bounding-box diagonal of the drawn joints); 0:
+    exact joints, w = 1. ``confidence``: times the smaller confidence of the bone's two joints.
+    keypoints (18, 3): pixels and confidence; ``parents`` / ``valid`` as from ``drawn_bones``.
+    """
+    kp = np.asarray(keypoints, float)
+    if parents is None or valid is None:
+        parents, valid = drawn_bones(kp[:, 2] > 0)
+    ch = BONE_CHILDREN.numpy()
+    w = np.asarray(valid, float).copy()
+    if confidence:
+        w *= np.minimum(kp[ch, 2], kp[parents, 2]).clip(0.0, 1.0)
+    if noise > 0:
+        vis = kp[:, 2] > 0
+        pts = kp[vis, :2]
+        size = float(np.linalg.norm(pts.max(0) - pts.min(0))) if len(pts) > 1 else 1.0
+        sigma = noise * size / max(tolerance, 1e-6)
+        length2 = ((kp[ch, :2] - kp[parents, :2]) ** 2).sum(-1)
+        w *= length2 / (length2 + sigma ** 2)
+    return w
 
 
 def foreshortening_loss(pred_bones2d, lengths, phi, valid, eps: float = 1e-12) -> torch.Tensor:

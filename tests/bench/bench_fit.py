@@ -62,6 +62,26 @@ def draw_skeleton(joints18: np.ndarray, rng, sigma=0.15, head=1.5) -> np.ndarray
     return out
 
 
+NOISE_PX = 10.0        # per-axis sigma: median joint error 11.8 px, 2.6 % of a 1.7 m figure
+OUTLIER_P = 0.05       # share of joints misplaced far (40-100 px) by the detector
+
+
+def detect_noise(kp: np.ndarray, rng, sigma=NOISE_PX, outlier_p=OUTLIER_P) -> np.ndarray:
+    """Keypoints as a detector returns them: Gaussian placement noise, a few gross outliers,
+    and confidences that only partly tell them apart (inliers U(0.5, 1), outliers U(0.1, 0.7),
+    so some outliers are confident and below 0.15 one is dropped as the pipeline does)."""
+    out = kp.copy()
+    n = len(kp)
+    out[:, :2] += rng.normal(0.0, sigma, (n, 2))
+    bad = rng.random(n) < outlier_p
+    ang = rng.uniform(0, 2 * np.pi, n)
+    r = rng.uniform(40.0, 100.0, n)
+    out[bad, 0] += r[bad] * np.cos(ang[bad])
+    out[bad, 1] += r[bad] * np.sin(ang[bad])
+    out[:, 2] = np.where(bad, rng.uniform(0.1, 0.7, n), rng.uniform(0.5, 1.0, n))
+    return out
+
+
 def project(joints_viewer: np.ndarray) -> np.ndarray:
     c = np.array(IMAGE) / 2.0
     kp = np.ones((len(joints_viewer), 3))
@@ -111,7 +131,10 @@ def main():
     ap.add_argument("--pictures", type=int, default=4)
     ap.add_argument("--speed", type=int, default=10, help="fits for the fast/paper timing")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_fit"))
-    ap.add_argument("--variants", default="exact,drawn")
+    ap.add_argument("--variants", default="exact,drawn,noisy",
+                    help="exact, drawn, noisy (detector-like joint noise with confidences), "
+                         "noisy-c1 (the same joints, every confidence 1)")
+    ap.add_argument("--methods", default="full,full-paper-f,reprojection")
     ap.add_argument("--no-lifter", action="store_true")
     ap.add_argument("--shard", default="0/1", help="k/n: fit every n-th pose from the k-th "
                     "(run n processes, then --merge)")
@@ -137,6 +160,7 @@ def main():
     body = pipeline.get_body()
     go_all, bp_all, ids = load_poses(Path(args.data), args.n, args.seed)
     rng = np.random.default_rng(args.seed + 1)
+    rng_noise = np.random.default_rng(args.seed + 2)
     cases = []
     for go, bp in zip(go_all, bp_all):
         R = random_view(rng) @ batch_rodrigues(torch.tensor(go)[None].float())[0].numpy()
@@ -145,7 +169,12 @@ def main():
             j = body_joints(body, torch.tensor(gov)[None].float(),
                             torch.tensor(bp)[None].float())[0, KP_IDX].numpy()
         j = j - j[KEYPOINT_INDEX["pelvis"]]
-        cases.append({"gt": j, "exact": project(j), "drawn": project(draw_skeleton(j, rng))})
+        drawn = project(draw_skeleton(j, rng))
+        noisy = detect_noise(project(j), rng_noise)   # own stream: views as before
+        flat = noisy.copy()
+        flat[:, 2] = 1.0
+        cases.append({"gt": j, "exact": project(j), "drawn": drawn, "noisy": noisy,
+                      "noisy-c1": flat})
 
     if args.merge:
         return print_table(merge(out, args.merge), args)
@@ -158,6 +187,7 @@ def main():
         "reprojection": pipeline.FitOptions(mode="reprojection", use_lifter=not args.no_lifter,
                                             quality=args.quality),
     }
+    methods = {m: o for m, o in methods.items() if m in args.methods.split(",")}
     variants = args.variants.split(",")
     stats = {(v, m): {"angle": [], "pampjpe": [], "time": [], "cpu": []}
              for v in variants for m in methods}
@@ -222,6 +252,8 @@ def print_table(stats, args, naturalness="lifter start + pose prior"):
               f"{np.mean(st['pampjpe']):14.1f} {np.mean(st['time']):6.2f} "
               f"{np.mean(st['cpu']):9.2f}")
     for v in sorted({v for v, _ in stats}):
+        if (v, "reprojection") not in stats or (v, "full") not in stats:
+            continue
         a = np.array(stats[(v, 'full')]["angle"])
         b = np.array(stats[(v, 'reprojection')]["angle"])
         print(f"{v} (n={len(a)}): full better than reprojection on "
