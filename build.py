@@ -231,7 +231,8 @@ only this machine's target (``linux-x64-py311`` here) is built.
    ``linux-x64-py311`` in bpy 5.0.1 (.venv) and bpy 4.2 LTS (``build/venv-bpy42``): install,
    enable, Pose from Sketch with the networks on the bundled sketch; ``linux-x64-py313`` in
    bpy 5.2.3 (.venv313): install, enable, import every bundled package, and Pose from Sketch
-   answers with the torch advice.
+   answers with the torch advice; and Blender refuses a zip for another platform or Blender
+   (linux-x64-py311 in bpy 5.2.3, linux-x64-py313 and windows-x64-py311 in bpy 5.0.1).
 """
 
 DIST = ROOT / "dist"
@@ -549,6 +550,12 @@ INSTALL_TEST = textwrap.dedent(r'''
     bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                              enable_on_install=True)
     mod = "bl_ext.user_default.sketch2pose"
+    if mode == "refuse":                      # a zip for another platform or Blender version
+        assert mod not in bpy.context.preferences.addons
+        assert not os.path.exists(os.path.join(user, "extensions", "user_default", "sketch2pose"))
+        print(json.dumps({"refused": True, "blender": bpy.app.version_string,
+                          "seconds": round(time.time() - t0, 1)}))
+        sys.exit(0)
     assert mod in bpy.context.preferences.addons, sorted(bpy.context.preferences.addons.keys())
     pkg = sys.modules[mod]
     assert pkg.__file__.startswith(user), pkg.__file__
@@ -646,7 +653,8 @@ BPY42 = "bpy==4.2.23"       # the newest bpy 4.2.x (LTS) on PyPI
 
 def install_test(zip_path: Path, python: Path, mode: str) -> dict:
     """Install the zip into a bpy module through Blender's extension install path, in a fresh
-    user folder; mode "run": Pose from Sketch with the networks, "import": no torch bundled."""
+    user folder; mode "run": Pose from Sketch with the networks, "import": no torch bundled,
+    "refuse": a zip for another platform or Blender, which Blender must refuse."""
     with tempfile.TemporaryDirectory(prefix="sketch2pose_user_") as user:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user, OMP_NUM_THREADS="1")
         env.pop("PYTHONPATH", None)        # the add-on must come from the installed zip
@@ -664,6 +672,10 @@ def install_test(zip_path: Path, python: Path, mode: str) -> dict:
         report["wall_seconds"] = round(time.time() - t0, 1)
     if mode == "run":
         assert report["bones"] == 55, report
+    if mode == "refuse":                  # Blender's own message says why
+        said = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "sketch2pose:" in ln]
+        assert any("isn't one of" in ln or "version" in ln for ln in said), said
+        report["message"] = said[0].strip()
     return report
 
 
@@ -696,10 +708,17 @@ def package_in_venv(argv) -> int:
         if "linux-x64-py313" in targets:
             setup313()
             tests.append(("bpy 5.2.3", zip_name("linux-x64-py313"), PY313, "import"))
+        # the wrong zip gets Blender's own refusal
+        if {"linux-x64-py311", "linux-x64-py313"} <= set(targets):
+            tests += [("bpy 5.2.3", zip_name("linux-x64-py311"), PY313, "refuse"),
+                      ("bpy 5.0.1", zip_name("linux-x64-py313"), PY, "refuse")]
+        if "windows-x64-py311" in targets:
+            tests.append(("bpy 5.0.1", zip_name("windows-x64-py311"), PY, "refuse"))
         for label, z, python, mode in tests:
             report = install_test(z, python, mode)
             print(f"install test OK ({label}, {z.name}):", json.dumps(report, indent=1), flush=True)
-            summary[z.stem.split("-", 2)[2]][f"install {report['blender']}"] = report["wall_seconds"]
+            key = "refused by" if mode == "refuse" else "install"
+            summary[z.stem.split("-", 2)[2]][f"{key} {report['blender']}"] = report["wall_seconds"]
     print(json.dumps(summary, indent=1))
     return 0
 
