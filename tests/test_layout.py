@@ -34,3 +34,40 @@ def test_bpy_only_in_the_blender_layer():
                  if any(line.strip().startswith(("import bpy", "from bpy"))
                         for line in p.read_text().splitlines())]
     assert offenders == []
+
+
+def _source_files():
+    """The checkout's own text files (git's view: tracked and new, not ignored)."""
+    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    for line in out.stdout.splitlines():
+        rel, p = Path(line), ROOT / line
+        if p.is_file() and p.suffix in (".py", ".md", ".toml", ".txt", ".cfg", ".sh", "") \
+                and p.stat().st_size < 2e6:
+            yield rel, p
+
+
+def test_no_machine_paths():
+    """Shared data is ``../shared`` beside the checkout, never a machine's absolute path."""
+    import re
+    pattern = re.compile(r"(^|[^A-Za-z0-9_./-])/(work|root|home|Users)/")
+    found = [f"{rel}:{i}" for rel, p in _source_files()
+             for i, line in enumerate(p.read_text(errors="replace").splitlines(), 1)
+             if pattern.search(line)]
+    assert found == []
+
+
+def test_one_name_and_one_implementation_per_concept():
+    """The keypoint -> SMPL-X index list has one name; Rodrigues' formula is written once
+    (core/lbs.py); the tests never skip."""
+    import re
+    pkg = [(rel, p.read_text()) for rel, p in _source_files() if rel.suffix == ".py"]
+    assert [str(r) for r, t in pkg if r.name != "test_layout.py"
+            and re.search(r"\b(KP_IDX|KEYPOINT_IDX)\b", t)] == []
+    rodrigues = [str(r) for r, t in pkg if r.parts[0] == "sketch2pose_addon"
+                 and re.search(r"np\.sin\(theta\)|torch\.sin\(theta\)", t)]
+    assert rodrigues == ["sketch2pose_addon/core/lbs.py"]
+    tests = [str(r) for r, t in pkg if r.parts[0] == "tests" and r.name != "test_layout.py"
+             and re.search(r"importorskip|pytest\.skip\(|mark\.skip", t)]
+    assert tests == []
