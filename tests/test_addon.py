@@ -244,12 +244,31 @@ def test_turn_head_keeps_neck_direction():
     neck_pose = np.array([0.2, -0.1, 0.3])
     axis = np.array([0.0, 1.0, 0.05])
     turned = hands.turn_head(neck_pose, 30, axis)
-    from sketch2pose_addon.core.lbs import rotation_matrices as R
+    from scipy.spatial.transform import Rotation
+
+    def R(aa):
+        return Rotation.from_rotvec(np.asarray(aa, float)).as_matrix()
     a = axis / np.linalg.norm(axis)
     assert np.allclose(R(turned) @ a, R(neck_pose) @ a, atol=1e-6)
     angle = np.degrees(np.arccos((np.trace(R(neck_pose).T @ R(turned)) - 1) / 2))
     assert abs(angle - 30) < 1e-4
     assert np.allclose(hands.turn_head(neck_pose, 0, axis), neck_pose, atol=1e-6)
+    # any turn: the neck's rotation then the turn about its axis (scipy's composition)
+    for deg in (-170, 95, 179):
+        want = (Rotation.from_rotvec(neck_pose) * Rotation.from_rotvec(a * np.radians(deg)))
+        assert np.allclose(R(hands.turn_head(neck_pose, deg, axis)), want.as_matrix(), atol=1e-5)
+
+
+def test_hand_and_head_sliders_need_no_torch():
+    """The sliders run on Blender's main thread: hands must not pull in torch (seconds)."""
+    import subprocess
+    import sys
+    code = ("import sys; sys.modules['torch'] = None; from sketch2pose_addon.core import hands; "
+            "print(hands.turn_head([0.1, 0.2, 0.3], 40, [0, 1, 0]).shape, "
+            "hands.hand_pose('fist', 1, 'left').shape)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert out.stdout.strip() == "(3,) (45,)", out.stderr
 
 
 # ------------------------------------------------------------------------------ the job

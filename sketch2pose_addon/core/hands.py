@@ -1,6 +1,7 @@
 """Hand presets and head turn: the pose features the fit does not infer (paper Sec. 7, Fig. 17).
 
-Pure numpy, no bpy. The user picks one of a few predefined hand poses per hand, with a curl
+Pure numpy (no bpy, no torch: the panel's sliders run this on Blender's main thread; the head
+turn composes rotations as quaternions). The user picks one of a few predefined hand poses per hand, with a curl
 amount, and turns the head about the neck's axis; the Blender panel applies these live on the
 pose bones without re-running the fit.
 
@@ -68,21 +69,34 @@ def hand_pose(preset: str = "relaxed", curl: float = 1.0, side: str = "left") ->
     return pose.reshape(45).astype(np.float32)
 
 
-def _axis_angle(R: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) -> axis-angle (3,), stable near 0 and pi."""
-    cos = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
-    theta = np.arccos(cos)
-    if theta < 1e-8:
-        return np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2
-    if np.pi - theta < 1e-4:
-        # near pi: axis from the symmetric part
-        M = (R + np.eye(3)) / 2
-        k = np.sqrt(np.clip(np.diag(M), 0, None))
-        i = int(np.argmax(k))
-        k[:] = M[i] / max(k[i], 1e-12)
-        return k / np.linalg.norm(k) * theta
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return w / (2 * np.sin(theta)) * theta
+def _quaternion(aa) -> np.ndarray:
+    """Axis-angle (3,) -> unit quaternion (w, x, y, z)."""
+    aa = np.asarray(aa, float)
+    theta = float(np.linalg.norm(aa))
+    if theta < 1e-12:
+        return np.array([1.0, *(aa / 2)])
+    return np.concatenate([[np.cos(theta / 2)], np.sin(theta / 2) * aa / theta])
+
+
+def _multiply(a, b) -> np.ndarray:
+    """Quaternion product a * b (the rotation b first, then a)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+                     w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+                     w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _axis_angle(q) -> np.ndarray:
+    """Unit quaternion -> axis-angle (3,), angle in [0, pi]."""
+    q = np.asarray(q, float) / np.linalg.norm(q)
+    if q[0] < 0:
+        q = -q
+    s = float(np.linalg.norm(q[1:]))
+    if s < 1e-12:
+        return 2 * q[1:]
+    return q[1:] / s * 2 * np.arctan2(s, q[0])
 
 
 def turn_head(neck_pose: np.ndarray, degrees: float, neck_axis) -> np.ndarray:
@@ -93,8 +107,7 @@ def turn_head(neck_pose: np.ndarray, degrees: float, neck_axis) -> np.ndarray:
     own frame before the fitted rotation, so the neck keeps its fitted direction and only the
     head turns about it: positive degrees turn the face towards the character's left.
     """
-    from .lbs import rotation_matrices     # torch: only when a head is turned
     axis = np.asarray(neck_axis, float)
     axis = axis / np.linalg.norm(axis)
-    turn = rotation_matrices(axis * np.radians(degrees))
-    return _axis_angle(rotation_matrices(neck_pose) @ turn).astype(np.float32)
+    turn = _quaternion(axis * np.radians(degrees))
+    return _axis_angle(_multiply(_quaternion(neck_pose), turn)).astype(np.float32)

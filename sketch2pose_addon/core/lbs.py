@@ -3,7 +3,6 @@
 Conventions are SMPL-X's: each joint's rotation is relative to its parent and acts about the
 joint's rest position; the rest (zero) pose is the template itself.
 """
-import numpy as np
 import torch
 
 
@@ -27,12 +26,6 @@ def batch_rodrigues(axis_angle: torch.Tensor) -> torch.Tensor:
     eye = torch.eye(3, dtype=aa.dtype, device=aa.device).expand_as(K)
     R = eye + a[..., None] * K + b[..., None] * (K @ K)
     return R.reshape(*shape, 3, 3)
-
-
-def rotation_matrices(axis_angle) -> np.ndarray:
-    """``batch_rodrigues`` for NumPy arrays: axis-angle (..., 3) -> (..., 3, 3), float64."""
-    with torch.no_grad():
-        return batch_rodrigues(torch.as_tensor(np.asarray(axis_angle, np.float64))).numpy()
 
 
 def _parent_list(parents):
