@@ -2,7 +2,7 @@
 
     .venv/bin/python models/eval_drawings.py [--model models/sketch_keypoints.onnx] [--no-flip]
 
-1. Real drawings (/work/shared/data/drawings; validation only, never trained on): PCK@0.1 per
+1. Real drawings (../shared/data/drawings; validation only, never trained on): PCK@0.1 per
    joint and overall (a joint is correct within 0.1 x the longer side of the box of the
    annotated joints), on the joints each set annotates; overlays of every prediction in
    /tmp/sketchnet_eval/. Non-human drawings (char5, char6, garlic.png) must not give a
@@ -13,6 +13,11 @@
    PCK@0.05, figure-classifier accuracy; and on ``--contact-val`` (val_v3, the same command
    with the generator that labels only the contacts a drawing shows) self-contact pixel and
    region precision / recall at 0.5.
+3. ``--views DIR``: held-out synthetic drawings from every azimuth (``python -m
+   models.synth.generate --out models/work/sketchnet_v2/test_uniform --split heldout --seed 3001
+   --shard-size 300 --max-shards 3 --neg-p 0 --views uniform``), per view (front: the chest
+   within 50 deg of facing the viewer, back: within 50 deg of facing away, side: the rest):
+   PCK@0.1, PCK@0.05, median joint error (% of the figure's size) and facing accuracy.
 """
 from __future__ import annotations
 
@@ -32,10 +37,10 @@ sys.path.insert(0, str(ROOT))
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,  # noqa: E402
                                                mirror_name)
-from sketch2pose_addon.core.keypoints import (STRIDE, SketchNetworks,  # noqa: E402
-                                              decode_heatmaps, decode_structured)
+from sketch2pose_addon.core.keypoints import (SketchNetworks, decode_heatmaps,  # noqa: E402
+                                              decode_structured)
 
-DATA = Path(os.environ.get("SKETCH2POSE_DATA", "/work/shared/data")) / "drawings"
+DATA = Path(os.environ.get("SKETCH2POSE_DATA", str(ROOT.parent / "shared" / "data"))) / "drawings"
 OUT = Path("/tmp/sketchnet_eval")
 KI = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
 # annotation name -> our keypoint, per set (AnimatedDrawings "hand" = wrist, "foot" = ankle
@@ -149,17 +154,7 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
         val = {k: np.stack([s[k] for s in ss]) for k in ss[0]}
     else:
         val = load_folder(val_dir)
-    preds, figs, cps = [], [], []
-    for i in range(0, len(val["image"]), 32):
-        x = val["image"][i:i + 32].astype(np.float32) / 255.0
-        hms, con, fig = nets.infer(x, flip)
-        for hm in hms:
-            kp = decode_structured(hm) if nets.structured else decode_heatmaps(hm)
-            kp[:, :2] *= STRIDE
-            preds.append(kp)
-        figs.append(fig)
-        cps.append(con[:, 0])
-    preds, figs, cps = np.array(preds), np.concatenate(figs), np.concatenate(cps)
+    preds, figs, cps, _ = predict_crops(nets, val["image"], flip)
     isf = val["is_figure"].astype(bool)
     ok1, tot = pck(preds[isf], val["kps"][isf], 0.1)
     ok05, _ = pck(preds[isf], val["kps"][isf], 0.05)
@@ -177,6 +172,61 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
                 contact_region_p=rp, contact_region_r=rr,
                 contact_region_p_2cells=rp2, contact_region_r_2cells=rr2,
                 figure_acc=float(((figs >= 0.5) == isf).mean()))
+
+
+def predict_crops(nets, images, flip=True, subcell=None):
+    """Keypoints (N, 18, 3) in crop px as the product decodes them, figure probability (N,),
+    contact maps (N, h, w), facing probability (N,) or None."""
+    preds, figs, cps, facs = [], [], [], []
+    for i in range(0, len(images), 32):
+        x = images[i:i + 32].astype(np.float32) / 255.0
+        out = nets.infer_all(x, flip)
+        hms = out["heatmaps"]
+        stride = x.shape[1] / hms.shape[2]
+        for hm in hms:
+            kp = decode_structured(hm, subcell=subcell) if nets.structured else decode_heatmaps(hm, subcell)
+            kp[:, :2] *= stride
+            preds.append(kp)
+        figs.append(out["figure"])
+        cps.append(out["contacts"][:, 0])
+        if out["facing"] is not None:
+            facs.append(out["facing"])
+    return (np.array(preds), np.concatenate(figs), np.concatenate(cps),
+            np.concatenate(facs) if facs else None)
+
+
+VIEW_BINS = (("front", 0.643, 1.01), ("side", -0.643, 0.643), ("back", -1.01, -0.643))
+
+
+def eval_views(nets, folder: Path, flip=True, subcell=None):
+    """Per view: PCK@0.1 / @0.05, median joint error (% of the figure's size), facing accuracy
+    (front and back only; side views have no defined answer)."""
+    from models.train_sketchnet import load_folder, pck
+    d = load_folder(folder)
+    isf = d["is_figure"].astype(bool)
+    preds, _, _, fac = predict_crops(nets, d["image"][isf], flip, subcell)
+    kps, fz = d["kps"][isf], d["facing_z"][isf]
+    res = {}
+    for name, lo, hi in VIEW_BINS + (("all", -1.01, 1.01),):
+        sel = (fz >= lo) & (fz < hi)
+        ok1, tot = pck(preds[sel], kps[sel], 0.1)
+        ok05, _ = pck(preds[sel], kps[sel], 0.05)
+        errs = []
+        for p, k in zip(preds[sel], kps[sel]):
+            m = k[:, 2] > 0
+            if m.sum() < 4:
+                continue
+            ref = max(np.ptp(k[m, 0]), np.ptp(k[m, 1]), 1.0)
+            errs += list(np.hypot(*(p[m, :2] - k[m, :2]).T) / ref)
+        r = dict(n=int(sel.sum()), pck10=float(ok1.sum() / max(tot.sum(), 1)),
+                 pck05=float(ok05.sum() / max(tot.sum(), 1)), median_err_pct=100 * float(np.median(errs)),
+                 mean_err_pct=100 * float(np.mean(errs)))
+        sure = sel & (np.abs(fz) >= 0.643)
+        if fac is not None and sure.any():
+            r["facing_acc"] = float(((fac[sure] >= 0.5) == (fz[sure] > 0)).mean())
+            r["facing_n"] = int(sure.sum())
+        res[name] = r
+    return res
 
 
 def eval_figure_rule(nets, val_dir: Path, neg_dir: Path):
@@ -220,12 +270,30 @@ def main(argv=None):
     ap.add_argument("--synth", type=int, default=0, help="generate N held-out samples instead of --val")
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--views", type=Path, help="per-view held-out synthetic set (see 3. above)")
+    ap.add_argument("--subcell", choices=["parabola", "dark"], help="sub-cell refinement "
+                    "(default: the product's keypoints.SUBCELL)")
+    ap.add_argument("--views-only", action="store_true", help="only the --views evaluation")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     nets = SketchNetworks(model_path=a.model, threads=a.threads)
     nets.structured = a.decode == "structured"
     if a.zooms:
         nets.zooms = tuple(float(z) for z in a.zooms.split(","))
+    if a.subcell:
+        import sketch2pose_addon.core.keypoints as kpmod
+        kpmod.SUBCELL = a.subcell
+    if a.views:
+        vr = eval_views(nets, a.views, not a.no_flip)
+        print(f"Held-out synthetic, every azimuth ({a.views.name}):")
+        print("| view | n | PCK@0.1 | PCK@0.05 | median error | facing accuracy |\n|---|---|---|---|---|---|")
+        for name, r in vr.items():
+            fa = f"{r['facing_acc']:.3f} ({r['facing_n']})" if "facing_acc" in r else "-"
+            print(f"| {name} | {r['n']} | {r['pck10']:.3f} | {r['pck05']:.3f} | {r['median_err_pct']:.2f} % | {fa} |")
+        if a.views_only:
+            if a.json:
+                a.json.write_text(json.dumps(dict(views=vr), indent=1))
+            return
     ok, tot, per_fig = eval_real(nets, not a.no_flip, a.out)
     used = tot > 0
     print(f"Real drawings ({sum(1 for f in per_fig if f[1] is not None)} figures), PCK@0.1 "

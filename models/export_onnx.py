@@ -1,11 +1,12 @@
 """Export the sketch network checkpoint to ONNX (the file the product runs with onnxruntime).
 
     .venv/bin/python models/export_onnx.py                       # newest of best/last -> models/sketch_keypoints.onnx
-    .venv/bin/python models/export_onnx.py --ckpt models/work/sketchnet/sketchnet_last.pt
+    .venv/bin/python models/export_onnx.py --ckpt models/work/sketchnet_v2/sketchnet_last.pt
 
 Uses the EMA weights. One file, input ``image`` (N, 1, NET_H, NET_W) float32 ink map; outputs
-``heatmaps`` (N, 18, H/4, W/4), ``contacts`` (N, 1, H/4, W/4) probability, ``figure`` (N, 1)
-logit. Checks onnxruntime against torch on random input before replacing the output file.
+``heatmaps`` (N, 18, H/4, W/4; version 2: H/2, W/2), ``contacts`` (N, 1, H/4, W/4) probability,
+``figure`` (N, 1) logit, and in version 2 ``facing`` (N, 1) logit (figure faces the viewer).
+Checks onnxruntime against torch on random input before replacing the output file.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from models.sketchnet import ExportWrapper, SketchNet  # noqa: E402
 
-WORK = ROOT / "models" / "work" / "sketchnet"
+WORK = ROOT / "models" / "work" / "sketchnet_v2"
 
 
 def pick_checkpoint(which: str) -> Path:
@@ -34,17 +35,17 @@ def pick_checkpoint(which: str) -> Path:
 
 def export(ckpt: Path, out: Path, weights: str = "ema") -> dict:
     ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    net = SketchNet(ck.get("width", 1.0), contact_refiner=ck.get("contact_refiner", False))
+    net = SketchNet(ck.get("width", 1.0), contact_refiner=ck.get("contact_refiner", False),
+                    hires=ck.get("hires", False), facing=ck.get("facing", False))
     net.load_state_dict(ck[weights])
     net.eval()
     h, w = ck.get("net_h", 160), ck.get("net_w", 128)
     model = ExportWrapper(net).eval()
     x = torch.rand(2, 1, h, w)
     tmp = out.with_suffix(".tmp.onnx")
-    torch.onnx.export(model, (x,), str(tmp), input_names=["image"],
-                      output_names=["heatmaps", "contacts", "figure"],
-                      dynamic_axes={"image": {0: "n"}, "heatmaps": {0: "n"}, "contacts": {0: "n"},
-                                    "figure": {0: "n"}},
+    names = ["heatmaps", "contacts", "figure"] + (["facing"] if net.facing is not None else [])
+    torch.onnx.export(model, (x,), str(tmp), input_names=["image"], output_names=names,
+                      dynamic_axes={k: {0: "n"} for k in ["image"] + names},
                       opset_version=17, dynamo=False)
     import onnxruntime as ort
     sess = ort.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])

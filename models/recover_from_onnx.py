@@ -58,11 +58,14 @@ def following_bn(net: nn.Module, conv_name: str):
 
 
 def recover(onnx_path: Path, contact_refiner: bool = True, h: int = 160, w: int = 128) -> SketchNet:
+    """SketchNet with the file's weights; version 2 (a ``facing`` output) gets the
+    1/2-resolution heatmap head and the facing head too."""
     import onnx
     from onnx import numpy_helper
     model = onnx.load(str(onnx_path))
     init = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
-    net = SketchNet(1.0, contact_refiner=contact_refiner).eval()
+    v2 = "facing" in [o.name for o in model.graph.output]
+    net = SketchNet(1.0, contact_refiner=contact_refiner, hires=v2, facing=v2).eval()
     mods = dict(net.named_modules())
     order = conv_call_order(net, h, w)
     # ONNX weight-bearing nodes in graph order: Conv (weight, bias) and Gemm / MatMul+Add
@@ -113,9 +116,11 @@ def check_against_onnx(net: SketchNet, onnx_path: Path, inputs: np.ndarray) -> f
     names = [o.name for o in sess.get_outputs()]
     got = dict(zip(names, sess.run(None, {sess.get_inputs()[0].name: inputs})))
     with torch.no_grad():
-        heat, con, fig = ExportWrapper(net.eval())(torch.from_numpy(inputs))[:3]
-    ref = dict(heatmaps=heat.numpy(), contacts=con.numpy(), figure=fig.numpy())
-    return max(float(np.abs(ref[k] - got[k]).max()) for k in ("heatmaps", "contacts", "figure"))
+        outs = ExportWrapper(net.eval())(torch.from_numpy(inputs))
+    ref = dict(zip(["heatmaps", "contacts", "figure", "facing"], [o.numpy() for o in outs]))
+    if sorted(ref) != sorted(got):
+        raise RuntimeError(f"outputs differ: torch {sorted(ref)}, onnx {sorted(got)}")
+    return max(float(np.abs(ref[k] - got[k]).max()) for k in ref)
 
 
 def main(argv=None):
@@ -135,8 +140,10 @@ def main(argv=None):
         raise SystemExit("recovered network does not reproduce the ONNX outputs")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     sd = net.state_dict()
+    v2 = net.facing is not None
     torch.save(dict(model=sd, ema=sd, step=a.step, seen=0, best=-1.0, width=1.0, net_h=160, net_w=128,
-                    contact_refiner=True, recovered_from=a.onnx.name, max_diff=err), a.out)
+                    contact_refiner=True, hires=v2, facing=v2, recovered_from=a.onnx.name, max_diff=err),
+               a.out)
     print(f"wrote {a.out}")
 
 

@@ -109,8 +109,10 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
     ref = decode_heatmaps(nets.infer(x, False, (1.0,))[0][0])
     for z in (0.85, 1.15):
         hm, con, fig = nets.infer(x, False, (z,))
-        assert hm.shape[1:] == (18, NET_H // 4, NET_W // 4) and con.shape[1] == 1
-        d = np.hypot(*(decode_heatmaps(hm[0])[:, :2] - ref[:, :2]).T)
+        # heatmaps at 1/4 (first network) or 1/2 resolution (version 2); contacts at 1/4
+        assert hm.shape[1] == 18 and hm.shape[2:] in ((NET_H // 4, NET_W // 4), (NET_H // 2, NET_W // 2))
+        assert con.shape[1:] == (1, NET_H // 4, NET_W // 4)
+        d = np.hypot(*(decode_heatmaps(hm[0])[:, :2] - ref[:, :2]).T) * (NET_H // 4) / hm.shape[2]
         assert np.median(d) < 1.0, (z, d)
 
 
@@ -201,3 +203,51 @@ def test_contact_refiner_leaves_the_keypoints_alone():
     assert torch.equal(h0, h1) and torch.equal(f0, f1)
     assert c1.shape == c0.shape == (2, 1, NET_H // 4, NET_W // 4)
     assert not torch.allclose(c0, c1)
+
+
+def test_structured_decoding_gives_the_same_joints_at_any_heatmap_resolution():
+    # the same drawn joints as Gaussians on 40 x 32 and on 80 x 64 maps decode to the same
+    # crop pixels, and a wrist map firing on both hands still gives each wrist its own hand
+    from sketch2pose_addon.core.keypoints import decode_structured
+    rng = np.random.default_rng(1)
+    pts = rng.uniform((20, 20), (NET_W - 20, NET_H - 20), size=(18, 2))
+    pts[KI["left_wrist"]], pts[KI["right_wrist"]] = (30.0, 60.0), (100.0, 64.0)
+    pts[KI["left_elbow"]], pts[KI["right_elbow"]] = (36.0, 48.0), (94.0, 50.0)
+    out = {}
+    for stride in (4, 2):
+        h, w = NET_H // stride, NET_W // stride
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        g = lambda p: np.exp(-((xx - p[0] / stride) ** 2 + (yy - p[1] / stride) ** 2) / (2 * (6.0 / stride) ** 2))  # noqa: E731
+        hm = np.stack([g(p) for p in pts])
+        for side, other in (("left_wrist", "right_wrist"), ("right_wrist", "left_wrist")):
+            hm[KI[side]] = np.maximum(hm[KI[side]], 0.9 * g(pts[KI[other]]))
+        out[stride] = decode_structured(hm.astype(np.float32))[:, :2] * stride
+    assert np.abs(out[4] - pts).max() < 0.8 and np.abs(out[2] - pts).max() < 0.8
+    assert np.hypot(*(out[4][KI["left_wrist"]] - out[4][KI["right_wrist"]])) > 40
+
+
+def test_facing_label_follows_the_torso():
+    # the generator's facing label: +1 for a chest turned to the viewer, -1 from behind,
+    # about 0 in profile (body frame: +X the character's left, +Y up, +Z forward)
+    from models.synth.generate import torso_facing
+    from models.synth.poses import rodrigues
+    L = np.zeros((18, 3))
+    for side, x in (("left", 0.18), ("right", -0.18)):
+        L[KI[f"{side}_shoulder"]] = (x, 1.45, 0.0)
+        L[KI[f"{side}_hip"]] = (0.5 * x, 0.95, 0.0)
+    L[KI["neck"]], L[KI["pelvis"]] = (0, 1.5, 0), (0, 1.0, 0)
+    assert torso_facing(L, np.eye(3)) > 0.99
+    assert torso_facing(L, rodrigues([0, 1, 0], np.pi)) < -0.99
+    assert abs(torso_facing(L, rodrigues([0, 1, 0], np.pi / 2))) < 1e-6
+
+
+def test_network_recovered_from_the_onnx_file_reproduces_it():
+    # models/recover_from_onnx.py: torch weights back from the exported file (folded batch
+    # norms), the starting point for fine-tuning without the original checkpoints
+    import torch
+    from models.recover_from_onnx import check_against_onnx, recover
+    torch.set_num_threads(1)
+    net = recover(MODEL)
+    x = np.random.default_rng(0).random((2, 1, NET_H, NET_W), dtype=np.float32)
+    x[1] = (x[1] > 0.93)
+    assert check_against_onnx(net, MODEL, x) < 1e-4

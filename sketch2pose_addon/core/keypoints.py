@@ -4,8 +4,10 @@ self-contact network (onnxruntime, no torch), decode, and map back to original p
 ``SketchNetworks.shared(threads=2).detect(image_or_path) -> Detection``.
 
 The network input is the figure's crop, letterboxed (aspect kept) into NET_H x NET_W grey,
-ink = 1, paper = 0. Outputs at 1/4 resolution: 18 joint heatmaps (peak ~ confidence), one
-self-contact probability map, and one "this is a single humanoid figure" logit.
+ink = 1, paper = 0. Outputs: 18 joint heatmaps (peak ~ confidence; 1/4 resolution in the first
+network, 1/2 in version 2), one self-contact probability map (1/4 resolution), one "this is a
+single humanoid figure" logit and, in version 2, one "the figure faces the viewer" logit
+(output ``facing``; files without it give ``Detection.facing = None``).
 """
 from __future__ import annotations
 
@@ -37,7 +39,13 @@ def _cv2():
 
 @dataclass
 class Detection:
-    """Keypoints and contacts in ORIGINAL image pixels (x right, y down)."""
+    """Keypoints and contacts in ORIGINAL image pixels (x right, y down).
+
+    ``keypoints`` are named by the character's own sides: in a back view the character's left
+    joints lie on the image's left. ``facing`` is the network's probability that the figure
+    faces toward the viewer (chest, face toward the viewer: 1; seen from behind: 0; near 0.5
+    for side views, where toward / away is ill-defined), averaged over the test-time passes;
+    None when the model file has no facing output."""
     keypoints: np.ndarray                    # (18, 3): x, y, confidence in [0, 1]
     contact_heatmap: np.ndarray | None       # (H, W) float32 in [0, 1], original pixels
     figure_box: tuple                        # (x0, y0, x1, y1) the framed crop, original px
@@ -45,6 +53,7 @@ class Detection:
     is_figure: bool
     image_size: tuple = (0, 0)               # (width, height)
     names: tuple = field(default=KEYPOINT_NAMES)
+    facing: float | None = None              # P(figure faces toward the viewer), or None
 
     def keypoints_dict(self) -> dict:
         return {n: [float(x), float(y), float(c)] for n, (x, y, c) in zip(self.names, self.keypoints)}
@@ -182,28 +191,55 @@ def normalise_gray(crop_u8: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- decoding
-def decode_heatmaps(hm: np.ndarray):
-    """(K, h, w) heatmaps -> (K, 3) x, y in heatmap cells (sub-cell parabola refinement), peak."""
+# Sub-cell refinement of a heatmap peak: "parabola" (a 1D parabola through the peak and its two
+# neighbours, per axis) or "dark" (Zhang et al. 2020, DARK: the peak of the log of the
+# Gaussian-smoothed map from its gradient and Hessian). Chosen on held-out synthetic drawings
+# (models/README.md).
+SUBCELL = "parabola"
+DARK_SIGMA = 1.0              # smoothing, in map cells
+
+
+def _dark_maps(hm: np.ndarray, sigma: float = DARK_SIGMA) -> np.ndarray:
+    cv2 = _cv2()
+    sm = np.stack([cv2.GaussianBlur(m.astype(np.float32), (0, 0), sigma) for m in hm])
+    return np.log(np.maximum(sm, 1e-10))
+
+
+def _refine_dark(L: np.ndarray, x: int, y: int):
+    """Offset (dx, dy) of the peak of log-map L near the integer (x, y): -H^-1 g."""
+    hh, ww = L.shape
+    if not (0 < x < ww - 1 and 0 < y < hh - 1):
+        return 0.0, 0.0
+    gx = 0.5 * (L[y, x + 1] - L[y, x - 1])
+    gy = 0.5 * (L[y + 1, x] - L[y - 1, x])
+    hxx = L[y, x + 1] - 2 * L[y, x] + L[y, x - 1]
+    hyy = L[y + 1, x] - 2 * L[y, x] + L[y - 1, x]
+    hxy = 0.25 * (L[y + 1, x + 1] - L[y + 1, x - 1] - L[y - 1, x + 1] + L[y - 1, x - 1])
+    det = hxx * hyy - hxy * hxy
+    if not (hxx < 0 and det > 1e-9):           # not a proper maximum: no refinement
+        return 0.0, 0.0
+    dx = -(hyy * gx - hxy * gy) / det
+    dy = -(-hxy * gx + hxx * gy) / det
+    return float(np.clip(dx, -1.0, 1.0)), float(np.clip(dy, -1.0, 1.0))
+
+
+def decode_heatmaps(hm: np.ndarray, subcell: str | None = None):
+    """(K, h, w) heatmaps -> (K, 3) x, y in heatmap cells (sub-cell refinement ``subcell``,
+    default SUBCELL), peak value."""
+    subcell = subcell or SUBCELL
     k, h, w = hm.shape
     flat = hm.reshape(k, -1)
     idx = flat.argmax(axis=1)
     ys, xs = np.divmod(idx, w)
     out = np.zeros((k, 3), np.float32)
+    L = _dark_maps(hm) if subcell == "dark" else None
     for j in range(k):
         x, y = int(xs[j]), int(ys[j])
-        v = float(hm[j, y, x])
-        dx = dy = 0.0
-        if 0 < x < w - 1:
-            l, r = hm[j, y, x - 1], hm[j, y, x + 1]
-            den = 2 * v - l - r
-            if den > 1e-6:
-                dx = float(np.clip(0.5 * (r - l) / den, -0.5, 0.5))
-        if 0 < y < h - 1:
-            u, d = hm[j, y - 1, x], hm[j, y + 1, x]
-            den = 2 * v - u - d
-            if den > 1e-6:
-                dy = float(np.clip(0.5 * (d - u) / den, -0.5, 0.5))
-        out[j] = (x + dx, y + dy, v)
+        if L is not None:
+            dx, dy = _refine_dark(L[j], x, y)
+            out[j] = (x + dx, y + dy, float(hm[j, y, x]))
+        else:
+            out[j] = _refine(hm[j], x, y)
     return out
 
 
@@ -222,17 +258,24 @@ def _refine(h, x, y):
     return x + dx, y + dy, v
 
 
-def peaks(h: np.ndarray, k: int = 3, rel: float = 0.2):
-    """Up to k local maxima (x, y, value), strongest first, each >= rel x the strongest."""
+def peaks(h: np.ndarray, k: int = 3, rel: float = 0.2, log_map: np.ndarray | None = None):
+    """Up to k local maxima (x, y, value), strongest first, each >= rel x the strongest;
+    refined with DARK on ``log_map`` when given, else with the parabola."""
     cv2 = _cv2()
     hf = h.astype(np.float32)
     m = (hf >= cv2.dilate(hf, np.ones((3, 3), np.uint8))) & (hf >= rel * max(float(hf.max()), 1e-6))
     ys, xs = np.nonzero(m)
     if len(xs) == 0:
         y, x = np.unravel_index(int(hf.argmax()), hf.shape)
-        return [_refine(hf, int(x), int(y))]
+        xs, ys = np.array([x]), np.array([y])
     order = np.argsort(-hf[ys, xs])[:k]
-    return [_refine(hf, int(xs[i]), int(ys[i])) for i in order]
+
+    def refine(x, y):
+        if log_map is None:
+            return _refine(hf, x, y)
+        dx, dy = _refine_dark(log_map, x, y)
+        return x + dx, y + dy, float(hf[y, x])
+    return [refine(int(xs[i]), int(ys[i])) for i in order]
 
 
 _PAIRS = [("left_shoulder", "right_shoulder", "neck", "neck"),
@@ -244,26 +287,31 @@ _PAIRS = [("left_shoulder", "right_shoulder", "neck", "neck"),
           ("left_toe", "right_toe", "left_ankle", "right_ankle")]
 
 
-def decode_structured(hm: np.ndarray, link: float = 0.1):
+def decode_structured(hm: np.ndarray, link: float = 0.1, subcell: str | None = None):
     """Decode (18, h, w) heatmaps limb by limb from the torso outward. For each left/right
     pair the two joints are chosen together among each map's strongest peaks: two joints on
     one spot count once (a wrist map firing on both hands no longer puts both wrists on the
     same hand), and a joint far from its already-decoded parent costs ``link`` x distance /
-    map height. Returns (18, 3) x, y (cells), peak value."""
+    map height. Distances are measured in cells of a 40-row map (the first network's 1/4
+    resolution) whatever the map's size. Returns (18, 3) x, y (cells), peak value."""
     K = {n: i for i, n in enumerate(KEYPOINT_NAMES)}
-    out = decode_heatmaps(hm)
+    subcell = subcell or SUBCELL
+    out = decode_heatmaps(hm, subcell)
+    L = _dark_maps(hm) if subcell == "dark" else None
     size = float(hm.shape[1])
+    cell = size / (NET_H / STRIDE)            # map cells per 1/4-resolution cell
     for a, b, pa, pb in _PAIRS:
         ia, ib = K[a], K[b]
-        ca, cb = peaks(hm[ia]), peaks(hm[ib])
+        ca = peaks(hm[ia], log_map=None if L is None else L[ia])
+        cb = peaks(hm[ib], log_map=None if L is None else L[ib])
         A, B = out[K[pa], :2], out[K[pb], :2]
         # the two sides' parents apart (a front or back view): their children rarely coincide
-        apart = pa != pb and np.hypot(*(A - B)) > 3.0
+        apart = pa != pb and np.hypot(*(A - B)) > 3.0 * cell
         best, choice = -1e9, None
         for xa, ya, va in ca:
             for xb, yb, vb in cb:
                 sc = va + vb
-                if apart and np.hypot(xa - xb, ya - yb) < 1.5:
+                if apart and np.hypot(xa - xb, ya - yb) < 1.5 * cell:
                     sc -= min(va, vb)
                 sc -= link * (np.hypot(xa - A[0], ya - A[1]) + np.hypot(xb - B[0], yb - B[1])) / size
                 if sc > best:
@@ -331,8 +379,15 @@ class SketchNetworks:
         """Network outputs for prepared crops (N, H, W) float32 ink maps, averaged over the
         test-time variants: the mirrored crop (left/right channels swapped back) and the crop
         zoomed about its centre by each factor in ``zooms`` (outputs warped back).
-        Returns heatmaps (N, 18, h, w), contact probability (N, 1, h, w), figure probability
-        (N,)."""
+        Returns heatmaps (N, 18, h, w), contact probability (N, 1, h', w'), figure probability
+        (N,). ``infer_all`` also gives the facing probability."""
+        out = self.infer_all(crops, flip_test, zooms)
+        return out["heatmaps"], out["contacts"], out["figure"]
+
+    def infer_all(self, crops: np.ndarray, flip_test: bool = True, zooms=None) -> dict:
+        """``infer``'s outputs as a dict (heatmaps, contacts, figure) plus ``facing``: (N,)
+        probability that the figure faces the viewer (a mirrored drawing faces the same way),
+        or None when the model has no facing output."""
         cv2 = _cv2()
         zooms = tuple(self.zooms if zooms is None else zooms)
         n, H, W = crops.shape
@@ -351,6 +406,9 @@ class SketchNetworks:
         hm = out["heatmaps"].astype(np.float32)
         con = out["contacts"].astype(np.float32)
         fig = 1.0 / (1.0 + np.exp(-out["figure"].astype(np.float32).reshape(-1)))
+        fac = None
+        if "facing" in out:
+            fac = 1.0 / (1.0 + np.exp(-out["facing"].astype(np.float32).reshape(-1)))
         if flip_test:
             from .joint_names import mirror_name
             perm = [KEYPOINT_NAMES.index(mirror_name(k)) for k in KEYPOINT_NAMES]
@@ -358,20 +416,27 @@ class SketchNetworks:
             hm = 0.5 * (hm[:m] + hm[m:][:, perm][:, :, :, ::-1])
             con = 0.5 * (con[:m] + con[m:][:, :, :, ::-1])
             fig = 0.5 * (fig[:m] + fig[m:])
+            if fac is not None:
+                fac = 0.5 * (fac[:m] + fac[m:])
         h, w = hm.shape[2:]
         hm_acc, con_acc = 0.0, 0.0
         for i, z in enumerate(zooms):
             hz, cz = hm[i * n:(i + 1) * n], con[i * n:(i + 1) * n]
             if z != 1.0:                       # back to the unzoomed crop's cells
-                Mc = np.array([[z, 0, (1 - z) * w / 2], [0, z, (1 - z) * h / 2]], np.float64)
-                back = lambda a: cv2.warpAffine(a, Mc, (w, h), borderValue=0.0,  # noqa: E731
-                                                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+
+                def back(a):
+                    hh, ww = a.shape
+                    Mc = np.array([[z, 0, (1 - z) * ww / 2], [0, z, (1 - z) * hh / 2]], np.float64)
+                    return cv2.warpAffine(a, Mc, (ww, hh), borderValue=0.0,
+                                          flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
                 hz = np.stack([np.stack([back(c) for c in s]) for s in hz])
                 cz = np.stack([np.stack([back(c) for c in s]) for s in cz])
             hm_acc = hm_acc + hz
             con_acc = con_acc + cz
         fig = fig.reshape(len(zooms), n).mean(0)
-        return hm_acc / len(zooms), con_acc / len(zooms), fig
+        if fac is not None:
+            fac = fac.reshape(len(zooms), n).mean(0)
+        return dict(heatmaps=hm_acc / len(zooms), contacts=con_acc / len(zooms), figure=fig, facing=fac)
 
     def detect(self, image, box=None, flip_test: bool = True) -> Detection:
         """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
@@ -386,8 +451,9 @@ class SketchNetworks:
             box, _ = find_figure_box(img)
         M = letterbox_transform(box, self.net_h, self.net_w)
         x = to_network_input(img, M, self.net_h, self.net_w)[None]
-        hm, con, fig = self.infer(x, flip_test)
-        hm, con, figc = hm[0], con[0], float(fig[0])
+        res = self.infer_all(x, flip_test)
+        hm, con, figc = res["heatmaps"][0], res["contacts"][0], float(res["figure"][0])
+        facing = None if res["facing"] is None else float(res["facing"][0])
         kp = decode_structured(hm) if self.structured else decode_heatmaps(hm)
         stride_y = self.net_h / hm.shape[1]
         stride_x = self.net_w / hm.shape[2]
@@ -404,7 +470,8 @@ class SketchNetworks:
         figure_conf = figure_confidence(figc, conf)
         return Detection(keypoints=keypoints, contact_heatmap=contact.astype(np.float32),
                          figure_box=tuple(float(v) for v in box), figure_confidence=figure_conf,
-                         is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h))
+                         is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h),
+                         facing=facing)
 
 
 def contact_regions(contact_heatmap: np.ndarray, threshold: float = CONTACT_THRESHOLD,
