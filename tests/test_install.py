@@ -6,8 +6,9 @@ CLI; the tests install it through Blender's extension install path
 the newest bpy 4.2 LTS (``build/venv-bpy42``, made on first use), each with an empty user
 folder, and run Pose from Sketch with the networks on the bundled sketch. The pip resolution of
 all six targets (three platforms x Python 3.11/3.13) is checked here too; building and checking
-the other five zips, and the Python 3.13 install into bpy 5.2.3, is
-``python3 build.py package --all-platforms`` (about 1.4 GB of downloads, by hand).
+the other five zips, the Python 3.13 install into bpy 5.2.3 and Blender's refusal of a wrong
+zip is ``python3 build.py package --all-platforms`` (1.2 GB of wheels and a Python 3.13 with
+bpy 5.2.3; by hand, about 11 minutes here).
 """
 import ast
 import importlib.util
