@@ -275,11 +275,10 @@ def _scene_joints(arm):
 
 
 def _run(op, **kw):
-    """Run an operator as the UI does: the bpy module pushes no undo step by itself, the UI
-    pushes one after each operator flagged UNDO."""
+    """Run an operator as a button does: with undo (``op(context, True)``), so Blender pushes
+    the operator's undo step when it is flagged UNDO."""
     assert {"REGISTER", "UNDO"} <= _op_class(op).bl_options
-    assert op(**kw) == {"FINISHED"}
-    bpy.ops.ed.undo_push(message=op.get_rna_type().name)
+    assert op("EXEC_DEFAULT", True, **kw) == {"FINISHED"}
 
 
 def _op_class(op):
@@ -418,3 +417,41 @@ def test_next_solution_cycles_through_distinct_readings(posed):
     assert _same_state(_state(_arm()), before)
     bpy.ops.ed.redo()
     assert _same_state(_state(_arm()), second)
+
+
+def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
+    """Mark a joint Not Drawn in Edit Mode; leaving Edit Mode refits by itself (the
+    depsgraph handler's timer, called here as the UI's timer would); an undo is not an edit."""
+    import bmesh
+    from sketch2pose_addon import correct, scene
+    assert bpy.ops.sketch2pose.edit_joints() == {"FINISHED"}
+    obj = correct.joints_object(bpy.context)
+    k = KEYPOINT_INDEX["right_ankle"]
+    undrawn = [i for i, c in enumerate(scene.result_from_prop(_arm()).keypoints[:, 2]) if c <= 0]
+    assert k not in undrawn
+    bm = bmesh.from_edit_mesh(obj.data)
+    bm.verts.ensure_lookup_table()
+    for v in bm.verts:
+        v.select_set(v.index == k)
+    assert bpy.ops.sketch2pose.mark_joints(drawn=False) == {"FINISHED"}
+    bpy.ops.object.mode_set(mode="OBJECT")
+    obj = correct.joints_object(bpy.context)
+    assert [v.index for v in obj.data.vertices
+            if any(g.weight > 0.5 for g in v.groups)] == sorted(undrawn + [k])
+    bpy.context.scene.sketch2pose_correct.last_solve_s = 0.5
+    bpy.ops.ed.undo_push(message="marked")
+    before = _state(_arm())
+    correct._on_depsgraph_update(bpy.context.scene, None)
+    assert bpy.app.timers.is_registered(correct._auto_refit)
+    bpy.app.timers.unregister(correct._auto_refit)
+    correct._auto_refit()
+    out = scene.result_from_prop(_arm())
+    assert out.keypoints[k, 2] == 0 and "right_ankle" in out.extras["edited_joints"]
+    assert not correct.joints_edited(correct.joints_object(bpy.context))
+    _undo_restores(before)
+    # back at the edited joints after an undo: no refit is started
+    bpy.ops.ed.undo()
+    correct._on_undo(bpy.context.scene)
+    correct._on_depsgraph_update(bpy.context.scene, None)
+    assert not bpy.app.timers.is_registered(correct._auto_refit)
+    bpy.ops.ed.redo()
