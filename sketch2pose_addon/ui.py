@@ -99,25 +99,26 @@ class SKETCH2POSE_PT_correct(bpy.types.Panel):
             sub = row.row(align=True)
             sub.enabled = joint is not None
             op = sub.operator("sketch2pose.flip_depth", icon="ARROW_LEFTRIGHT",
-                              text=f"Flip {pb.name.replace('_', ' ')}")
+                              text="Flip")
             if joint is not None:
                 op.joint = joint
             row.prop(pb, "sketch2pose_pinned", toggle=True,
                      icon="PINNED" if pb.sketch2pose_pinned else "UNPINNED")
         col = layout.column(align=True)
-        col.label(text="Flip Depth (toward / away from the viewer):")
+        col.label(text="Flip Depth:", icon="ARROW_LEFTRIGHT")
         for label, part in correct.LIMB_BUTTONS:
-            row = col.row(align=True)
-            row.label(text=label)
+            split = col.split(factor=0.36, align=True)
+            split.label(text=label)
+            row = split.row(align=True)
             for side in ("left", "right"):
                 row.operator("sketch2pose.flip_depth", text=side.capitalize()).joint = \
                     f"{side}_{part}"
         row = col.row(align=True)
         row.operator("sketch2pose.flip_depth", text="Torso").joint = "neck"
         row.operator("sketch2pose.flip_depth", text="Head").joint = "head"
-        row = layout.row(align=True)
-        row.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
-        row.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
+        col = layout.column(align=True)
+        col.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
+        col.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
         correct_settings = context.scene.sketch2pose_correct
         joints = correct.joints_object(context)
         row = layout.row(align=True)
