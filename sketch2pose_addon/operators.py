@@ -1,21 +1,30 @@
 """Operators: Pose from Sketch (a background job), Cancel, and the exports.
 
-The job follows Blender's documented pattern for long work: a worker thread that never touches
-``bpy`` runs the core (networks + fit) and puts progress and the result into a ``queue.Queue``;
-a ``bpy.app.timers`` callback on the main thread drains the queue, shows progress, and puts the
-result into the scene in slices of a few milliseconds, then pushes one undo step for all of it.
+A job (``PoseJob``) runs a bpy-free core function off Blender's main thread and then puts its
+result into the scene from a ``bpy.app.timers`` callback on the main thread (``pump_job``):
+the callback drains the job's event queue (progress, result, error), shows the progress, and
+runs the scene update in a few slices of at most ``APPLY_BUDGET_S`` each, then pushes one undo
+step for all of it.
 
-In background mode (``blender -b``, the ``bpy`` module) timers never fire and modal operators
-get no events, so there the operator runs the job to the end before it returns; tests drive
-``pump_job`` themselves to exercise the threaded path.
+Where the core runs (``execution``):
+
+- ``PROCESS``: the worker process (``worker.py``), the default in the UI. Nothing heavy is
+  imported into Blender: the press returns at once with "Loading…" while the worker imports
+  torch, onnxruntime, OpenCV and scipy (once per Blender session; opening the Sketch2Pose tab
+  starts it, see ``prewarm``), and the fit never competes with the UI for the interpreter lock.
+- ``THREAD``: a thread of Blender's own Python, after importing the core on the main thread
+  (``import_core``); tests pump it themselves.
+- ``BLOCKING``: to the end before the operator returns (background mode: timers never fire
+  and modal operators get no events). In background mode the core runs in-process when
+  Blender's Python is the worker's Python (the bpy module in the checkout's .venv, an official
+  Blender with the extension); otherwise (Debian's Blender with a checkout) in the worker
+  process, waited for.
 """
 from __future__ import annotations
 
-import dataclasses
 import os
 import queue
 import sys
-import tempfile
 import threading
 import time
 import traceback
@@ -25,22 +34,26 @@ import numpy as np
 from bpy.props import EnumProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper
 
-from . import preferences, scene
+from . import preferences, scene, worker
 from .core.errors import Cancelled, InputError
+from .worker import PoseRequest  # noqa: F401  (the request type, public here as before)
 
-PUMP_INTERVAL_S = 0.05      # timer period while the worker runs
+PUMP_INTERVAL_S = 0.05      # timer period while the core runs
 APPLY_INTERVAL_S = 0.01     # timer period while the result goes into the scene
-APPLY_BUDGET_S = 0.01       # start no new slice after this much main-thread time in a tick
-SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a job runs
+APPLY_BUDGET_S = 0.06       # start no new slice after this much main-thread time in a tick
+SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
+REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"
+LOADING = "Loading\u2026"   # the stage shown while the worker process starts
 
 _JOB = None                 # the one running job (PoseJob) or None
-_REST_CACHE = {}            # body key -> scene.RestBody
+_WORKER = None              # the worker process (worker.WorkerProcess) or None
 
 
 def import_core(networks=True, contacts=True):
-    """Import the heavy core modules (torch, onnxruntime, OpenCV) on the main thread, with
-    the networks' and the contact terms' modules when the run will use them.
+    """Import the heavy core modules (torch, onnxruntime, OpenCV) into this process, with
+    the networks' and the contact terms' modules when the run will use them (THREAD and
+    in-process BLOCKING jobs; a worker process does this itself).
 
     A torch build that carries triton crashes in torch.optim once an OpenGL context exists
     (always, in the GUI): keep triton out before torch is first imported.
@@ -60,31 +73,13 @@ def import_core(networks=True, contacts=True):
 
 
 _WARM = set()
-_WARM_MODULES = {
-    "networks": ("cv2", "onnxruntime", "{core}.keypoints"),
-    "contacts": ("scipy.spatial", "scipy.sparse.csgraph", "trimesh", "trimesh.ray",
-                 "{core}.contacts", "{core}.self_contact"),
-    "fit": ("{core}.prior", "{core}.rough_fit", "{core}.final_fit"),
-}
 
 
 def _warm_up(part):
-    """Import on the main thread what the worker would otherwise import lazily: imports
-    hold the import lock and the GIL for long stretches (torch.optim's first step pulls in
+    """Import in this thread what a job thread would otherwise import lazily: imports hold
+    the import lock and the GIL for long stretches (torch.optim's first step pulls in
     torch._dynamo), which would freeze the UI while the job runs."""
-    import importlib
-
-    import torch
-    if part == "fit":
-        p = torch.zeros(1, requires_grad=True)
-        opt = torch.optim.Adam([p], lr=1e-3)
-        (p * 2).sum().backward()
-        opt.step()
-    for name in _WARM_MODULES[part]:
-        try:
-            importlib.import_module(name.format(core=__package__ + ".core"))
-        except ImportError:
-            pass
+    worker.warm_up(part)
     # Blender disables at quit every module in sys.modules whose ``__addon_enabled__`` is
     # true; torch._ops and torch._classes answer any attribute (module __getattr__), so
     # Blender would call their "unregister". Give them a real False.
@@ -101,124 +96,177 @@ def _warm_up(part):
 
 
 # ---------------------------------------------------------------------------------- request
-def _image_to_file(image) -> str:
-    """A file path for a Blender image: its own file, or a temporary PNG of its pixels."""
+def _image_source(image):
+    """(path, pixels) for a Blender image: its own file, or its pixels (float, top row first)
+    when it has no file of its own (packed, edited, generated)."""
     path = bpy.path.abspath(image.filepath, library=image.library) if image.filepath else ""
     if path and os.path.isfile(path) and not image.packed_file and not image.is_dirty:
-        return path
+        return path, None
     w, h = image.size
-    if w == 0 or h == 0:
+    if w == 0 or h == 0 or image.channels == 0:
         raise InputError(f"image {image.name!r} has no pixels")
     px = np.empty(w * h * image.channels, np.float32)
     image.pixels.foreach_get(px)
-    px = px.reshape(h, w, image.channels)[::-1]            # Blender stores bottom row first
-    import cv2
-    rgba = np.clip(px * 255 + 0.5, 0, 255).astype(np.uint8)
-    if image.channels >= 3:
-        rgba[..., :3] = rgba[..., 2::-1][..., :3]           # RGB -> BGR
-    fd, tmp = tempfile.mkstemp(prefix="sketch2pose_", suffix=".png")
-    os.close(fd)
-    cv2.imwrite(tmp, rgba)
-    return tmp
+    return image.name, px.reshape(h, w, image.channels)[::-1]   # Blender: bottom row first
 
 
-@dataclasses.dataclass
-class PoseRequest:
-    """Everything the worker needs, as plain values (read from Blender on the main thread)."""
-    image_path: str
-    image_size: tuple
-    keypoints: np.ndarray | None
-    options: object
-    body_path: str | None
-    image_name: str | None = None     # the Blender image used as the sketch, if any
+def _threads(context) -> int:
+    n = preferences.threads(context)
+    if n <= 0 and not bpy.app.background:
+        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
+    return n
 
 
 def make_request(context) -> PoseRequest:
-    """Read the panel's settings into a request; raises InputError for bad input."""
+    """Read the panel's settings into a request (plain values; nothing heavy is imported,
+    the image and the joints file are read by the job). Raises InputError for bad input."""
     settings = context.scene.sketch2pose
+    pixels = None
     if settings.image_source == "IMAGE":
         if settings.image is None:
             raise InputError("choose a sketch image")
-        path = _image_to_file(settings.image)
+        path, pixels = _image_source(settings.image)
     else:
         if not settings.image_path:
             raise InputError("choose a sketch file")
         path = bpy.path.abspath(settings.image_path)
-    use_networks = not settings.keypoints_path
-    pipeline = import_core(networks=use_networks,
-                           contacts=use_networks and settings.use_contacts
-                           and settings.mode == "SKETCH2POSE")
-    from .core import image_io
-    img = image_io.load_image(path)           # refuses missing/corrupt/empty/huge images
-    keypoints = None
-    if settings.keypoints_path:
-        from .core.joints_file import joints_for_image     # the CLI's and batch's reader
-        keypoints = joints_for_image(bpy.path.abspath(settings.keypoints_path),
-                                     (img.shape[1], img.shape[0]))
     body_path = preferences.body_path(context)
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
-    wanted = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
-                  use_contacts=settings.use_contacts, quality=settings.quality.lower(),
-                  body_path=body_path)
-    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
-    options = pipeline.FitOptions(**{k: v for k, v in wanted.items() if k in names})
-    n = preferences.threads(context)
-    if n <= 0 and not bpy.app.background:
-        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
-    if n > 0:
-        import torch
-        torch.set_num_threads(n)
-    return PoseRequest(path, (img.shape[1], img.shape[0]), keypoints, options, body_path,
-                       settings.image.name if settings.image_source == "IMAGE" else None)
+    options = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
+                   use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                   body_path=body_path)
+    keypoints_path = bpy.path.abspath(settings.keypoints_path) if settings.keypoints_path \
+        else None
+    return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,
+                       image_name=settings.image.name if settings.image_source == "IMAGE"
+                       else None, image_pixels=pixels, threads=_threads(context))
 
 
 def rest_body(body_path, betas) -> scene.RestBody:
     """The rest geometry for the scene (cached per body and shape). Pure core: worker-safe."""
-    from .core import pipeline
-    key = (body_path or "free", tuple(np.round(np.asarray(betas, float).ravel(), 5)))
-    if key not in _REST_CACHE:
-        body = pipeline.get_body(body_path)        # the fit's own (cached) body
-        _REST_CACHE[key] = scene.RestBody.from_body(body, betas, key=body_path or "free")
-    return _REST_CACHE[key]
+    return worker.rest_body(body_path, betas)
+
+
+# ---------------------------------------------------------------------------------- worker
+def worker_process(context=None, start=True):
+    """The worker process for this Blender session (started when ``start``), or None when
+    no Python for it is found. A change of interpreter, package folders or threads restarts
+    it."""
+    global _WORKER
+    preferences.add_site_packages(context)     # Blender's sys.path is the worker's path
+    python, path = worker.worker_python()
+    if python is None:
+        return None
+    want = worker.WorkerProcess(python, path, _threads(context or bpy.context))
+    if _WORKER is not None and (_WORKER.key != want.key or not _WORKER.alive()):
+        _WORKER.stop(timeout=1.0)
+        _WORKER = None
+    if _WORKER is None and start:
+        _WORKER = want.start()
+    return _WORKER
+
+
+def _prewarm():
+    if _JOB is None and not bpy.app.background:
+        try:
+            worker_process()
+        except OSError:
+            traceback.print_exc()
+    return None
+
+
+def prewarm() -> None:
+    """Start the worker soon (the panel calls this when it is first drawn), so that the first
+    press finds the core loaded. Never from a draw callback directly: from a timer."""
+    if _WORKER is None and not bpy.app.background and \
+            not bpy.app.timers.is_registered(_prewarm):
+        bpy.app.timers.register(_prewarm, first_interval=0.5)
+
+
+def stop_worker() -> None:
+    global _WORKER
+    if _WORKER is not None:
+        _WORKER.stop(timeout=2.0)
+        _WORKER = None
+
+
+def _same_python(python) -> bool:
+    try:
+        return os.path.samefile(python, sys.executable)
+    except (OSError, TypeError):
+        return False
 
 
 # ---------------------------------------------------------------------------------- the job
-class PoseJob:
-    """One run: a worker thread for the core, a queue, and the main-thread pump."""
+def apply_pose_payload(job, context, value):
+    """The default scene update of a job: ``value`` is ``worker.pose_payload``'s dict."""
+    job.result, job.rest = value["result"], value["rest"]
+    sc = bpy.data.scenes.get(job.scene_name)
+    name = job.request.image_name if job.request is not None else None
+    return scene.apply_result_steps(context, sc.sketch2pose, job.result, job.rest,
+                                    image=bpy.data.images.get(name) if name else None)
 
-    def __init__(self, request: PoseRequest, scene_name: str):
+
+def pose_message(job) -> str:
+    """The finish message of a pose job."""
+    t = job.result.timings_s.get("total")
+    unsure = job.result.extras.get("joints_not_fitted") or []
+    return "Posed" + (f" in {t:.1f} s" if t else "") + (
+        "; not fitted (unsure): " + ", ".join(n.replace("_", " ") for n in unsure)
+        if unsure else "")
+
+
+class PoseJob:
+    """One run: a core call off the main thread, an event queue, and the main-thread pump.
+
+    ``PoseJob(request, scene_name)`` poses a sketch (``worker.run_pose``). Other jobs give
+    ``call``, a bpy-free function named relative to the add-on package and called as
+    ``function(**kwargs, progress=..., cancel=...)`` in the worker; ``apply(job, context,
+    value)`` turns its return value into the scene update (a generator of slices, or None
+    for none; default: ``apply_pose_payload``, for a function that returns
+    ``worker.pose_payload``), and ``message(job)`` gives the finish message.
+    """
+
+    def __init__(self, request: PoseRequest | None, scene_name: str, call="worker.run_pose",
+                 kwargs=None, apply=apply_pose_payload, message=pose_message,
+                 undo_message=UNDO_MESSAGE):
         self.request = request
         self.scene_name = scene_name
+        self.call = call
+        self.kwargs = dict(kwargs) if kwargs is not None else {"request": request}
+        self.apply = apply
+        self.finish_message = message
+        self.undo_message = undo_message
         self.events = queue.Queue()
         self.cancel_event = threading.Event()
-        self.thread = None
+        self.thread = None           # THREAD execution: the job's thread
+        self.worker = None           # PROCESS execution: the worker process
+        self.job_id = None
         self.steps = None            # generator putting the result into the scene
+        self.value = None            # what the core call returned
         self.result = None
         self.rest = None
         self.outcome = None          # "finished" | "cancelled" | "error"
         self.message = ""
         self.started = time.perf_counter()
         self.max_block_s = 0.0       # longest single pump call (main-thread block)
+        self.main_s = 0.0            # main-thread time of all pump calls
+        self.apply_s = 0.0           # of which putting the result into the scene
+        self.apply_calls = 0
+        self.arrived = None          # perf_counter when the result arrived
+        self.blocking = False        # run_blocking: no undo step of its own
 
-    # worker side: no bpy here -----------------------------------------------------
+    # where the core runs ------------------------------------------------------------
     def work(self):
-        req = self.request
-        progress = lambda stage, fraction: self.events.put(("progress", stage, fraction))  # noqa: E731
+        """Run the core call in this thread (THREAD and in-process BLOCKING)."""
+        def progress(stage, fraction):
+            self.events.put(("progress", stage, fraction))
         try:
-            from .core import pipeline
-            if req.keypoints is not None:
-                result = pipeline.pose_from_keypoints(
-                    req.keypoints, req.image_size, options=req.options,
-                    progress=progress, cancel=self.cancel_event, image_path=req.image_path)
-            else:
-                result = pipeline.pose_from_image(req.image_path, options=req.options,
-                                                  progress=progress, cancel=self.cancel_event)
+            value = worker.call(self.call, self.kwargs, progress, self.cancel_event)
             if self.cancel_event.is_set():
                 raise Cancelled()
-            progress("scene", 0.99)
-            rest = rest_body(req.body_path, result.smplx.get("betas"))
-            self.events.put(("result", result, rest))
+            self.events.put(("result", value))
         except Cancelled:
             self.events.put(("cancelled",))
         except InputError as e:
@@ -227,7 +275,12 @@ class PoseJob:
             traceback.print_exc()
             self.events.put(("error", f"{type(e).__name__}: {e}"))
 
+    def _import_in_process(self):
+        parts = self.request.parts() if self.request is not None else {}
+        import_core(networks=parts.get("networks", True), contacts=parts.get("contacts", True))
+
     def start_thread(self):
+        self._import_in_process()
         # Blender's UI takes the GIL once per Python draw callback; with the default 5 ms
         # switch interval each take can wait that long behind the busy worker, and a redraw
         # runs dozens of them. A short interval while the job runs keeps the UI fluid.
@@ -236,19 +289,35 @@ class PoseJob:
         self.thread = threading.Thread(target=self.work, name="sketch2pose-job", daemon=True)
         self.thread.start()
 
+    def start_process(self, proc: worker.WorkerProcess):
+        self.worker = proc
+        self.job_id = proc.submit(self.call, self.kwargs, self.events)
+
+    def loading(self) -> bool:
+        """True while the worker process is still starting (importing, warming up)."""
+        return self.worker is not None and not self.worker.ready.is_set()
+
     def cancel(self):
         if self.outcome is None and self.steps is None:
             self.cancel_event.set()
+            if self.worker is not None and self.job_id is not None:
+                self.worker.cancel(self.job_id)
             _status().stage = "Cancelling"
 
     # main thread side ---------------------------------------------------------------
     def pump(self, budget_s=APPLY_BUDGET_S) -> bool:
         """Drain the queue and advance the scene update; True when the job is over."""
         t0 = time.perf_counter()
+        applying = self.steps is not None
         try:
             return self._pump(budget_s)
         finally:
-            self.max_block_s = max(self.max_block_s, time.perf_counter() - t0)
+            dt = time.perf_counter() - t0
+            self.max_block_s = max(self.max_block_s, dt)
+            self.main_s += dt
+            if applying or self.steps is not None:
+                self.apply_s += dt
+                self.apply_calls += 1
 
     def _pump(self, budget_s) -> bool:
         status = _status()
@@ -263,32 +332,40 @@ class PoseJob:
                     status.stage = str(event[1]).replace("_", " ").capitalize()
                 status.progress = float(min(max(event[2], 0.0), 1.0))
             elif kind == "result":
-                self.result, self.rest = event[1], event[2]
-                sc = bpy.data.scenes.get(self.scene_name)
-                if sc is None:
+                if self.cancel_event.is_set():
+                    self._finish("cancelled", "Cancelled: the scene was not changed")
+                    break
+                self.arrived = time.perf_counter()
+                self.value = event[1]
+                if bpy.data.scenes.get(self.scene_name) is None:
                     self._finish("error", f"scene {self.scene_name!r} is gone")
                     break
-                # bpy.context is read at each step, inside that step's context override
-                name = self.request.image_name
-                self.steps = scene.apply_result_steps(
-                    bpy.context, sc.sketch2pose, self.result, self.rest,
-                    image=bpy.data.images.get(name) if name else None)
+                with _context_override(self.scene_name) as ctx:
+                    # bpy.context is read at each step, inside that step's context override
+                    self.steps = self.apply(self, ctx, self.value) or iter(())
+                status.stage, status.progress = "Scene", max(status.progress, 0.99)
             elif kind == "cancelled":
                 self._finish("cancelled", "Cancelled: the scene was not changed")
             elif kind == "error":
                 self._finish("error", event[1])
+            elif kind == "fatal":
+                self._finish("error", preferences.torch_missing_message()
+                             if event[1] == "torch" else str(event[1]))
         if self.steps is not None and self.outcome is None:
             with _context_override(self.scene_name):
                 done = scene.run_steps(self.steps, budget_s)
             if done:
-                t = self.result.timings_s.get("total")
-                unsure = self.result.extras.get("joints_not_fitted") or []
-                self._finish("finished", "Posed" + (f" in {t:.1f} s" if t else "") + (
-                    "; not fitted (unsure): " + ", ".join(n.replace("_", " ") for n in unsure)
-                    if unsure else ""))
-        shown = (status.stage, round(status.progress, 2), self.outcome, self.steps is None)
-        if shown != getattr(self, "_shown", None):
-            self._shown = shown
+                self._finish("finished", self.finish_message(self))
+        if self.outcome is None and status.stage == LOADING and not self.loading():
+            status.stage = "Starting"
+        # redraw on a new stage or outcome, and for progress at most every REDRAW_EVERY_S
+        shown = (status.stage, self.outcome, self.steps is None)
+        now = time.perf_counter()
+        if shown != getattr(self, "_shown", None) or (
+                round(status.progress, 2) != getattr(self, "_shown_progress", None)
+                and now - getattr(self, "_shown_at", 0.0) >= REDRAW_EVERY_S):
+            self._shown, self._shown_progress, self._shown_at = \
+                shown, round(status.progress, 2), now
             _redraw()
         return self.outcome is not None
 
@@ -302,20 +379,34 @@ class PoseJob:
         status.progress = 1.0 if outcome == "finished" else 0.0
         status.message = message
         status.message_is_error = outcome == "error"
-        if outcome == "finished" and not bpy.app.background:
+        # undo_message None: the job's operator waits for it and pushes the step itself
+        # a blocking run (a script, the batch) pushes none: its caller owns the undo
+        if outcome == "finished" and not self.blocking and self.undo_message:
             with _context_override(self.scene_name):
                 try:
-                    bpy.ops.ed.undo_push(message=UNDO_MESSAGE)
+                    bpy.ops.ed.undo_push(message=self.undo_message)
                 except RuntimeError:
                     pass
         print(f"Sketch2Pose: {message}")
 
-    def run_blocking(self) -> bool:
-        """Background mode: do the whole job in the calling thread."""
-        self.work()
+    def run_blocking(self, proc: worker.WorkerProcess | None = None) -> bool:
+        """Do the whole job before returning: in this thread, or in ``proc`` (waited for)."""
+        self.blocking = True
+        if proc is None:
+            self._import_in_process()
+            self.work()
+        else:
+            self.start_process(proc)
         while not self.pump(budget_s=None):
-            pass
+            self.wait(0.02)
         return self.outcome == "finished"
+
+    def wait(self, timeout=0.02) -> None:
+        """Give the core time to get on (the job's thread, or a short sleep)."""
+        if self.thread is not None:
+            self.thread.join(timeout)
+        else:
+            time.sleep(timeout)
 
 
 class _context_override:
@@ -352,14 +443,22 @@ def _status():
 
 
 def _redraw():
-    """Redraw the panels and put the progress in the status bar of every window."""
+    """Redraw the panels and put the progress in the status bar of every window.
+
+    Only the sidebars are tagged, not the 3D views: a viewport redraw costs far more than a
+    panel (seconds with software OpenGL), and progress does not change what it shows."""
     wm = bpy.context.window_manager
     status = wm.sketch2pose_job
-    text = f"Sketch2Pose: {status.stage} {status.progress * 100:.0f}%" if status.running else None
+    text = None
+    if status.running:
+        text = f"Sketch2Pose: {status.stage}" + (
+            "" if status.stage == LOADING else f" {status.progress * 100:.0f}%")
     for win in getattr(wm, "windows", []):
         for area in win.screen.areas:
             if area.type == "VIEW_3D":
-                area.tag_redraw()
+                for region in area.regions:
+                    if region.type == "UI":
+                        region.tag_redraw()
         try:
             with bpy.context.temp_override(window=win):
                 win.workspace.status_text_set(text)
@@ -400,16 +499,63 @@ def _popup(message):
                       title="Sketch2Pose", icon="ERROR")
 
 
+def start_job(job: PoseJob, execution="AUTO") -> bool:
+    """Run ``job`` as ``execution`` says (see the module docstring). Returns True when it is
+    over (BLOCKING), False when it runs on (its timer pumps it). Raises InputError when the
+    core cannot be imported in-process."""
+    global _JOB
+    status = _status()
+    status.running, status.progress = True, 0.0
+    status.message, status.message_is_error = "", False
+    status.stage = "Starting"
+    if execution == "AUTO":
+        execution = "BLOCKING" if bpy.app.background else "PROCESS"
+    proc = None
+    if execution in ("PROCESS", "BLOCKING"):
+        python, _ = worker.worker_python()
+        in_process = execution == "BLOCKING" and (python is None or _same_python(python))
+        proc = None if in_process else worker_process()
+        if proc is None and execution == "PROCESS":
+            execution = "THREAD"                 # no Python for a worker: a thread
+    try:
+        if execution == "BLOCKING":
+            job.run_blocking(proc)
+            return True
+        if execution == "THREAD":
+            job.start_thread()
+        else:
+            job.start_process(proc)
+            if job.loading():
+                status.stage = LOADING
+    except BaseException:
+        status.running, status.stage = False, ""
+        raise
+    _JOB = job
+    _redraw()
+    bpy.app.timers.register(pump_job, first_interval=PUMP_INTERVAL_S)
+    return False
+
+
 def stop_job():
-    """Cancel the running job and stop its timer (add-on unregister)."""
+    """Cancel the running job, stop its timer and the worker process (add-on unregister)."""
     global _JOB
     if _JOB is not None:
         _JOB.cancel_event.set()
+        if _JOB.worker is not None and _JOB.job_id is not None:
+            _JOB.worker.cancel(_JOB.job_id)
         if getattr(_JOB, "_switch_interval", None):
             sys.setswitchinterval(_JOB._switch_interval)
         _JOB = None
+        try:
+            status = _status()
+            status.running, status.stage, status.progress = False, "", 0.0
+        except AttributeError:
+            pass
     if bpy.app.timers.is_registered(pump_job):
         bpy.app.timers.unregister(pump_job)
+    if bpy.app.timers.is_registered(_prewarm):
+        bpy.app.timers.unregister(_prewarm)
+    stop_worker()
 
 
 # ---------------------------------------------------------------------------------- operators
@@ -421,8 +567,9 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
 
     execution: EnumProperty(
         name="Execution", options={"HIDDEN", "SKIP_SAVE"},
-        items=[("AUTO", "Auto", "Background thread in the UI, blocking in background mode"),
-               ("THREAD", "Thread", "Always a background thread (tests pump it themselves)"),
+        items=[("AUTO", "Auto", "Worker process in the UI, blocking in background mode"),
+               ("PROCESS", "Process", "The worker process (tests pump it themselves)"),
+               ("THREAD", "Thread", "A thread of Blender's Python (tests pump it themselves)"),
                ("BLOCKING", "Blocking", "Run to the end before returning")],
         default="AUTO")
 
@@ -434,10 +581,11 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
         return context.scene is not None
 
     def execute(self, context):
-        global _JOB
         status = _status()
         try:
             request = make_request(context)
+            job = PoseJob(request, context.scene.name)
+            over = start_job(job, self.execution)
         except (InputError, ValueError, OSError, ImportError) as e:
             message = str(e)
             if isinstance(e, ImportError):
@@ -446,22 +594,13 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
             status.message, status.message_is_error = message, True
             self.report({"ERROR"}, message)
             return {"CANCELLED"}
-        job = PoseJob(request, context.scene.name)
-        status.running, status.stage, status.progress = True, "Starting", 0.0
-        status.message, status.message_is_error = "", False
-        blocking = self.execution == "BLOCKING" or (self.execution == "AUTO"
-                                                    and bpy.app.background)
-        if blocking:
-            job.run_blocking()
-            if job.outcome == "finished":
-                self.report({"INFO"}, job.message)
-                return {"FINISHED"}
-            self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
-            return {"CANCELLED"}
-        _JOB = job
-        job.start_thread()
-        bpy.app.timers.register(pump_job, first_interval=PUMP_INTERVAL_S)
-        return {"FINISHED"}
+        if not over:
+            return {"FINISHED"}
+        if job.outcome == "finished":
+            self.report({"INFO"}, job.message)
+            return {"FINISHED"}
+        self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
+        return {"CANCELLED"}
 
 
 class SKETCH2POSE_OT_cancel(bpy.types.Operator):

@@ -20,7 +20,9 @@ puts its head on the fitted pelvis. This is exact: the armature's joints equal t
 ``joints_3d`` (converted), and the armature modifier's linear blend skinning equals the core's
 (SMPL-X pose correctives of a user's model file are not reproduced).
 
-Nothing here runs on a worker thread: the operators call these functions on the main thread.
+Nothing here runs on a worker thread: the operators call these functions on the main thread,
+and nothing here imports torch (a first import would hold Blender's UI for seconds): rotations
+are Blender's ``mathutils``, the mesh is written with ``foreach_set``.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
+from . import worker
 from .core import hands
 from .core.joint_names import (KEYPOINT_INDEX, KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,
                                SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES, SMPLX_PARENTS)
@@ -49,6 +52,7 @@ JOINTS_2D_NAME = "Sketch2Pose Joints 2D"
 # custom properties on the armature object
 PROP_RESULT = "sketch2pose_result"    # the fitted result, sketch2pose-result/1 JSON text
 PROP_BODY = "sketch2pose_body"        # which body the bones were built from
+PROP_BODY_WEIGHTS = "sketch2pose_body_weights"   # which body's faces and weights a mesh has
 
 HAND_JOINTS = {side: tuple(n for n in SMPLX_JOINT_NAMES
                            if n.startswith(side + "_") and n[len(side) + 1:].rstrip("123")
@@ -76,33 +80,7 @@ def from_blender(points) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- body
-class RestBody:
-    """What the scene needs of a body, as plain numpy (filled in the worker, used here).
-
-    ``vertices`` (V,3) and ``joints`` (55,3) are the rest (zero-pose) shape in the body frame,
-    ``faces`` (F,3), ``lbs_weights`` (V,55), ``key`` names the body and shape.
-    """
-
-    def __init__(self, vertices, faces, joints, lbs_weights, key):
-        self.vertices = np.asarray(vertices, np.float64)
-        self.faces = np.asarray(faces, np.int64)
-        self.joints = np.asarray(joints, np.float64)
-        self.lbs_weights = np.asarray(lbs_weights, np.float32)
-        self.key = key
-
-    @classmethod
-    def from_body(cls, body, betas=None, key="free"):
-        """Rest geometry of a ``core.body_model.BodyModel`` for ``betas`` (None = mean)."""
-        import torch
-        with torch.no_grad():
-            if betas is not None and getattr(body, "shapedirs", None) is not None:
-                v, j = body.shaped(torch.as_tensor(np.asarray(betas, np.float32))[None], 1)
-                v, j = v[0], j[0]
-            else:
-                v, j = body.v_template, body.joints_rest
-        if betas is not None and np.any(np.asarray(betas) != 0):
-            key = key + ":" + ",".join(f"{b:.4f}" for b in np.asarray(betas).ravel())
-        return cls(v.numpy(), body.faces.numpy(), j.numpy(), body.lbs_weights.numpy(), key)
+RestBody = worker.RestBody      # what the scene needs of a body, plain numpy (made in the job)
 
 
 # ---------------------------------------------------------------------------------- objects
@@ -117,7 +95,8 @@ def ensure_collection(scene) -> bpy.types.Collection:
 
 def _new_object(coll, name, data):
     obj = bpy.data.objects.new(name, data)
-    coll.objects.link(obj)
+    if coll is not None:
+        coll.objects.link(obj)
     return obj
 
 
@@ -199,19 +178,27 @@ def ensure_armature(context, coll, rest: RestBody, arm_obj=None):
     return arm_obj
 
 
-def body_mesh_steps(coll, arm_obj, rest: RestBody, body_obj=None):
+def body_mesh_steps(coll, rest: RestBody, body_obj=None):
     """Generator building the skinned body mesh in slices (each step a few ms of main thread).
 
-    Reuses ``body_obj`` when it has the same body; returns (through StopIteration.value and
-    the last yield) the mesh object.
+    A new object is linked to ``coll`` (None: left out of every scene, for the caller to link:
+    a viewport does not redraw for objects it does not show).
+
+    Reuses ``body_obj`` when it has the same body: as it is for the same shape, with the new
+    vertex positions for another shape (faces and skinning weights depend on the body alone);
+    returns (through StopIteration.value and the last yield) the mesh object.
     """
+    verts = to_blender(rest.vertices).astype(np.float32)
     if (body_obj is not None and body_obj.name in bpy.data.objects and body_obj.type == "MESH"
-            and body_obj.get(PROP_BODY) == rest.key
-            and len(body_obj.data.vertices) == len(rest.vertices)):
-        _bind_to_armature(body_obj, arm_obj)
+            and body_obj.get(PROP_BODY_WEIGHTS) == rest.body_key
+            and len(body_obj.data.vertices) == len(rest.vertices)
+            and len(body_obj.vertex_groups) == len(SMPLX_JOINT_NAMES)):
+        if body_obj.get(PROP_BODY) != rest.key:
+            body_obj.data.vertices.foreach_set("co", verts.ravel())
+            body_obj.data.update()
+            body_obj[PROP_BODY] = rest.key
         yield body_obj
         return body_obj
-    verts = to_blender(rest.vertices).astype(np.float32)
     faces = rest.faces.astype(np.int32)
     mesh = bpy.data.meshes.new("Sketch2Pose Body")
     mesh.vertices.add(len(verts))
@@ -245,12 +232,14 @@ def body_mesh_steps(coll, arm_obj, rest: RestBody, body_obj=None):
         ones = idx[w >= 0.9999]
         if len(ones):
             group.add(ones.tolist(), 1.0, "REPLACE")
+        # (measured: Blender's attribute-to-vertex-group operator, 55 calls, is 4x slower)
+        add = group.add
         for i, wi in zip(idx[w < 0.9999].tolist(), w[w < 0.9999].tolist()):
-            group.add((i,), wi, "REPLACE")
+            add((i,), wi, "REPLACE")
         if j % 4 == 3:
             yield None
     body_obj[PROP_BODY] = rest.key
-    _bind_to_armature(body_obj, arm_obj)
+    body_obj[PROP_BODY_WEIGHTS] = rest.body_key
     yield body_obj
     return body_obj
 
@@ -280,9 +269,10 @@ def apply_pose(arm_obj, smplx: dict, pelvis_viewer=None, bones=None) -> None:
 
     ``pelvis_viewer``: where the root goes (viewer frame; default: rest pelvis + transl).
     """
-    from .core.lbs import rotation_matrices
     pose = full_pose(smplx)
-    R = rotation_matrices(pose)
+    angles = np.linalg.norm(pose, axis=1)
+    R = np.array([Matrix.Rotation(a, 3, Vector(v / a)) if a > 1e-12 else Matrix.Identity(3)
+                  for v, a in zip(pose, angles)])      # axis-angle -> matrix (Rodrigues)
     Rb = np.einsum("ab,nbc,dc->nad", C, R, C)          # C R C^T, Blender frame
     pbones = arm_obj.pose.bones
     names = SMPLX_JOINT_NAMES if bones is None else bones
@@ -463,29 +453,36 @@ def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
     """Generator: put a result into the scene, a slice per step (the timer pump calls
     ``next`` until it is exhausted; background mode runs it to the end at once).
 
+    What takes long (a new body mesh and its 55 vertex groups, the sketch image) is built in
+    slices outside the scene; then one slice links it all, builds the bones and poses them,
+    so the viewport redraws once for the whole result, not once per slice.
+
     Reuses the previous result's objects (pointers in ``settings``): a re-run replaces the
     pose instead of piling up objects.
     """
     scene = context.scene
+    body_obj = None
+    for body_obj in body_mesh_steps(None, rest, settings.body):
+        yield
+    if image is None:
+        image = bpy.data.images.load(result.image_path, check_existing=True)
+    yield
     coll = ensure_collection(scene)
     for obj in (settings.armature, settings.body, settings.reference, settings.joints_2d):
         # deleted in the outliner, the object lives on through our pointer: bring it back
         if obj is not None and obj.name not in scene.objects:
             coll.objects.link(obj)
+    if body_obj.name not in scene.objects:
+        coll.objects.link(body_obj)
     arm_obj = ensure_armature(context, coll, rest, settings.armature)
     settings.armature = arm_obj
-    yield
-    body_obj = None
-    for body_obj in body_mesh_steps(coll, arm_obj, rest, settings.body):
-        yield
+    _bind_to_armature(body_obj, arm_obj)
     settings.body = body_obj
     arm_obj[PROP_RESULT] = result_to_prop(result)
     apply_pose(arm_obj, effective_smplx(arm_obj, settings, result.smplx),
                pelvis_viewer=result.joints_3d[0])
-    yield
     settings.reference = ensure_reference(coll, result.image_path, result, settings.reference,
                                           image=image)
-    yield
     settings.joints_2d = ensure_joints_2d(coll, result, settings.joints_2d)
     retarget = getattr(scene, "retarget_settings", None)     # the retarget panel's source
     if retarget is not None and getattr(retarget, "source", True) is None:

@@ -12,7 +12,9 @@ def _retarget_box():
 
 
 def draw_progress(layout, status, text=None):
-    text = text or f"{status.stage} {status.progress * 100:.0f}%"
+    if text is None:
+        text = status.stage if status.stage == operators.LOADING else \
+            f"{status.stage} {status.progress * 100:.0f}%"
     if hasattr(layout, "progress"):           # Blender 4.0+
         layout.progress(factor=status.progress, type="BAR", text=text)
     else:
@@ -30,6 +32,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
         layout = self.layout
         settings = context.scene.sketch2pose
         status = context.window_manager.sketch2pose_job
+        operators.prewarm()        # the tab is open: load the core before the first press
 
         col = layout.column(align=True)
         col.row(align=True).prop(settings, "image_source", expand=True)

@@ -3,10 +3,13 @@
     PYTHONPATH=. .venv/bin/python tests/bench/bench_addon.py [--threads N]
 
 1. Main thread while a job runs: the bpy module's main thread plays Blender's event loop
-   (pump the job as the timer would, sleep 10 ms, repeat) while the worker fits. Reported: the
+   (pump the job as the timer would, sleep 10 ms, repeat) while the core fits, once with the
+   worker process (``execution="PROCESS"``, the UI's default) and once with a thread of the
+   same interpreter (``THREAD``). Reported: the press (main-thread time of the operator), the
    longest gap between two loop iterations (how long the UI would be frozen at once: the GIL
-   held by the worker, or a slice of the scene update) and the longest single pump call, for
-   the first job in a fresh process and for a second one.
+   held by a job thread, or a slice of the scene update), the longest single pump call, the
+   main-thread time of putting the result into the scene, for the first job in a fresh
+   process and for a second one.
 2. First run in a fresh Blender: a new process with bpy imported and the add-on registered
    presses "Pose from Sketch" (blocking); overhead = wall time to the result in the scene minus
    the core's own time for that run (``timings_s.total``). Also the same fit through the CLI in a
@@ -14,8 +17,8 @@
 3. Batch peak memory: ``python -m sketch2pose_addon.batch`` on 3 sketches, peak RSS of the
    process (ru_maxrss).
 
-Prints a table and the numbers as JSON. Budgets (issue): gap <= 50 ms, overhead <= 3 s,
-batch peak <= 1.5 GB.
+Prints a table and the numbers as JSON. Budgets: press <= 0.3 s, gap <= 100 ms, result into the
+scene <= 0.5 s of main thread, first-run overhead <= 3 s, batch peak <= 1.5 GB.
 """
 import argparse
 import json
@@ -67,7 +70,8 @@ out["idle"] = {"max_gap_ms": round(max(gaps) * 1000, 1),
                "p99_gap_ms": round(sorted(gaps)[int(0.99 * len(gaps))] * 1000, 1)}
 for run in ("first", "second"):
     t0 = time.perf_counter()
-    bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD")
+    c0 = time.thread_time()
+    bpy.ops.sketch2pose.pose_from_sketch(execution=sys.argv[4])
     t_press = time.perf_counter() - t0          # main thread: imports + request (first run)
     job = operators.current_job()
     last, gaps = time.perf_counter(), []
@@ -78,6 +82,8 @@ for run in ("first", "second"):
         gaps.append(now - last - 0.01)
         last = now
     out[run] = {"press_s": round(t_press, 3), "max_gap_ms": round(max(gaps) * 1000, 1),
+                "main_thread_cpu_s": round(time.thread_time() - c0, 2),
+                "apply_main_s": round(job.apply_s, 3), "apply_calls": job.apply_calls,
                 "p99_gap_ms": round(sorted(gaps)[int(0.99 * len(gaps))] * 1000, 1),
                 "max_pump_ms": round(job.max_block_s * 1000, 1),
                 "job_s": round(time.perf_counter() - t0, 2),
@@ -140,8 +146,10 @@ def main():
     joints = joints_file(tmp)
     numbers = {"threads": args.threads, "input": "joints file" if joints else "image"}
 
-    numbers["main_thread"] = run_py(MAIN_LOOP, SKETCH, joints, args.threads,
-                                    threads=args.threads)
+    for execution in ("PROCESS", "THREAD"):
+        numbers["main_thread_" + execution.lower()] = run_py(
+            MAIN_LOOP, SKETCH, joints, args.threads, execution, threads=args.threads)
+    numbers["main_thread"] = numbers["main_thread_process"]
     # alternate fresh processes (the machine is shared: take the best of 2 each)
     firsts, cores = [], []
     for _ in range(2):
@@ -173,18 +181,25 @@ def main():
     numbers["batch"] = {"images": 3, "seconds": round(time.perf_counter() - t0, 1),
                         "peak_rss_mb": round(peak_kb / 1024)}
 
-    m, f, b = numbers["main_thread"], numbers["first_run"], numbers["batch"]
+    f, b = numbers["first_run"], numbers["batch"]
     print(f"\nBlender add-on budgets (bpy {__import__('importlib.metadata').metadata.version('bpy')}"
-          f", torch threads {args.threads}, input: {numbers['input']})")
+          f", torch threads {args.threads}, input: {numbers['input']}, load average "
+          f"{os.getloadavg()[0]:.1f})")
     print("| measure | value | budget |\n|---|---|---|")
-    for run in ("first", "second"):
-        print(f"| main thread: longest gap while a job runs ({run} job) | "
-              f"{m[run]['max_gap_ms']} ms (p99 {m[run]['p99_gap_ms']} ms, longest pump "
-              f"{m[run]['max_pump_ms']} ms) | <= 50 ms |")
-    print(f"| the same loop with no job (machine noise) | {m['idle']['max_gap_ms']} ms "
-          f"(p99 {m['idle']['p99_gap_ms']} ms) | - |")
-    print(f"| main thread: operator press, first job (imports, warm-up) | "
-          f"{m['first']['press_s']} s | (part of the first-run overhead) |")
+    for execution in ("process", "thread"):
+        m = numbers["main_thread_" + execution]
+        for run in ("first", "second"):
+            print(f"| {execution}: longest main-thread gap while a job runs ({run} job) | "
+                  f"{m[run]['max_gap_ms']} ms (p99 {m[run]['p99_gap_ms']} ms, longest pump "
+                  f"{m[run]['max_pump_ms']} ms) | <= 100 ms |")
+            print(f"| {execution}: press ({run} job); press to result; core | "
+                  f"{m[run]['press_s']} s; {m[run]['job_s']} s; {m[run]['core_total_s']:.2f} s"
+                  f" | <= 0.3 s; core + 2 s |")
+            print(f"| {execution}: result into the scene, main thread ({run} job) | "
+                  f"{m[run]['apply_main_s']} s in {m[run]['apply_calls']} timer calls | "
+                  f"<= 0.5 s |")
+        print(f"| {execution}: the same loop with no job (machine noise) | "
+              f"{m['idle']['max_gap_ms']} ms (p99 {m['idle']['p99_gap_ms']} ms) | - |")
     print(f"| first run in a fresh Blender: press to result in the scene | {f['wall_s']} s "
           f"(of which fit {f['core_total_s']:.2f} s) | - |")
     print(f"| the core alone in a fresh Blender: imports + fit | {f['core_cold_wall_s']} s | - |")

@@ -1,21 +1,44 @@
-"""GUI check of the add-on in a real Blender window (timers fire, the job runs threaded).
+"""GUI check of the add-on in a real Blender window (timers fire, the job runs off the main thread).
 
-Run by hand (Debian's Blender 3.4 as a legacy add-on, under Xvfb):
+Run by hand (Debian's Blender 3.4 as a legacy add-on, under Xvfb; imagemagick for the
+screenshots):
 
-    apt-get install -y --no-install-recommends blender xvfb libgl1-mesa-dri xauth python3-numpy
+    apt-get install -y --no-install-recommends blender xvfb libgl1-mesa-dri xauth python3-numpy \\
+        imagemagick
     mkdir -p /tmp/s2p_scripts/addons && ln -sfn $PWD/sketch2pose_addon /tmp/s2p_scripts/addons/
     BLENDER_USER_SCRIPTS=/tmp/s2p_scripts S2P_OUT=/tmp/s2p_gui xvfb-run -a \\
         -s "-screen 0 1600x900x24" blender --factory-startup --enable-event-simulate \\
         --python tests/bench/gui_check.py
 
-It enables the add-on, presses "Pose from Sketch" on sketch2pose_addon/examples/char1.png through the event
-loop, measures how late a 10 ms main-thread timer gets while the job runs (the longest the UI
-is blocked), checks one undo step removes the whole result and redo brings it back, sets a
-hand preset and a head turn, and writes to $S2P_OUT: gui_panel.png (screenshot of the window
-with the Sketch2Pose tab), render_front.png / render_side.png (workbench) and gui_check.json.
+Environment: ``S2P_SKETCH`` the drawing (default: sketch2pose_addon/examples/char1.png scaled to
+250 px on its longer side, written to $S2P_OUT), ``S2P_JOINTS=1`` fits char1's hand-made joints
+instead of running the sketch networks, ``S2P_PRESSES`` how many presses (default 2: the first
+in a fresh Blender, then one with everything loaded).
+
+What it does: enables the add-on, opens the Sketch2Pose tab, waits until Blender has settled
+(an idle Blender 3.4 with software GL under Xvfb blocks its main thread for 0.7-2 s at a time
+during its first ~12 s), records 3 s of an idle 10 ms timer (the drawing's own noise), then
+presses "Pose from Sketch" through the operator and measures:
+
+- ``press_s``: how long the press held the main thread; the panel's stage right after it and a
+  screenshot of the whole screen then (``gui_loading_<n>.png``, imagemagick ``import``);
+- ``press_to_posed_s``: press to the result in the scene, next to the core's own time
+  (``timings_s.total``: load + networks + fit, imports excluded);
+- ``apply_main_s``: main-thread time of the add-on's timer calls from the result's arrival to the
+  end (the scene update), and their count;
+- the 10 ms timer's gaps while the job runs, each split into the add-on's own main-thread time
+  inside it (its timer calls; the rest is Blender drawing and the event loop):
+  ``max_gap_ms`` and ``max_addon_ms_in_a_gap``;
+- CPU: the Blender process and the worker process (``/proc``), the main thread
+  (``time.thread_time``), and the load average.
+
+Then one undo step removes the whole result and redo brings it back, a hand preset and a head
+turn are set, and it writes to $S2P_OUT: gui_panel.png (the window with the panel, after the
+result), render_front.png / render_side.png (workbench) and gui_check.json.
 """
 import json
 import os
+import subprocess
 import sys
 import time
 import traceback
@@ -27,17 +50,37 @@ import bpy
 ROOT = Path(__file__).resolve().parent.parent.parent
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui"))
 OUT.mkdir(parents=True, exist_ok=True)
-SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
-report = {"blender": bpy.app.version_string, "python": sys.version.split()[0]}
+EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
+USE_JOINTS = os.environ.get("S2P_JOINTS") == "1"
+PRESSES = int(os.environ.get("S2P_PRESSES", "2"))
+GAP_S = 0.1        # the budget for one main-thread block
+report = {"blender": bpy.app.version_string, "python": sys.version.split()[0],
+          "input": "joints file" if USE_JOINTS else "sketch networks", "presses": []}
+
+
+def sketch_path() -> Path:
+    if os.environ.get("S2P_SKETCH"):
+        return Path(os.environ["S2P_SKETCH"])
+    path = OUT / "char1_250.png"
+    img = bpy.data.images.load(str(EXAMPLE))
+    w, h = img.size
+    s = 250 / max(w, h)
+    img.scale(round(w * s), round(h * s))
+    img.filepath_raw, img.file_format = str(path), "PNG"
+    img.save()
+    bpy.data.images.remove(img)
+    return path
 
 
 def joints_file():
-    ann = json.loads((ROOT / "sketch2pose_addon" / "examples" / "char1.annotation.json").read_text())["keypoints"]
+    ann = json.loads((ROOT / "sketch2pose_addon" / "examples"
+                      / "char1.annotation.json").read_text())["keypoints"]
     names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
              "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
              "left_ankle", "right_hip", "right_knee", "right_ankle")
     path = OUT / "char1_joints.json"
-    path.write_text(json.dumps({"keypoints": {n: ann[n] for n in names}}))
+    path.write_text(json.dumps({"keypoints": {n: ann[n] for n in names},
+                                "image": {"width": 508, "height": 602}}))
     return path
 
 
@@ -47,6 +90,25 @@ def view3d():
                key=lambda a: a.width * a.height)
     region = next(r for r in area.regions if r.type == "WINDOW")
     return win, area, region
+
+
+def screenshot(name):
+    """The whole X screen, taken by imagemagick in its own process (the main thread goes on)."""
+    try:
+        return subprocess.Popen(["import", "-window", "root", str(OUT / name)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:
+        report.setdefault("notes", []).append("no imagemagick: no screenshot " + name)
+        return None
+
+
+def cpu_of(pid):
+    """User + system CPU seconds of a process (Linux /proc)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def finish(ok=True):
@@ -60,18 +122,52 @@ class Check:
     def __init__(self):
         self.state = "start"
         self.ticks = []
-        self.job_seen = False
-        self.t_press = None
-        self.events = []
+        self.calls = []            # (start, end, thread CPU s, phase) of each add-on timer call
+        self.press = None
+        self.n = 0
+        self.t_settle = None
 
-    def note(self, what):
-        if self.t_press is not None:
-            self.events.append((round(time.perf_counter() - self.t_press, 2), what))
+    def watch_draws(self):
+        """Time stamps of the 3D viewport's and the sidebar's draws (draw handlers): which
+        gaps are Blender drawing."""
+        self.draws = []
+
+        def pre(kind):
+            self.draws.append([kind, time.perf_counter(), None])
+
+        def post(kind):
+            if self.draws and self.draws[-1][0] == kind and self.draws[-1][2] is None:
+                self.draws[-1][2] = time.perf_counter()
+        sv = bpy.types.SpaceView3D
+        sv.draw_handler_add(pre, ("view",), "WINDOW", "PRE_VIEW")
+        sv.draw_handler_add(post, ("view",), "WINDOW", "POST_PIXEL")
+        sv.draw_handler_add(pre, ("sidebar",), "UI", "POST_PIXEL")
 
     # a 10 ms timer: how late it fires is how long the main thread was blocked
     def heartbeat(self):
         self.ticks.append(time.perf_counter())
-        return 0.01 if self.state in ("running", "start") else None
+        return 0.01 if self.state not in ("done",) else None
+
+    def wrap_pump(self):
+        """Time every call of the add-on's timer callback (what the add-on does on the main
+        thread while a job runs)."""
+        from sketch2pose_addon import operators
+        inner = operators.pump_job
+
+        def pump_job():
+            job = operators.current_job()
+            phase = "apply" if job is not None and getattr(job, "steps", None) is not None \
+                else "wait"
+            t0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return inner()
+            finally:
+                t1 = time.perf_counter()
+                if phase == "wait" and job is not None and getattr(job, "steps", None) is not None:
+                    phase = "apply"          # the result arrived in this call
+                self.calls.append((t0, t1, time.thread_time() - c0, phase))
+        pump_job.__wrapped__ = inner
+        operators.pump_job = pump_job
 
     def step(self):
         try:
@@ -82,71 +178,151 @@ class Check:
             finish(False)
             return None
 
+    def gaps(self, t_from, t_to):
+        ticks = [t for t in self.ticks if t_from <= t <= t_to]
+        return [(a, b) for a, b in zip(ticks, ticks[1:])]
+
     def _step(self):
         from sketch2pose_addon import operators
         win, area, region = view3d()
         s = bpy.context.scene.sketch2pose
+        status = bpy.context.window_manager.sketch2pose_job
         if self.state == "start":
-            # close the splash screen with a click in the viewport
+            # close the splash screen with a click in the viewport, open the sidebar
             x, y = area.x + area.width // 3, area.y + area.height // 3
             win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
             win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
             win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
             area.spaces[0].show_region_ui = True
-            self.state = "tab0"
-            return 0.5
-        if self.state == "tab0":
-            self.click_tab(win, area)
-            self.state = "press"
-            return 0.5
-        if self.state == "press":
             for ob in list(bpy.data.objects):       # an empty scene, the factory cube gone
                 bpy.data.objects.remove(ob)
-            report["objects_before"] = len(bpy.data.objects)
-            s.image_path = str(SKETCH)
-            s.keypoints_path = str(joints_file())     # deterministic: the hand-made joints
-            bpy.ops.ed.undo_push(message="before")
-            with bpy.context.temp_override(window=win, area=area, region=region):
-                self.t_press = time.perf_counter()
-                r = bpy.ops.sketch2pose.pose_from_sketch("INVOKE_DEFAULT")
-            report["operator_returned_s"] = round(time.perf_counter() - self.t_press, 3)
-            report["operator"] = sorted(r)
-            self.state = "running"
+            s.image_source = "FILE"
+            s.image_path = str(sketch_path())
+            s.keypoints_path = str(joints_file()) if USE_JOINTS else ""
+            report["sketch"] = s.image_path
+            self.state = "tab"
+            return 0.5
+        if self.state == "tab":
+            self.click_tab(win, area)
             bpy.app.timers.register(self.heartbeat, first_interval=0.01)
+            self.t_settle = time.perf_counter()
+            self.state = "settle"
+            return 0.5
+        if self.state == "settle":
+            # Blender's own start-up turbulence: wait for 3 s without a 50 ms gap (at most 60 s)
+            now = time.perf_counter()
+            recent = self.gaps(now - 3.0, now)
+            calm = recent and max(b - a for a, b in recent) < 0.05 and \
+                recent[0][0] < now - 2.9
+            if calm or now - self.t_settle > 60:
+                report["settle_s"] = round(now - self.t_settle, 1)
+                self.t_idle = now
+                self.state = "idle"
+                return 3.0
+            return 0.2
+        if self.state == "idle":
+            now = time.perf_counter()
+            g = [b - a for a, b in self.gaps(self.t_idle, now)]
+            report["idle"] = {"max_gap_ms": round(max(g) * 1000, 1),
+                              "p99_gap_ms": round(sorted(g)[int(0.99 * len(g))] * 1000, 1),
+                              "ticks": len(g)}
+            self.wrap_pump()
+            self.watch_draws()
+            self.state = "press"
+            return 0.1
+        if self.state == "press":
+            self.n += 1
+            bpy.ops.ed.undo_push(message="before")
+            p = {"n": self.n, "load_average": [round(x, 2) for x in os.getloadavg()],
+                 "objects_before": len(bpy.data.objects)}
+            self.calls = []
+            self.draws = []
+            self.cpu0 = (time.process_time(), time.thread_time())
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                t0 = time.perf_counter()
+                r = bpy.ops.sketch2pose.pose_from_sketch("INVOKE_DEFAULT")
+                self.t_press = t0
+            p["press_s"] = round(time.perf_counter() - t0, 3)
+            p["operator"] = sorted(r)
+            p["stage_after_press"] = status.stage
+            job = operators.current_job()
+            worker = getattr(job, "worker", None) if job is not None else None
+            self.worker_pid = getattr(getattr(worker, "proc", None), "pid", None)
+            self.worker_cpu0 = cpu_of(self.worker_pid) if self.worker_pid else None
+            p["worker_process"] = self.worker_pid is not None
+            p["stages"] = [status.stage]
+            self.press = p
+            self.shot = None
+            self.state = "running"
             return 0.05
         if self.state == "running":
+            p = self.press
             job = operators.current_job()
-            self.note("step " + bpy.context.window_manager.sketch2pose_job.stage)
             if job is not None:
-                self.job_seen = True
-                report.setdefault("stages", [])
-                st = bpy.context.window_manager.sketch2pose_job.stage
-                if st and st not in report["stages"]:
-                    report["stages"].append(st)
-                if "running_screenshot" not in report and \
-                        bpy.context.window_manager.sketch2pose_job.progress > 0.3:
-                    with bpy.context.temp_override(window=win, area=area):
-                        bpy.ops.screen.screenshot(filepath=str(OUT / "gui_running.png"))
-                    report["running_screenshot"] = True
-                return 0.05
-            self.state = "done"
-            report["press_to_result_s"] = round(time.perf_counter() - self.t_press, 3)
-            gaps = [b - a for a, b in zip(self.ticks, self.ticks[1:])]
-            top = sorted(zip(gaps, self.ticks), reverse=True)[:5]
-            report["longest_gaps"] = [(round(a - self.t_press, 2), round(g * 1000))
-                                      for g, a in top]
-            report["events"] = self.events
-            report["heartbeat_ticks"] = len(gaps)
-            report["max_main_thread_gap_ms"] = round(max(gaps) * 1000, 1) if gaps else None
-            report["p99_gap_ms"] = round(sorted(gaps)[int(len(gaps) * 0.99)] * 1000, 1) \
-                if gaps else None
-            report["message"] = bpy.context.window_manager.sketch2pose_job.message
+                if status.stage and status.stage != p["stages"][-1]:
+                    p["stages"].append(status.stage)
+                    p.setdefault("stage_at_s", []).append(
+                        round(time.perf_counter() - self.t_press, 2))
+                if self.shot is None and time.perf_counter() - self.t_press > 0.15:
+                    p["stage_in_loading_screenshot"] = status.stage
+                    self.shot = screenshot(f"gui_loading_{self.n}.png")
+                return 0.02
+            now = time.perf_counter()
+            p["press_to_posed_s"] = round(now - self.t_press, 3)
+            p["message"] = status.message
             arm = s.armature
-            report["bones"] = len(arm.data.bones) if arm else 0
-            report["objects_after"] = len(bpy.data.objects)
+            p["bones"] = len(arm.data.bones) if arm else 0
+            p["objects_after"] = len(bpy.data.objects)
             from sketch2pose_addon import scene
-            res = scene.result_from_prop(arm)
-            report["core_total_s"] = res.timings_s.get("total")
+            res = scene.result_from_prop(arm) if arm else None
+            p["core_total_s"] = round(res.timings_s.get("total"), 3) if res else None
+            p["core_timings_s"] = {k: round(v, 3) for k, v in res.timings_s.items()} if res else {}
+            cpu = (time.process_time() - self.cpu0[0], time.thread_time() - self.cpu0[1])
+            p["blender_cpu_s"], p["main_thread_cpu_s"] = round(cpu[0], 2), round(cpu[1], 2)
+            if self.worker_pid:
+                c = cpu_of(self.worker_pid)
+                p["worker_cpu_s"] = round(c - self.worker_cpu0, 2) if c is not None else None
+            apply = [c for c in self.calls if c[3] == "apply"]
+            p["apply_main_s"] = round(sum(c[1] - c[0] for c in apply), 3)
+            p["apply_main_cpu_s"] = round(sum(c[2] for c in apply), 3)
+            p["apply_calls"] = len(apply)
+            p["apply_span_s"] = round(apply[-1][1] - apply[0][0], 3) if apply else None
+            p["addon_timer_calls"] = len(self.calls)
+            p["addon_timer_main_s"] = round(sum(c[1] - c[0] for c in self.calls), 3)
+            p["longest_addon_call_ms"] = round(max((c[1] - c[0] for c in self.calls),
+                                                   default=0) * 1000, 1)
+            # gaps of the 10 ms timer, from the press (its own block included) to the result
+            gaps = self.gaps(self.t_press - 0.011, now)
+            press_end = self.t_press + p["press_s"]
+
+            def addon_in(a, b):
+                t = sum(max(0.0, min(b, c[1]) - max(a, c[0])) for c in self.calls)
+                return t + max(0.0, min(b, press_end) - max(a, self.t_press))
+            rows = sorted(((b - a, addon_in(a, b), a) for a, b in gaps), reverse=True)
+            p["max_gap_ms"] = round(rows[0][0] * 1000, 1) if rows else None
+            p["p99_gap_ms"] = round(sorted(r[0] for r in rows)[int(0.99 * len(rows))] * 1000,
+                                    1) if rows else None
+            p["max_addon_ms_in_a_gap"] = round(max(r[1] for r in rows) * 1000, 1) \
+                if rows else None
+            p["gaps_over_100ms"] = len([r for r in rows if r[0] > GAP_S])
+            def draws_in(a, b):
+                return sum(1 for d in self.draws if a <= d[1] <= b and d[0] == "view")
+            p["longest_gaps"] = [{"at_s": round(a - self.t_press, 2), "gap_ms": round(g * 1000),
+                                  "addon_ms": round(ad * 1000),
+                                  "viewport_draws": draws_in(a, a + g)}
+                                 for g, ad, a in rows[:6]]
+            p["viewport_draws"] = sum(1 for d in self.draws if d[0] == "view")
+            p["viewport_draw_at_s"] = [round(d[1] - self.t_press, 2) for d in self.draws
+                                       if d[0] == "view"][:20]
+            p["sidebar_draws"] = sum(1 for d in self.draws if d[0] == "sidebar")
+            if self.worker_pid:
+                job_worker = getattr(operators, "_WORKER", None)
+                p["worker_info"] = getattr(job_worker, "info", None)
+            report["presses"].append(p)
+            self.shot_after = screenshot(f"gui_result_{self.n}.png")
+            self.state = "press" if self.n < PRESSES else "undo"
+            return 1.0
+        if self.state == "undo":
             # one undo step removes the whole result, redo brings it back
             with bpy.context.temp_override(window=win, area=area, region=region):
                 bpy.ops.ed.undo()
@@ -167,13 +343,10 @@ class Check:
             r3d.view_location = (0, 0, 0.2)
             r3d.view_distance = 2.6
             space.shading.type = "SOLID"
-            self.state = "tab"
-            return 0.5
-        if self.state == "tab":
-            self.click_tab(win, area)
             self.state = "shot"
-            return 0.5
+            return 1.0
         if self.state == "shot":
+            self.state = "done"
             with bpy.context.temp_override(window=win, area=area):
                 bpy.ops.screen.screenshot(filepath=str(OUT / "gui_panel.png"))
             self.render()
@@ -220,7 +393,7 @@ def main():
     check = Check()
     bpy.app.timers.register(check.step, first_interval=1.0)
     bpy.app.timers.register(lambda: finish(False) if check.state != "done" else None,
-                            first_interval=240)
+                            first_interval=300)
 
 
 main()
