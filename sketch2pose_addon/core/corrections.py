@@ -42,6 +42,8 @@ DEPTH_MARGIN = math.sin(math.radians(10.0))  # a constrained bone tilts at least
 DEPTH_WEIGHT = 100.0                         # hinge weight: well above Eq. 4's terms
 FACING_CONFIDENT = 0.75                      # the network's facing is used from this on
 FACING_ENERGY_SCALE = 0.02                   # Eq. 4 energy: 0.02 lower -> confidence 0.73
+FACING_MARGIN = 0.02      # the mirrored reading wins only this much lower (char1, paper
+#                           quality: 0.014 lower, yet drawn facing the viewer)
 AMBIGUOUS_MIN = math.sin(math.radians(15.0))  # limbs at least this far out of the screen
 LIMB_JOINTS = ("left_elbow", "left_wrist", "right_elbow", "right_wrist",
                "left_knee", "left_ankle", "right_knee", "right_ankle")

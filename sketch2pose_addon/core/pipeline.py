@@ -184,14 +184,16 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     if (options.facing == "auto" and options.warm_start is None
             and (p is None or max(p, 1 - p) < corrections.FACING_CONFIDENT)):
         # no confident facing from the network: fit both readings, keep the one of lower
-        # energy (Eq. 4; ties go to the joints' own labels)
+        # energy (Eq. 4). The joints' own labels are evidence too (the network tells left from
+        # right by the drawing), so the mirrored reading must be lower by FACING_MARGIN.
         kw = dict(contacts_heatmap=contacts_heatmap, progress=progress, cancel=cancel,
                   image_path=image_path)
         own = pose_from_keypoints(keypoints, image_size, dataclasses.replace(
             options, facing=None), timings=timings, **kw)
         other = pose_from_keypoints(corrections.mirror_keypoints(keypoints), image_size,
                                     dataclasses.replace(options, facing=None), **kw)
-        diff = corrections.reading_energy(own) - corrections.reading_energy(other)
+        diff = (corrections.reading_energy(own) - corrections.FACING_MARGIN
+                - corrections.reading_energy(other))
         best = other if diff > 0 else own
         best.extras["facing"] = {
             "value": best.extras["facing"]["value"], "source": "energy",
