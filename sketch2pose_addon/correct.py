@@ -5,11 +5,13 @@ Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
 ``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
 
-Each re-solve is warm-started from the shown pose (``core.corrections``) and runs on the main
-thread: it takes well under a second (tests/bench/README.md), less than the round trip of a
-background job. The result goes into the scene through ``scene.apply_result_steps``, as a fit
-does. A bone is pinned by its ``sketch2pose_pinned`` flag (Pose Mode, the panel's Pin): a
-re-solve keeps its rotation as the artist set it.
+Each re-solve is warm-started from the shown pose (``core.corrections``) and is a job the
+operator waits for (``operators.PoseJob`` calling ``correct_calls``: the warm worker process in
+the UI, in-process in the bpy module): under a second (tests/bench/README.md), so the operator
+holds the UI that long and its own undo step covers the change. The result goes into the scene
+through ``scene.apply_result_steps``, as a fit does. A bone is pinned by its
+``sketch2pose_pinned`` flag (Pose Mode, the panel's Pin): a re-solve keeps its rotation as the
+artist set it.
 
 The joints object is a mesh of the 18 keypoints (vertex i = ``KEYPOINT_NAMES[i]``) on the
 sketch; joints in its "Not Drawn" vertex group are fitted as not drawn. Leaving its Edit Mode
@@ -27,7 +29,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
 from . import operators, preferences, scene
 from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
-                               SKETCH_BONES, SMPLX_JOINT_NAMES, mirror_name)
+                               SKETCH_BONES, SMPLX_JOINT_NAMES)
 
 JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
@@ -57,7 +59,7 @@ def stored_result(arm):
 def pins_of(arm) -> dict:
     """The pinned bones' rotations, as SMPL-X local axis-angle (the inverse of
     ``scene.apply_pose``: R = C^T B Q B^T C)."""
-    from scipy.spatial.transform import Rotation
+    from mathutils import Matrix
     pins = {}
     for name in SMPLX_JOINT_NAMES[:22]:
         pb = arm.pose.bones.get(name)
@@ -66,20 +68,17 @@ def pins_of(arm) -> dict:
         B = np.array(pb.bone.matrix_local.to_3x3())
         Q = np.array(pb.matrix_basis.to_3x3())
         R = scene.C.T @ (B @ Q @ B.T) @ scene.C
-        pins[name] = Rotation.from_matrix(R).as_rotvec()
+        axis, angle = Matrix(R.tolist()).to_quaternion().to_axis_angle()
+        pins[name] = np.array(axis) * angle
     return pins
 
 
-def fit_options(context):
-    """The panel's fit settings as the core's FitOptions (as ``operators.make_request``)."""
-    import dataclasses
-    pipeline = operators.import_core(networks=False, contacts=False)
+def fit_options(context) -> dict:
+    """The panel's fit settings (``worker.fit_options`` makes the core's FitOptions)."""
     settings = context.scene.sketch2pose
-    wanted = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
-                  use_contacts=settings.use_contacts, quality=settings.quality.lower(),
-                  body_path=preferences.body_path(context))
-    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
-    return pipeline.FitOptions(**{k: v for k, v in wanted.items() if k in names})
+    return dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
+                use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                body_path=preferences.body_path(context))
 
 
 def keypoint_of_bone(bone_name: str) -> str | None:
@@ -208,42 +207,33 @@ def joints_edited(obj) -> bool:
 
 
 # ---------------------------------------------------------------------------------- applying
-def apply_result(context, result, seconds: float, message: str):
-    """Put a corrected result into the scene (as a fit does) and report it."""
+def _apply(job, context, value):
+    """The scene update of a correction job (``PoseJob.apply``): the result as a fit puts it,
+    then the pins, the joints mesh and the cycle of readings."""
     settings = context.scene.sketch2pose
-    correct = context.scene.sketch2pose_correct
-    rest = operators.rest_body(preferences.body_path(context), result.smplx.get("betas"))
-    arm = settings.armature
-    pinned = {pb.name for pb in arm.pose.bones if getattr(pb, "sketch2pose_pinned", False)}
+    job.result, job.rest = value["result"], value["rest"]
     image = settings.reference.data if settings.reference is not None else None
-    scene.run_steps(scene.apply_result_steps(context, settings, result, rest, image=image))
-    for name in pinned:                          # a rebuilt armature keeps the pins
-        pb = settings.armature.pose.bones.get(name)
-        if pb is not None:
-            pb.sketch2pose_pinned = True
+    arm = settings.armature
+    pinned = value.get("pinned")
+    if pinned is None:
+        pinned = [pb.name for pb in arm.pose.bones if getattr(pb, "sketch2pose_pinned", False)]
+    yield from scene.apply_result_steps(context, settings, job.result, job.rest, image=image)
+    arm = settings.armature
+    for pb in arm.pose.bones:                   # a rebuilt armature keeps the pins
+        pb.sketch2pose_pinned = pb.name in pinned
+    if value.get("texts") is not None:
+        arm[PROP_ALTERNATIVES] = json.dumps(value["texts"])
+        arm[scene.PROP_RESULT] = value["text"]
     if joints_object(context) is not None:
-        correct.joints = ensure_joints_edit(context, result, correct.joints)
-    correct.last_solve_s = seconds
-    status = context.window_manager.sketch2pose_job
-    status.message, status.message_is_error = f"{message} ({seconds:.2f} s)", False
-
-
-_TOWARD = {"toward": "toward the viewer", "away": "away from the viewer"}
-
-
-def _bone_label(joint: str) -> str:
-    names = {"elbow": "upper arm", "wrist": "forearm", "knee": "thigh", "ankle": "shin",
-             "toe": "foot", "shoulder": "shoulder", "hip": "hip"}
-    if joint == "neck":
-        return "torso"
-    if joint in ("head", "spine"):
-        return "head" if joint == "head" else "lower torso"
-    side, part = joint.split("_", 1)
-    return f"{side} {names.get(part, part)}"
+        context.scene.sketch2pose_correct.joints = ensure_joints_edit(
+            context, job.result, joints_object(context))
 
 
 class _CorrectionOperator:
-    """Shared poll and error handling: a result must be in the scene, no job running."""
+    """A correction: the core call (``correct_calls``) as a job the operator waits for (the
+    worker process in the UI; the bpy module runs it in-process), then the result into the
+    scene; the operator's own undo step covers all of it."""
+    call = ""
 
     @classmethod
     def poll(cls, context):
@@ -256,22 +246,35 @@ class _CorrectionOperator:
         return True
 
     def execute(self, context):
+        status = context.window_manager.sketch2pose_job
         arm = operators._result_armature(context)
         try:
-            operators.import_core(networks=False, contacts=context.scene.sketch2pose.use_contacts)
-            result = stored_result(arm)
-            t0 = time.perf_counter()
-            out, message = self.correct(context, arm, result)
-            if out is None:
-                return {"CANCELLED"}
-            apply_result(context, out, time.perf_counter() - t0, message)
-        except (InputError, ValueError, ImportError) as e:
-            status = context.window_manager.sketch2pose_job
+            kwargs = self.job_kwargs(context, arm)
+        except (InputError, ValueError) as e:
             status.message, status.message_is_error = str(e), True
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}
-        self.report({"INFO"}, context.window_manager.sketch2pose_job.message)
+        kwargs.update(text=arm[scene.PROP_RESULT], options=fit_options(context),
+                      pins=pins_of(arm))
+        job = operators.PoseJob(None, context.scene.name, call=f"correct_calls.{self.call}",
+                                kwargs=kwargs, apply=_apply,
+                                message=lambda j: j.value["message"], undo_message=None)
+        t0 = time.perf_counter()
+        try:
+            operators.start_job(job, "BLOCKING")
+        except (InputError, OSError) as e:
+            status.message, status.message_is_error = str(e), True
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        if job.outcome != "finished":
+            self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
+            return {"CANCELLED"}
+        context.scene.sketch2pose_correct.last_solve_s = time.perf_counter() - t0
+        self.report({"INFO"}, job.message)
         return {"FINISHED"}
+
+    def job_kwargs(self, context, arm) -> dict:
+        return {}
 
 
 class SKETCH2POSE_OT_flip_depth(_CorrectionOperator, bpy.types.Operator):
@@ -280,15 +283,13 @@ class SKETCH2POSE_OT_flip_depth(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.flip_depth"
     bl_label = "Flip Depth"
     bl_options = {"REGISTER", "UNDO"}
+    call = "flip_depth"
 
     joint: EnumProperty(name="Joint", items=DEPTH_ITEMS,
                         description="The keypoint the bone ends at (left_wrist = left forearm)")
 
-    def correct(self, context, arm, result):
-        from .core import corrections
-        out = corrections.flip_depth(result, self.joint, fit_options(context), pins=pins_of(arm))
-        value = corrections.depth_of(out.joints_3d, self.joint)
-        return out, f"Flipped the {_bone_label(self.joint)}: now {_TOWARD[value]}"
+    def job_kwargs(self, context, arm):
+        return {"joint": self.joint}
 
 
 class SKETCH2POSE_OT_flip_facing(_CorrectionOperator, bpy.types.Operator):
@@ -297,17 +298,7 @@ class SKETCH2POSE_OT_flip_facing(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.flip_facing"
     bl_label = "Flip Facing"
     bl_options = {"REGISTER", "UNDO"}
-
-    def correct(self, context, arm, result):
-        from .core import corrections
-        pins = pins_of(arm)
-        out = corrections.flip_facing(result, fit_options(context), pins=pins)
-        for pb in arm.pose.bones:           # pins follow the mirrored labels
-            if pb.name in pins:
-                pb.sketch2pose_pinned = False
-        for name in pins:
-            arm.pose.bones[mirror_name(name)].sketch2pose_pinned = True
-        return out, f"Facing {_TOWARD[out.extras['facing']['value']]}"
+    call = "flip_facing"
 
 
 class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
@@ -316,9 +307,10 @@ class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.refit"
     bl_label = "Refit"
     bl_options = {"REGISTER", "UNDO"}
+    call = "refit"
 
-    def correct(self, context, arm, result):
-        from .core import corrections
+    def job_kwargs(self, context, arm):
+        result = stored_result(arm)
         joints = joints_object(context)
         kp = np.asarray(result.keypoints, float)
         edited = set((result.extras or {}).get("edited_joints") or [])
@@ -328,52 +320,19 @@ class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
                 (new[:, 2] > 0) != (kp[:, 2] > 0))
             edited |= {KEYPOINT_NAMES[i] for i in np.nonzero(moved)[0]}
             kp = new
-        keep = corrections.held_depths(result, except_joints=tuple(edited) + tuple(
-            b for a, b in SKETCH_BONES if a in edited))
-        out = corrections.resolve(result, fit_options(context), keypoints=kp, pins=pins_of(arm),
-                                  keep=keep, rough_iterations=None)
-        if edited:
-            out.extras["edited_joints"] = sorted(edited)
-        return out, "Refitted" + (" (edited: " + ", ".join(
-            n.replace("_", " ") for n in sorted(edited)) + ")" if edited else "")
+        return {"keypoints": kp, "edited": sorted(edited)}
 
 
 class SKETCH2POSE_OT_next_solution(_CorrectionOperator, bpy.types.Operator):
-    """Show the next of the lowest-energy depth readings of the drawing (computed on the
-    first press from flips of the most foreshortened limbs)"""
+    """Show the next of the lowest-energy depth readings of the drawing (found on the first
+    press, from flips of the most foreshortened limbs: a few seconds)"""
     bl_idname = "sketch2pose.next_solution"
     bl_label = "Next Solution"
     bl_options = {"REGISTER", "UNDO"}
+    call = "next_solution"
 
-    def correct(self, context, arm, result):
-        from .core import corrections
-        current = arm[scene.PROP_RESULT]
-        texts = json.loads(arm.get(PROP_ALTERNATIVES) or "[]")
-        if current not in texts:
-            alts = corrections.alternatives(result, fit_options(context), pins=pins_of(arm))
-            texts = [current if r is result else scene.result_to_prop(r) for r in alts]
-            if current not in texts:
-                texts.insert(0, current)
-        if len(texts) < 2:
-            self.report({"INFO"}, "No other depth reading: every limb lies near the screen")
-            return None, ""
-        i = (texts.index(current) + 1) % len(texts)
-        out = _result_from_text(texts[i])
-        arm[PROP_ALTERNATIVES] = json.dumps(texts)
-        return out, f"Solution {i + 1} of {len(texts)}"
-
-
-def _result_from_text(text):
-    from .core.result import ContactRegion, PoseResult, check_smplx
-    d = json.loads(text)
-    kp = np.array([d["keypoints"].get(n, [0, 0, 0]) for n in KEYPOINT_NAMES], float)
-    j3 = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES], float)
-    return PoseResult(image_path=d["image"]["path"],
-                      image_size=(d["image"]["width"], d["image"]["height"]),
-                      keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
-                      contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float))
-                                for c in d.get("contacts", [])],
-                      timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
+    def job_kwargs(self, context, arm):
+        return {"texts": json.loads(arm.get(PROP_ALTERNATIVES) or "[]")}
 
 
 class SKETCH2POSE_OT_edit_joints(operators._ResultOperator, bpy.types.Operator):
@@ -501,7 +460,7 @@ def _auto_refit():
         win = ctx.window_manager.windows[0] if ctx.window_manager.windows else None
         kw = {"window": win} if win is not None else {}
         with ctx.temp_override(**kw):
-            bpy.ops.sketch2pose.refit()
+            bpy.ops.sketch2pose.refit("EXEC_DEFAULT", True)     # with its undo step
     except RuntimeError as e:
         print(f"Sketch2Pose: refit after edit: {e}")
     return None
