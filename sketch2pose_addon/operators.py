@@ -204,8 +204,15 @@ def apply_pose_payload(job, context, value):
     job.result, job.rest = value["result"], value["rest"]
     sc = bpy.data.scenes.get(job.scene_name)
     name = job.request.image_name if job.request is not None else None
-    return scene.apply_result_steps(context, sc.sketch2pose, job.result, job.rest,
-                                    image=bpy.data.images.get(name) if name else None)
+
+    def steps():
+        if job.prebuild is not None:          # the body mesh started while the core ran
+            yield from job.prebuild
+            job.prebuild = None
+        yield from scene.apply_result_steps(
+            context, sc.sketch2pose, job.result, job.rest,
+            image=bpy.data.images.get(name) if name else None, body=job.prebuilt_body())
+    return steps()
 
 
 def pose_message(job) -> str:
@@ -256,14 +263,19 @@ class PoseJob:
         self.apply_calls = 0
         self.arrived = None          # perf_counter when the result arrived
         self.blocking = False        # run_blocking: no undo step of its own
+        self.prebuild = None         # generator building the body mesh while the core runs
+        self.prebuilt = None
+        self.prebuilt_name = None    # that body object (outside the scene until the result)
 
     # where the core runs ------------------------------------------------------------
     def work(self):
         """Run the core call in this thread (THREAD and in-process BLOCKING)."""
         def progress(stage, fraction):
             self.events.put(("progress", stage, fraction))
+        def emit(kind, value):
+            self.events.put((kind, value))
         try:
-            value = worker.call(self.call, self.kwargs, progress, self.cancel_event)
+            value = worker.call(self.call, self.kwargs, progress, self.cancel_event, emit)
             if self.cancel_event.is_set():
                 raise Cancelled()
             self.events.put(("result", value))
@@ -344,6 +356,8 @@ class PoseJob:
                     # bpy.context is read at each step, inside that step's context override
                     self.steps = self.apply(self, ctx, self.value) or iter(())
                 status.stage, status.progress = "Scene", max(status.progress, 0.99)
+            elif kind == "rest":
+                self._start_prebuild(event[1])
             elif kind == "cancelled":
                 self._finish("cancelled", "Cancelled: the scene was not changed")
             elif kind == "error":
@@ -351,6 +365,12 @@ class PoseJob:
             elif kind == "fatal":
                 self._finish("error", preferences.torch_missing_message()
                              if event[1] == "torch" else str(event[1]))
+        if self.prebuild is not None and self.steps is None and self.outcome is None:
+            try:
+                if scene.run_steps(self.prebuild, budget_s):
+                    self.prebuild = None
+            except (ReferenceError, RuntimeError):   # its data went (an undo): build later
+                self.prebuild, self.prebuilt = None, None
         if self.steps is not None and self.outcome is None:
             with _context_override(self.scene_name):
                 done = scene.run_steps(self.steps, budget_s)
@@ -369,8 +389,45 @@ class PoseJob:
             _redraw()
         return self.outcome is not None
 
+    def _start_prebuild(self, rest):
+        """Build the skinned body mesh outside the scene while the core runs (its faces and
+        weights do not depend on the fit), when the scene has no body to reuse."""
+        sc = bpy.data.scenes.get(self.scene_name)
+        if self.apply is not apply_pose_payload or sc is None or \
+                scene.existing_body(sc.sketch2pose.body) is not None:
+            return
+        self.prebuilt = scene.body_mesh_steps(None, rest, None)
+        self.prebuild = (self._prebuilt_name(obj) for obj in self.prebuilt)
+
+    def _prebuilt_name(self, obj):
+        self.prebuilt_name = obj.name if obj is not None else self.prebuilt_name
+        return obj
+
+    def prebuilt_body(self):
+        """The body object built while the core ran, or None."""
+        if self.prebuild is not None or not self.prebuilt_name:
+            return None
+        obj = bpy.data.objects.get(self.prebuilt_name)
+        return obj if obj is not None and obj.get(scene.PROP_BODY_WEIGHTS) else None
+
+    def _drop_prebuilt(self):
+        """Remove a prebuilt body that did not go into the scene (cancel, error)."""
+        self.prebuild = None
+        obj = bpy.data.objects.get(self.prebuilt_name) if self.prebuilt_name else None
+        if obj is not None and obj.users == 0:
+            mesh = obj.data
+            bpy.data.objects.remove(obj)
+            if mesh is not None and mesh.users == 0:
+                bpy.data.meshes.remove(mesh)
+        self.prebuilt_name = None
+
     def _finish(self, outcome, message):
         self.outcome, self.message = outcome, message
+        if outcome != "finished":
+            try:
+                self._drop_prebuilt()
+            except ReferenceError:
+                pass
         if getattr(self, "_switch_interval", None):
             sys.setswitchinterval(self._switch_interval)
         status = _status()

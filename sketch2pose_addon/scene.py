@@ -448,25 +448,34 @@ def ensure_joints_2d(coll, result: PoseResult, obj=None):
     return obj
 
 
+def existing_body(body_obj):
+    """``body_obj`` when it is still a mesh object (the previous result's body), else None."""
+    if body_obj is None or body_obj.name not in bpy.data.objects or body_obj.type != "MESH":
+        return None
+    return body_obj
+
+
 def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
-                       image=None):
+                       image=None, body=None):
     """Generator: put a result into the scene, a slice per step (the timer pump calls
     ``next`` until it is exhausted; background mode runs it to the end at once).
 
     What takes long (a new body mesh and its 55 vertex groups, the sketch image) is built in
     slices outside the scene; then one slice links it all, builds the bones and poses them,
-    so the viewport redraws once for the whole result, not once per slice.
+    so the viewport redraws once for the whole result, not once per slice. ``body``: a body
+    object built beforehand (outside the scene, while the core ran) for a scene with none.
 
     Reuses the previous result's objects (pointers in ``settings``): a re-run replaces the
     pose instead of piling up objects.
     """
     scene = context.scene
     body_obj = None
-    for body_obj in body_mesh_steps(None, rest, settings.body):
-        yield
+    for body_obj in body_mesh_steps(None, rest, existing_body(settings.body) or body):
+        if body is None:
+            yield
     if image is None:
         image = bpy.data.images.load(result.image_path, check_existing=True)
-    yield
+        yield
     coll = ensure_collection(scene)
     for obj in (settings.armature, settings.body, settings.reference, settings.joints_2d):
         # deleted in the outliner, the object lives on through our pointer: bring it back

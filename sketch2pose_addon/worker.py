@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 import io
 import os
 import pickle
@@ -152,14 +153,22 @@ def pose_payload(result, body_path) -> dict:
 
 
 # ---------------------------------------------------------------------------------- calls
-def run_pose(request: PoseRequest, progress=None, cancel=None) -> dict:
+def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dict:
     """The panel's pose job: read the sketch (and the joints file), fit, and the rest body.
 
-    Raises InputError for bad input and Cancelled when ``cancel`` is set."""
+    ``emit("rest", RestBody)`` first sends the body's mean shape, so that the scene can build
+    the skinned mesh while the fit runs. Raises InputError for bad input and Cancelled when
+    ``cancel`` is set."""
     from .core import image_io, pipeline
     from .core.errors import Cancelled
     report = progress or (lambda stage, fraction: None)
     report("load", 0.0)
+    body_path = request.body_path
+    if emit is not None:
+        try:
+            emit("rest", rest_body(body_path, None))
+        except Exception:   # a broken body file: the fit names it
+            pass
     path = request.image_path
     if request.image_pixels is not None:
         path = _pixels_to_file(request.image_pixels)
@@ -191,9 +200,13 @@ def resolve(name: str):
     return getattr(importlib.import_module(f"{PACKAGE}.{module}"), attr)
 
 
-def call(name: str, kwargs: dict, progress=None, cancel=None):
-    """Run one job's core function (in this process)."""
-    return resolve(name)(**kwargs, progress=progress, cancel=cancel)
+def call(name: str, kwargs: dict, progress=None, cancel=None, emit=None):
+    """Run one job's core function (in this process). A function with an ``emit`` parameter
+    also gets ``emit(kind, value)``, which sends an event to the job before the result."""
+    fn = resolve(name)
+    if emit is not None and "emit" in inspect.signature(fn).parameters:
+        kwargs = dict(kwargs, emit=emit)
+    return fn(**kwargs, progress=progress, cancel=cancel)
 
 
 # ---------------------------------------------------------------------------------- warm-up
@@ -358,8 +371,10 @@ def serve(parent_package: str) -> None:
             if stage != last[0] or now - last[1] >= PROGRESS_EVERY_S:
                 last[0], last[1] = stage, now
                 chan.send(("progress", job_id, stage, float(fraction)))
+        def emit(kind, value, job_id=job_id):
+            chan.send((kind, job_id, value))
         try:
-            value = call(name, kwargs, progress, cancel)
+            value = call(name, kwargs, progress, cancel, emit)
             if cancel.is_set():
                 raise Cancelled()
             chan.send(("result", job_id, value))

@@ -139,6 +139,8 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--networks", action="store_true",
                     help="detect the joints with the sketch networks instead of the joints file")
+    ap.add_argument("--main-thread-only", action="store_true",
+                    help="only part 1 (the main thread while a job runs)")
     args = ap.parse_args()
     global NETWORKS
     NETWORKS = args.networks
@@ -150,6 +152,9 @@ def main():
         numbers["main_thread_" + execution.lower()] = run_py(
             MAIN_LOOP, SKETCH, joints, args.threads, execution, threads=args.threads)
     numbers["main_thread"] = numbers["main_thread_process"]
+    if args.main_thread_only:
+        print(json.dumps(numbers))
+        return
     # alternate fresh processes (the machine is shared: take the best of 2 each)
     firsts, cores = [], []
     for _ in range(2):
