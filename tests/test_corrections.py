@@ -327,6 +327,22 @@ def test_flip_depth_operator_flips_one_bone_and_undoes(posed):
     _undo_restores(before)
 
 
+def test_exported_result_records_the_choices(posed, tmp_path):
+    """The panel's SMPL-X export carries extras.depth / extras.facing, and the command line
+    and the batch take them from it as a joints file."""
+    import argparse
+    from sketch2pose_addon import cli
+    assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
+        "FINISHED"}
+    d = json.loads((tmp_path / "pose.json").read_text())
+    assert d["extras"]["depth"] == {"left_wrist": "away"}        # the flip above
+    assert d["extras"]["facing"]["value"] in ("toward", "away")
+    opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",
+                                 argparse.Namespace(facing=None))
+    assert opts.depth == {"left_wrist": "away"}
+    assert opts.facing == d["extras"]["facing"]["value"]
+
+
 def test_flip_facing_operator(posed):
     arm = _arm()
     bpy.ops.ed.undo_push(message="before facing")
