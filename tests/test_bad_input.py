@@ -330,6 +330,9 @@ def _pump_until(operators, job, predicate, timeout=120):
     while not predicate():
         assert time.perf_counter() - t0 < timeout, "the job did not get there"
         if operators.pump_job() is None:
+            # the timer returned None: Blender would drop it (background mode fires no timers)
+            if bpy.app.timers.is_registered(operators.pump_job):
+                bpy.app.timers.unregister(operators.pump_job)
             return False
         if job.thread is not None:
             job.thread.join(0.01)
