@@ -251,3 +251,26 @@ def test_network_recovered_from_the_onnx_file_reproduces_it():
     x = np.random.default_rng(0).random((2, 1, NET_H, NET_W), dtype=np.float32)
     x[1] = (x[1] > 0.93)
     assert check_against_onnx(net, MODEL, x) < 1e-4
+
+
+def test_phone_photo_exif_orientation_is_applied(tmp_path):
+    """A JPEG whose EXIF says "rotate" (phone photos): loaded the way it is shown, for each of
+    the 8 orientations and both byte orders (OpenCV's own EXIF-aware decoder as reference)."""
+    from sketch2pose_addon.core.image_io import exif_orientation
+    ok, buf = cv2.imencode(".jpg", cv2.imread(str(EXAMPLE)), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    jpg = buf.tobytes()
+    for v in range(1, 9):
+        for order, o in (("MM", "big"), ("II", "little")):
+            tiff = (order.encode() + (42).to_bytes(2, o) + (8).to_bytes(4, o) + (1).to_bytes(2, o)
+                    + (0x0112).to_bytes(2, o) + (3).to_bytes(2, o) + (1).to_bytes(4, o)
+                    + v.to_bytes(2, o) + bytes(2) + bytes(4))
+            app1 = b"Exif\0\0" + tiff
+            data = jpg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpg[2:]
+            assert exif_orientation(data) == v
+            path = tmp_path / f"photo_{v}_{order}.jpg"
+            path.write_bytes(data)
+            shown = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            img = load_image(path)
+            assert img.shape == shown.shape, (v, order)
+            assert np.abs(img.astype(int) - shown).max() <= 1, (v, order)
+    assert exif_orientation(jpg) == 1 and exif_orientation(b"\x89PNG") == 1

@@ -134,21 +134,48 @@ def _gif_first_frame(path: Path):
     return frame if ok and frame is not None and frame.size else None
 
 
+def exif_orientation(data: bytes) -> int:
+    """The EXIF orientation tag (1-8) of a JPEG file's bytes; 1 when there is none."""
+    if data[:2] != b"\xff\xd8":
+        return 1
+    i = 2
+    while i + 4 <= len(data) and data[i] == 0xFF:
+        kind = data[i + 1]
+        if kind == 0xDA:                      # start of scan: no more metadata
+            break
+        if kind in (0x01, 0xD8) or 0xD0 <= kind <= 0xD7:
+            i += 2
+            continue
+        size = int.from_bytes(data[i + 2:i + 4], "big")
+        seg = data[i + 4:i + 2 + size]
+        if kind == 0xE1 and seg[:6] == b"Exif\0\0":
+            tiff = seg[6:]
+            order = {b"II": "little", b"MM": "big"}.get(tiff[:2])
+            if order is None or len(tiff) < 8:
+                return 1
+            ifd = int.from_bytes(tiff[4:8], order)
+            if ifd + 2 > len(tiff):
+                return 1
+            for k in range(int.from_bytes(tiff[ifd:ifd + 2], order)):
+                e = tiff[ifd + 2 + 12 * k:ifd + 14 + 12 * k]
+                if len(e) == 12 and int.from_bytes(e[:2], order) == 0x0112:
+                    v = int.from_bytes(e[8:10], order)
+                    return v if 1 <= v <= 8 else 1
+            return 1
+        i += 2 + size
+    return 1
+
+
 def _apply_exif_orientation(img: np.ndarray, data: bytes) -> np.ndarray:
     """Phone photos store rotation in EXIF; IMREAD_UNCHANGED ignores it, so apply it here."""
-    if data[:2] != b"\xff\xd8":
-        return img
-    try:
-        from PIL import Image
-        import io
-        orient = Image.open(io.BytesIO(data)).getexif().get(0x0112, 1)
-    except Exception:
+    orient = exif_orientation(data)
+    if orient == 1:
         return img
     cv2 = _cv2()
+    if orient in (5, 6, 7, 8):                # 90 degree turns (5, 7: with a mirror)
+        img = cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE if orient in (5, 6)
+                         else cv2.ROTATE_90_COUNTERCLOCKWISE)
+        return cv2.flip(img, 1) if orient in (5, 7) else img
     if orient == 3:
         return cv2.rotate(img, cv2.ROTATE_180)
-    if orient == 6:
-        return cv2.rotate(img, cv2.ROTATE_90_CLOCKWISE)
-    if orient == 8:
-        return cv2.rotate(img, cv2.ROTATE_90_COUNTERCLOCKWISE)
-    return img
+    return cv2.flip(img, 1 if orient == 2 else 0)   # 2: mirrored, 4: upside-down mirror
