@@ -40,7 +40,7 @@ from .worker import PoseRequest  # noqa: F401  (the request type, public here as
 
 PUMP_INTERVAL_S = 0.05      # timer period while the core runs
 APPLY_INTERVAL_S = 0.01     # timer period while the result goes into the scene
-APPLY_BUDGET_S = 0.06       # start no new slice after this much main-thread time in a tick
+APPLY_BUDGET_S = 0.05       # start no new slice after this much main-thread time in a tick
 SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
 REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"
@@ -203,12 +203,12 @@ def apply_pose_payload(job, context, value):
     """The default scene update of a job: ``value`` is ``worker.pose_payload``'s dict."""
     job.result, job.rest = value["result"], value["rest"]
     sc = bpy.data.scenes.get(job.scene_name)
-    name = job.request.image_name if job.request is not None else None
-
     def steps():
         if job.prebuild is not None:          # the body mesh started while the core ran
             yield from job.prebuild
             job.prebuild = None
+        name = job.request.image_name if job.request is not None else None
+        name = name or job.prebuilt_image
         yield from scene.apply_result_steps(
             context, sc.sketch2pose, job.result, job.rest,
             image=bpy.data.images.get(name) if name else None, body=job.prebuilt_body())
@@ -266,6 +266,8 @@ class PoseJob:
         self.prebuild = None         # generator building the body mesh while the core runs
         self.prebuilt = None
         self.prebuilt_name = None    # that body object (outside the scene until the result)
+        self.prebuilt_image = None   # the sketch's image, loaded then
+        self.image_is_new = False
 
     # where the core runs ------------------------------------------------------------
     def work(self):
@@ -397,7 +399,20 @@ class PoseJob:
                 scene.existing_body(sc.sketch2pose.body) is not None:
             return
         self.prebuilt = scene.body_mesh_steps(None, rest, None)
-        self.prebuild = (self._prebuilt_name(obj) for obj in self.prebuilt)
+        self.prebuild = self._prebuild_steps()
+
+    def _prebuild_steps(self):
+        for obj in self.prebuilt:
+            if obj is not None:
+                self.prebuilt_name = obj.name
+            yield
+        req = self.request
+        if req is not None and req.image_name is None and req.image_pixels is None and \
+                os.path.isfile(req.image_path):          # the sketch, read by Blender
+            existing = {im.name for im in bpy.data.images}
+            image = bpy.data.images.load(req.image_path, check_existing=True)
+            self.prebuilt_image = image.name
+            self.image_is_new = image.name not in existing
 
     def _prebuilt_name(self, obj):
         self.prebuilt_name = obj.name if obj is not None else self.prebuilt_name
@@ -420,6 +435,10 @@ class PoseJob:
             if mesh is not None and mesh.users == 0:
                 bpy.data.meshes.remove(mesh)
         self.prebuilt_name = None
+        image = bpy.data.images.get(self.prebuilt_image) if self.prebuilt_image else None
+        if image is not None and self.image_is_new and image.users == 0:
+            bpy.data.images.remove(image)
+        self.prebuilt_image = None
 
     def _finish(self, outcome, message):
         self.outcome, self.message = outcome, message
