@@ -353,7 +353,11 @@ def serve(parent_package: str) -> None:
                 cancels[msg[1]].set()
     threading.Thread(target=read, name="sketch2pose-requests", daemon=True).start()
 
-    info = _warm_worker()
+    try:
+        info = _warm_worker()
+    except Exception as e:     # a broken install: every call gets the reason
+        traceback.print_exc()
+        info = {"error": f"the pose core could not be loaded ({type(e).__name__}: {e})"}
     chan.send(("ready", info))
     while True:
         msg = jobs.get()
@@ -363,6 +367,9 @@ def serve(parent_package: str) -> None:
         cancel = cancels[job_id]
         if "fatal" in info:
             chan.send(("fatal", job_id, info["fatal"]))
+            continue
+        if "error" in info:
+            chan.send(("error", job_id, info["error"]))
             continue
         last = [None, 0.0]
 
@@ -532,7 +539,8 @@ def main(argv=None) -> int:
     parent = argv[argv.index("--parent-package") + 1] if "--parent-package" in argv \
         else PACKAGE
     serve(parent)
-    return 0
+    sys.stderr.flush()
+    os._exit(0)      # not through interpreter shutdown: the request reader sleeps in stdin
 
 
 if __name__ == "__main__":
