@@ -277,3 +277,90 @@ def test_bad_keypoints_raise_input_error():
         pipeline.pose_from_keypoints(few, IMAGE)
     with pytest.raises(InputError, match="mode"):
         pipeline.pose_from_keypoints(np.ones((18, 3)), IMAGE, pipeline.FitOptions(mode="x"))
+
+
+# ----------------------------------------------------------------------------- detected joints
+def test_parallel_weights_trust_long_confident_bones():
+    kp = np.zeros((18, 3))
+    kp[:, 2] = 1.0
+    rng = np.random.default_rng(3)
+    kp[:, :2] = rng.uniform(0, 400, (18, 2))
+    parents, valid = losses.drawn_bones(kp[:, 2] > 0)
+    assert np.allclose(losses.parallel_weights(kp, parents, valid), valid)   # exact joints
+    w = losses.parallel_weights(kp, parents, valid, noise=0.06)
+    length = np.linalg.norm(kp[[KEYPOINT_INDEX[b] for _, b in SKETCH_BONES], :2]
+                            - kp[parents, :2], axis=1)
+    order = np.argsort(length)
+    assert np.all(np.diff(w[order]) >= -1e-12), "longer drawn bones weigh more"
+    assert 0 < w.min() and w.max() < 1
+    kp[KEYPOINT_INDEX["left_wrist"], 2] = 0.3                # an unsure wrist
+    w2 = losses.parallel_weights(kp, parents, valid, noise=0.06)
+    i = SKETCH_BONES.index(("left_elbow", "left_wrist"))
+    assert w2[i] == pytest.approx(0.3 * w[i]) and np.allclose(np.delete(w2, i), np.delete(w, i))
+
+
+def test_robust_parallel_loss_is_bounded():
+    drawn = np.tile([[1.0, 0.0]], (len(SKETCH_BONES), 1))
+    valid = np.ones(len(SKETCH_BONES), bool)
+    e = []
+    for deg in (2.0, 10.0, 60.0, 90.0):
+        a = math.radians(deg)
+        b = torch.tensor([[math.cos(a), math.sin(a)]]).repeat(len(SKETCH_BONES), 1)[None]
+        e.append(losses.parallel_loss(b, drawn, valid, robust=0.2).item() / len(SKETCH_BONES))
+    assert e[0] == pytest.approx(math.sin(math.radians(2)) ** 2, rel=0.05)   # L2 near the line
+    assert e == sorted(e) and e[-1] < 0.2 ** 2                             # bounded by tau^2
+
+
+def test_depth_angle_loss_holds_bones_in_the_picture_plane():
+    b = torch.zeros(1, len(SKETCH_BONES), 3)
+    b[..., 1] = 1.0
+    w = np.zeros(len(SKETCH_BONES))
+    w[:3] = 1.0
+    sin_t = np.zeros(len(SKETCH_BONES))
+    assert losses.depth_angle_loss(b, sin_t, w).item() == pytest.approx(0, abs=1e-8)
+    b[0, 1] = torch.tensor([0.0, math.cos(0.1), math.sin(0.1)])           # 0.1 rad into depth
+    assert losses.depth_angle_loss(b, sin_t, w).item() == pytest.approx(math.sin(0.1) ** 2,
+                                                                         rel=1e-3)
+    sin_t[1] = math.sin(0.1)                                               # that lean is drawn
+    assert losses.depth_angle_loss(b, sin_t, w).item() == pytest.approx(0, abs=1e-6)
+
+
+def test_shown_foreshortening_reads_proportions_not_depth():
+    from sketch2pose_addon.core.foreshortening import (HEAD_BONES, TORSO_BONES,
+                                                       shown_foreshortening)
+    model = np.full(len(SKETCH_BONES), 0.3)
+    drawn = model * 200.0                     # 200 px per metre, all in the picture plane
+    valid = np.ones(len(SKETCH_BONES), bool)
+    legs = [SKETCH_BONES.index(b) for b in (("left_hip", "left_knee"), ("left_knee", "left_ankle"),
+                                            ("right_hip", "right_knee"),
+                                            ("right_knee", "right_ankle"))]
+    drawn[legs] *= 0.6                        # a cartoon's short legs: not the scale
+    drawn[HEAD_BONES[0]] *= 3.0               # a big head: in the picture plane
+    drawn[TORSO_BONES[1]] *= 0.5              # a torso drawn half as long: it leans
+    phi = shown_foreshortening(drawn, model, valid, TORSO_BONES + HEAD_BONES)
+    assert phi[HEAD_BONES[0]] == 1.0
+    assert phi[TORSO_BONES[0]] == pytest.approx(0.75) and phi[TORSO_BONES[1]] == pytest.approx(0.75)
+    assert np.all(np.delete(phi, TORSO_BONES + HEAD_BONES) == 0)
+
+
+def _char1_joints():
+    import json
+    from pathlib import Path
+    from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
+    ann = json.loads((Path(pipeline.__file__).parents[1] / "examples" /
+                      "char1.annotation.json").read_text())["keypoints"]
+    return np.array([list(ann[n]) + [1.0] if n in ann and not n.endswith("_toe") else [0, 0, 0]
+                     for n in KEYPOINT_NAMES], float)
+
+
+# Measured: torso lean -0.4 deg, head pitch -0.3 deg (before the proportion rule: -21.7 and
+# -33.4, the figure leaning back with the head thrown back).
+def test_cartoon_example_stands_upright():
+    from sketch2pose_addon.core.joint_names import SMPLX_INDEX
+    r = pipeline.pose_from_keypoints(_char1_joints(), (508, 602), pipeline.FitOptions())
+    J = r.joints_3d
+    t = J[SMPLX_INDEX["neck"]] - J[SMPLX_INDEX["pelvis"]]
+    h = J[SMPLX_INDEX["head"]] - J[SMPLX_INDEX["neck"]]
+    lean = math.degrees(math.atan2(t[2], t[1]))          # side view: + toward the viewer
+    pitch = math.degrees(math.atan2(h[2], h[1]))
+    assert abs(lean) < 5.0 and abs(pitch) < 10.0, (lean, pitch)

@@ -13,11 +13,25 @@ import numpy as np
 import torch
 
 from .errors import Cancelled
-from .foreshortening import target_foreshortening
-from .losses import (angle_prior, bone_vectors, foreshortening_loss, parallel_loss,
-                     parallel_weights, regularity_loss, regularity_targets, drawn_bones,
-                     BONE_CHILDREN, BONE_PARENTS)
+from .foreshortening import (HEAD_BONES, TORSO_BONES, shown_foreshortening,
+                             target_foreshortening)
+from .losses import (angle_prior, bone_vectors, depth_angle_loss, foreshortening_loss,
+                     parallel_loss, parallel_weights, regularity_loss, regularity_targets,
+                     drawn_bones, BONE_CHILDREN, BONE_PARENTS)
 from .rough_fit import KP_IDX, RoughFit, body_joints, smplx_params
+
+
+# The network's joints (tests/bench/README.md, "noisy"): E_parallel bone weights for a joint
+# error of 6 % of the figure's size (bounding-box diagonal) over a 0.2 rad tolerance, and a
+# Geman-McClure angle loss at sin = 0.2. Off for joints given by hand (exact: they cost 1 deg).
+DETECTION_NOISE = 0.06
+DETECTION_ROBUST = 0.2
+
+
+def noise_terms(keypoint_noise: float | None) -> dict:
+    """FinalTerms settings for joints placed with this expected error (x figure size)."""
+    noise = float(keypoint_noise or 0.0)
+    return {"parallel_noise": noise, "parallel_robust": DETECTION_ROBUST if noise > 0 else None}
 
 
 @dataclass
@@ -44,6 +58,10 @@ class FinalTerms:
     parallel_noise: float = 0.0           # expected joint error across a bone, x figure size
     parallel_tolerance: float = 0.2       # radians: the share a bone's direction gets
     parallel_robust: float | None = None  # Geman-McClure scale (sine of an angle), None: L2
+    shown_bones: tuple = TORSO_BONES + HEAD_BONES  # bones whose drawn length, against the
+    #   drawing's scale, caps their foreshortening (foreshortening.shown_foreshortening): a
+    #   torso or head not drawn short (a cartoon's big head) is not turned into depth
+    lambda_shown: float = 1.0             # E_f in angles on those bones (depth_angle_loss)
 
 
 def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
@@ -96,6 +114,12 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
         else rough_bones
     phi = target_foreshortening(phi_bones, valid, terms.foreshortening_transform,
                                 terms.subtract_min)
+    shown_w = np.zeros(len(phi))
+    if terms.shown_bones:
+        phi = np.maximum(phi, shown_foreshortening(np.linalg.norm(drawn, axis=-1), lengths,
+                                                   valid, terms.shown_bones))
+        shown_w[list(terms.shown_bones)] = terms.lambda_shown * valid[list(terms.shown_bones)]
+    sin_target = np.sqrt(np.clip(1.0 - phi ** 2, 0.0, 1.0))
     pairs, signs, feet = regularity_targets(drawn * rough.scale, valid,
                                             min_length=0.02, scope=terms.regularity_scope,
                                             feet=terms.regularity_feet)  # < 2 cm: unreliable
@@ -134,6 +158,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
                                               robust=terms.parallel_robust)
         if terms.foreshortening:
             parts["foreshortening"] = terms.lambda_f * foreshortening_loss(b2, lengths, phi, valid)
+        if terms.shown_bones and terms.foreshortening:
+            parts["depth_angle"] = depth_angle_loss(b3, sin_target, shown_w)
         if terms.regularity:
             parts["regularity"] = terms.lambda_reg * regularity_loss(b3, pairs, signs, feet)
         if terms.naturalness and not lifter_mode:
@@ -160,6 +186,8 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     with torch.no_grad():
         e, parts = energy()
         go, bp = pose_model()
+        if use_contacts:                 # each region's touching parts and final gap
+            contacts.measure(posed_mesh(body, go, bp, transl, True)[0])
     info = {k: float(v.sum()) for k, v in parts.items()}
     info["regularity_pairs"] = int(len(pairs))
     info["flat_feet"] = int(len(feet))

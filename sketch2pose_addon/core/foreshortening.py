@@ -55,3 +55,52 @@ def target_foreshortening(bones_3d, valid=None, transform: bool = True,
     phi[~valid] = 1.0
     return phi
 
+
+
+# Bone groups whose longest drawn bone tells the drawing's scale (pixels per metre of a bone in
+# the picture plane): the arms, the legs and the torso, measured against the body's bones.
+_BONE = {b: i for i, b in enumerate(SKETCH_BONES)}
+SCALE_GROUPS = (
+    tuple(_BONE[b] for b in (("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"),
+                             ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"))),
+    tuple(_BONE[b] for b in (("left_hip", "left_knee"), ("left_knee", "left_ankle"),
+                             ("right_hip", "right_knee"), ("right_knee", "right_ankle"))),
+    tuple(_BONE[b] for b in (("pelvis", "spine"), ("spine", "neck"))),
+)
+TORSO_BONES = SCALE_GROUPS[2]
+HEAD_BONES = (_BONE[("neck", "head")],)
+
+
+def drawn_scale(drawn_lengths, model_lengths, valid) -> float | None:
+    """Pixels per metre of a bone drawn in the picture plane, or None (too few bones).
+
+    Foreshortening only shortens, so each group's longest bone (drawn / body length) is the
+    closest to the picture plane; the median over the groups (arms, legs, torso) is robust to
+    one group drawn out of proportion (a cartoon's short legs) or turned into depth."""
+    d = np.asarray(drawn_lengths, float)
+    m = np.maximum(np.asarray(model_lengths, float), 1e-9)
+    ok = np.asarray(valid, bool)
+    per_group = []
+    for g in SCALE_GROUPS:
+        sel = [i for i in g if ok[i] and d[i] > 0]
+        if sel:
+            per_group.append(max(d[i] / m[i] for i in sel))
+    return float(np.median(per_group)) if len(per_group) >= 2 else None
+
+
+def shown_foreshortening(drawn_lengths, model_lengths, valid, bones) -> np.ndarray:
+    """phi (17,) that the drawing shows for ``bones``: their drawn length over the length the
+    drawing's scale gives them (clipped to 1; a bone drawn at or above its length is in the
+    picture plane); 0 for the other bones and when the scale is unknown."""
+    phi = np.zeros(len(SKETCH_BONES))
+    s = drawn_scale(drawn_lengths, model_lengths, valid)
+    if s is None:
+        return phi
+    d = np.asarray(drawn_lengths, float)
+    m = np.maximum(np.asarray(model_lengths, float), 1e-9)
+    idx = [i for i in bones if valid[i]]
+    phi[idx] = np.minimum(d[idx] / (m[idx] * s), 1.0)
+    torso = [i for i in TORSO_BONES if i in idx]
+    if len(torso) > 1:                 # the spine drawn: the torso as one line sets both
+        phi[torso] = min(d[torso].sum() / (m[torso].sum() * s), 1.0)
+    return phi

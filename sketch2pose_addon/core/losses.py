@@ -117,6 +117,15 @@ def foreshortening_loss(pred_bones2d, lengths, phi, valid, eps: float = 1e-12) -
     return _masked_sum((length2d - target) ** 2, valid)
 
 
+def depth_angle_loss(bones3d, sin_target, weights, eps: float = 1e-9) -> torch.Tensor:
+    """sum_i w_i (|sin beta_i| - sin beta*_i)^2, beta_i the angle of 3D bone i out of the
+    picture plane: E_f in angles. Unlike E_f on lengths (flat to the fourth order at
+    beta = 0) it holds a bone that should stay in the picture plane (sin beta* = 0) there."""
+    st = torch.as_tensor(np.asarray(sin_target, float), dtype=bones3d.dtype)
+    s = torch.sqrt(bones3d[..., 2] ** 2 + eps) / torch.sqrt((bones3d ** 2).sum(-1) + eps)
+    return _masked_sum((s - st) ** 2, weights)
+
+
 def _related_pairs():
     """Bone pairs that regularity may tie: the two sides' counterparts (left/right forearm …)
     and consecutive bones of one chain (a straight drawn limb or spine stays straight)."""

@@ -18,7 +18,7 @@ import torch
 
 from . import corrections
 from .errors import Cancelled, InputError
-from .final_fit import FinalTerms, final_fit, final_params
+from .final_fit import DETECTION_NOISE, FinalTerms, noise_terms, final_fit, final_params
 from .joint_names import KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
 from .result import PoseResult
 from .rough_fit import rough_fit
@@ -48,6 +48,10 @@ QUALITY = {
 class FitOptions:
     mode: str = "sketch2pose"             # "sketch2pose" (Eq. 4) | "reprojection" (Eq. 1 only)
     lambda_f: float = 10.0
+    # expected joint-placement error, x the figure's size: E_parallel trusts short bones less
+    # (final_fit.DETECTION_NOISE for the network's joints); None: 0 for given joints, the
+    # detection level in pose_from_image
+    keypoint_noise: float | None = None
     use_contacts: bool = True
     quality: str = "fast"                 # "fast" | "paper"
     body_path: str | None = None          # None: the free body; or a user's SMPLX_NEUTRAL.npz
@@ -275,7 +279,8 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                            foreshortening=options.use_foreshortening,
                            regularity=options.use_regularity,
                            naturalness=options.use_naturalness,
-                           contacts=options.use_contacts, lambda_f=options.lambda_f)
+                           contacts=options.use_contacts, lambda_f=options.lambda_f,
+                           **noise_terms(options.keypoint_noise))
         if warm is not None:
             # a re-solve: keep the current foreshortening (a flip keeps it), start from here
             terms.foreshortening_transform = terms.subtract_min = False
@@ -391,6 +396,8 @@ def pose_from_image(image_path, options: FitOptions | None = None, progress=None
     t_kp = time.perf_counter() - t0
     h, w = image.shape[:2]
     heatmap = det.contact_heatmap if options.use_contacts else None
+    if options.keypoint_noise is None:
+        options = dataclasses.replace(options, keypoint_noise=DETECTION_NOISE)
     if getattr(det, "facing", None) is not None and options.facing_prob is None:
         options = dataclasses.replace(options, facing_prob=float(det.facing))
     result = pose_from_keypoints(

@@ -19,6 +19,7 @@ Needs models/work/cmu_smplx.npz (``models/prepare_mocap.py``; held-out split by 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from sketch2pose_addon.core import pipeline  # noqa: E402
+from sketch2pose_addon.core.final_fit import DETECTION_NOISE  # noqa: E402
 from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, SKETCH_BONES  # noqa: E402
 from sketch2pose_addon.core.lbs import batch_rodrigues  # noqa: E402
 from sketch2pose_addon.core.rough_fit import KP_IDX, body_joints  # noqa: E402
@@ -202,6 +204,8 @@ def main():
             for m, opt in methods.items():
                 if m == "full-paper-f" and (not args.paper_f_every or i % args.paper_f_every):
                     continue
+                if v.startswith("noisy"):     # as the product treats the network's joints
+                    opt = dataclasses.replace(opt, keypoint_noise=DETECTION_NOISE)
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = pipeline.pose_from_keypoints(case[v], IMAGE, opt)
                 dt = time.perf_counter() - t0
