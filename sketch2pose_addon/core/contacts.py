@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 from .joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES,
-                          SKETCH_BONES, SMPLX_PARENTS)
+                          SKETCH_BONES, SMPLX_JOINT_NAMES, SMPLX_PARENTS)
 from .result import ContactRegion
 from .self_contact import SelfContactLoss, body_parts
 
@@ -47,7 +47,10 @@ THRESHOLD = 0.5
 PAPER_FRAME_PX = 224.0          # the paper's EFT/SPIN input resolution
 LAMBDA_3D = 0.06
 LAMBDA_2D = 1e-3
+LAMBDA_CLOSE = 20.0             # the regions' gaps, squared (metres): a 10 cm gap costs 0.2
 MIN_REGION_PX = 4               # components smaller than this are noise
+PART_NAMES = SMPLX_JOINT_NAMES[:22]   # body parts = the SMPL-X joint carrying the skin
+#                                       (``self_contact.body_parts``: a wrist has its hand)
 
 
 # ----------------------------------------------------------------------------- bone ownership
@@ -86,6 +89,10 @@ def bone_joint_owners(parents=SMPLX_PARENTS) -> np.ndarray:
             own[end_bone[a], j] = True
     return own
 
+
+# How far past its end joint a drawn bone's flesh reaches, in bone lengths: the hand past the
+# wrist (a hand is ~0.75 forearm), the foot past the ankle is the toe bone already.
+END_REACH = {k: 0.75 for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
 
 TERMINAL_BONES = frozenset(
     k for k, (a, b) in enumerate(SKETCH_BONE_INDICES)
@@ -169,8 +176,9 @@ def hull_bone_segments(hull: np.ndarray, keypoints: np.ndarray, heatmap: np.ndar
         if not (drawn[a] and drawn[b]):
             continue
         pa, pb = kp[a, :2], kp[b, :2]
-        n = int(np.ceil(np.linalg.norm(pb - pa))) + 2
-        t = np.linspace(0.0, 1.0, n)
+        reach = 1.0 + END_REACH.get(k, 0.0)     # a hand or foot goes on past its end joint
+        n = int(np.ceil(reach * np.linalg.norm(pb - pa))) + 2
+        t = np.linspace(0.0, reach, n)
         pts = pa + t[:, None] * (pb - pa)
         if len(hull) >= 3:
             sd = np.array([cv2.pointPolygonTest(contour, (float(x), float(y)), True)
@@ -180,14 +188,37 @@ def hull_bone_segments(hull: np.ndarray, keypoints: np.ndarray, heatmap: np.ndar
         inside = sd >= -margin
         if not inside.any():
             continue
-        tin = t[inside]
+        traw = t[inside]
+        tin = np.minimum(traw, 1.0)
         if heatmap is not None:
             vals = _sample_bilinear(heatmap, pts[inside])
-            t_peak = float(tin[int(np.argmax(vals))])
+            t_peak = float(traw[int(np.argmax(vals))])     # > 1: on the hand
         else:
             t_peak = float(0.5 * (tin.min() + tin.max()))
         segs.append(BoneSegment(k, float(tin.min()), float(tin.max()), t_peak))
     return segs
+
+
+def _projects_into(hull: np.ndarray, margin: float, px: np.ndarray, shape) -> np.ndarray:
+    """Which points (pixels (N, 2)) fall inside the hull grown by ``margin`` pixels: the surface
+    the contact region is drawn over (front or back), not the rest of a bone's flesh."""
+    h, w = shape
+    m = int(np.ceil(margin)) + 1
+    lo = np.floor(hull.min(0)).astype(int) - m
+    hi = np.ceil(hull.max(0)).astype(int) + m
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, [w - 1, h - 1])
+    if (hi < lo).any():
+        return np.zeros(len(px), bool)
+    img = np.zeros((hi[1] - lo[1] + 1, hi[0] - lo[0] + 1), np.uint8)
+    cv2.fillConvexPoly(img, np.round(hull - lo).astype(np.int32).reshape(-1, 1, 2), 1)
+    if margin > 0:
+        k = 2 * int(round(margin)) + 1
+        img = cv2.dilate(img, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    q = np.round(px).astype(int) - lo
+    ok = (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < img.shape[1]) & (q[:, 1] < img.shape[0])
+    out = np.zeros(len(px), bool)
+    out[ok] = img[q[ok, 1], q[ok, 0]] > 0
+    return out
 
 
 # ----------------------------------------------------------------------------- the terms
@@ -206,6 +237,8 @@ class ContactTerms:
     pairs_2d: list = field(default_factory=list)         # (bone1, t1, bone2, t2, target (2,))
     lambda_3d: float = LAMBDA_3D
     lambda_2d: float = LAMBDA_2D
+    lambda_close: float = LAMBDA_CLOSE
+    part_of: np.ndarray | None = None                     # (Vc,) SMPL-X joint owning each vertex
 
     @property
     def empty(self) -> bool:
@@ -269,9 +302,27 @@ class ContactTerms:
         return total
 
     def loss(self, vertices, joints_viewer, to_pixels) -> torch.Tensor:
-        """lambda_3D E_cont3D + lambda_2D E_cont2D (the paper's E_contacts)."""
-        return (self.lambda_3d * self.loss_3d(vertices)
-                + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels))
+        """lambda_3D E_cont3D + lambda_2D E_cont2D (the paper's E_contacts) + lambda_close
+        times the regions' squared gaps (``SelfContactLoss.closing``)."""
+        e = (self.lambda_3d * self.loss_3d(vertices)
+             + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels))
+        if self.lambda_close > 0 and not self.empty and self.self_contact is not None:
+            e = e + self.lambda_close * self.self_contact.closing(
+                self.contact_mesh_vertices(vertices))
+        return e
+
+    def measure(self, vertices: torch.Tensor) -> list:
+        """Fill in each kept region's two touching body parts and final 3D gap from the posed
+        mesh (1, V, 3) or (1, Vc, 3); returns the regions."""
+        if self.empty or self.self_contact is None:
+            return self.regions
+        v = self.contact_mesh_vertices(vertices)[0]
+        for region, (gap, i, j) in zip(self.regions, self.self_contact.region_gaps(v)):
+            region.gap_m = gap
+            if self.part_of is not None:
+                region.regions = [PART_NAMES[int(self.part_of[i])],
+                                  PART_NAMES[int(self.part_of[j])]]
+        return self.regions
 
 
 def _np(x):
@@ -316,6 +367,7 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     verts = _np(rough.vertices).astype(np.float64)[cv_idx]
     weights = _np(body.lbs_weights)[cv_idx]
     bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
+    px = rough.to_pixels(verts)                     # where the rough fit's surface is drawn
     kj = np.asarray(KEYPOINT_SMPLX_INDICES)
     bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
                          for a, b in SKETCH_BONE_INDICES])
@@ -332,11 +384,15 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
             pad = end_pad_m / max(bone_len[s.bone], 1e-6)
             lo = s.t0 - pad
             hi = np.inf if (s.t1 >= 1.0 and s.bone in TERMINAL_BONES) else s.t1 + pad
+            if s.bone in END_REACH and s.t_peak > 1.0:
+                lo = 1.0            # drawn touching with the hand: the hand, not the forearm
             sel |= (bone_of == s.bone) & (t_of >= lo) & (t_of <= hi)
-        sel &= mask
+        sel &= mask & _projects_into(hull, margin, px, hm.shape)
         idx = np.flatnonzero(sel)
-        if len(idx) < 2 or not far[np.ix_(idx, idx)].any():
-            terms.dropped.append((region, "no geodesically far vertex pair (one body part)"))
+        other = bone_of[idx][:, None] != bone_of[idx][None, :]
+        if len(idx) < 2 or not (far[np.ix_(idx, idx)] & other).any():
+            terms.dropped.append((region, "no geodesically far vertex pair on two bones "
+                                          "(one body part)"))
             continue
         terms.regions.append(region)
         terms.segments.append(segs)
@@ -351,8 +407,10 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                                    torch.tensor((p[1] - p[0]) * fs, dtype=torch.float32)))
     if terms.regions:
         terms.contact_vertices = torch.as_tensor(cv_idx)
+        terms.part_of = body_parts(weights)
         terms.self_contact = SelfContactLoss(_np(body.contact_faces), far, mask,
-                                             terms.vertex_sets, parts=body_parts(weights),
+                                             terms.vertex_sets, parts=terms.part_of,
                                              refresh_every=refresh_every, inside=inside,
-                                             general=general)
+                                             general=general,
+                                             region_labels=[bone_of] * len(terms.vertex_sets))
     return terms

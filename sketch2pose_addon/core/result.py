@@ -18,9 +18,13 @@ FORMAT = "sketch2pose-result/1"
 
 @dataclass
 class ContactRegion:
-    """One perceived self-contact: the sketch bones it touches and its 2D points (pixels)."""
+    """One perceived self-contact: the sketch bones it touches and its 2D points (pixels);
+    after the fit, the two body parts that touch and how far apart they ended up."""
     bones: list            # sketch-bone names, e.g. ["left_wrist", "right_knee"]
     points: np.ndarray     # (P, 2) pixels, x right, y down
+    regions: list = field(default_factory=list)   # the two body parts (SMPL-X joint names
+    #                        that carry their skin), e.g. ["right_wrist", "left_knee"]
+    gap_m: float | None = None     # final 3D gap between them (metres; < 0.02: touching)
 
 
 @dataclass
@@ -41,9 +45,7 @@ class PoseResult:
             "image": {"path": str(self.image_path), "width": int(self.image_size[0]),
                       "height": int(self.image_size[1])},
             "keypoints": kp,
-            "contacts": [{"bones": list(c.bones),
-                          "points": np.asarray(c.points, float).round(2).tolist()}
-                         for c in self.contacts],
+            "contacts": [contact_json(c) for c in self.contacts],
             "smplx": {k: np.asarray(self.smplx[k], np.float32).reshape(-1).tolist()
                       for k in SMPLX_PARAM_SIZES},
             "joints_3d": {name: [float(v) for v in self.joints_3d[i]]
@@ -65,6 +67,15 @@ class PoseResult:
                   for k in SMPLX_PARAM_SIZES}
         np.savez(npz_path, gender=np.array("neutral"), **arrays)
         return json_path, npz_path
+
+
+def contact_json(c: ContactRegion) -> dict:
+    out = {"bones": list(c.bones), "points": np.asarray(c.points, float).round(2).tolist()}
+    if c.regions:
+        out["regions"] = list(c.regions)
+    if c.gap_m is not None:
+        out["gap_m"] = round(float(c.gap_m), 4)
+    return out
 
 
 def check_smplx(smplx: dict) -> dict:
@@ -90,6 +101,7 @@ def read_result(json_path) -> PoseResult:
     return PoseResult(
         image_path=d["image"]["path"], image_size=(d["image"]["width"], d["image"]["height"]),
         keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
-        contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2))
+        contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
+                                list(c.get("regions", [])), c.get("gap_m"))
                   for c in d.get("contacts", [])],
         timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))

@@ -52,6 +52,7 @@ BETA1 = 1.0
 BETA2 = 0.04
 INSIDE_OFFSET = 1e-3    # m, outward offset of a vertex before the inside test
 CANDIDATE_RADIUS = 0.06  # m
+CLOSE_K = 8             # vertices whose distances make a region's gap (``closing``)
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -154,12 +155,14 @@ class SelfContactLoss:
 
     faces (Fc, 3): contact-mesh triangles; far: (Vc, Vc) bool or packed bits (geodesic > 30 cm);
     valid (Vc,) bool: vertices allowed in contact terms (mouth cavity etc. False);
-    regions: list of index arrays into the contact mesh, one per predicted contact region.
+    regions: list of index arrays into the contact mesh, one per predicted contact region;
+    region_labels: optional, per region a (Vc,) label array (e.g. the sketch bone of each
+    vertex): a region vertex's partner must carry another label (a thigh does not touch itself).
     """
 
     def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
                  radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
-                 max_region_vertices: int = 800, general: bool = True):
+                 max_region_vertices: int = 800, general: bool = True, region_labels=None):
         self.faces_np = np.asarray(faces, np.int64)
         self.faces = torch.as_tensor(self.faces_np)
         nv = int(self.faces_np.max()) + 1 if self.faces_np.size else 0
@@ -172,12 +175,15 @@ class SelfContactLoss:
         self.inside = inside
         self.general = general
         self.regions = []
-        for r in regions:
+        for ri, r in enumerate(regions):
             idx = np.unique(np.asarray(r, np.int64))
             idx = idx[self.valid[idx]]
             if len(idx) > max_region_vertices:          # even subsample keeps the cost bounded
                 idx = idx[np.linspace(0, len(idx) - 1, max_region_vertices).round().astype(int)]
             sub = self.far[np.ix_(idx, idx)]
+            if region_labels is not None:               # partners only on another label
+                lab = np.asarray(region_labels[ri])
+                sub = sub & (lab[idx][:, None] != lab[idx][None, :])
             keep = sub.any(1)                            # vertices with a far partner in the set
             if keep.any():
                 self.regions.append((torch.as_tensor(idx[keep]),
@@ -327,6 +333,36 @@ class SelfContactLoss:
                     1 + (n[cand[close]] * n[partner[close]]).sum(-1)).sum()
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
+
+    def closing(self, vertices: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
+        """Sum over the predicted regions of g^2, g the mean of the k smallest distances from a
+        region vertex to its nearest geodesically-far vertex of the same region (partners from
+        the last refresh): the region's gap, which L_C~ (a mean of tanh over the whole region,
+        so ~1/|region| per vertex) hardly closes. (B, Vc, 3) -> scalar, summed over the batch."""
+        if vertices.dim() == 2:
+            vertices = vertices[None]
+        if self._state is None or len(self._state) != len(vertices):
+            self._state = [self._refresh(v) for v in vertices]
+        total = vertices.sum() * 0.0
+        for v, st in zip(vertices, self._state):
+            for (idx, _), partner in zip(self.regions, st["region_partner"]):
+                fg = (v[idx] - v[partner]).norm(dim=-1)
+                g = torch.topk(fg, min(k, len(fg)), largest=False).values.mean()
+                total = total + g ** 2
+        return total
+
+    def region_gaps(self, vertices: torch.Tensor) -> list:
+        """Per predicted region of one posed mesh (Vc, 3): (gap metres, vertex i, vertex j),
+        the closest geodesically-far pair in the region (exact search, no gradient)."""
+        v = vertices.detach().reshape(-1, 3)
+        out = []
+        with torch.no_grad():
+            for idx, far in self.regions:
+                d = torch.cdist(v[idx], v[idx]).masked_fill(~far, float("inf"))
+                flat = int(torch.argmin(d))
+                a, b = divmod(flat, len(idx))
+                out.append((float(d[a, b]), int(idx[a]), int(idx[b])))
+        return out
 
     def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
         """L_C~ of each posed mesh in a batch (B, Vc, 3) -> (B,), no gradient, no state: e.g.

@@ -83,11 +83,15 @@ def main(argv=None):
     ap.add_argument("--out", default="/tmp/self_contact_bench")
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--skip-fit", action="store_true")
+    ap.add_argument("--heldout", type=int, default=0,
+                    help="only the held-out contact fits, on this many poses")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     body = load_body()
+    if args.heldout:
+        return heldout_contacts(body, Path(args.out), args.heldout)
     faces = body.contact_faces.numpy()
     print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces; "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -236,6 +240,128 @@ def bench_fit(body, out, repeats=3):
                     cv2.LINE_AA)
         imgs.append(im)
     cv2.imwrite(str(out / "fit_hand_on_knee.png"), np.concatenate(imgs, 0))
+
+
+# ----------------------------------------------------------------------------- held-out contacts
+DEBUG = bool(os.environ.get("BENCH_DEBUG"))
+ARM_PARTS = {20: (13, 16, 18, 20), 21: (14, 17, 19, 21)}   # hand part -> its own arm's parts
+
+
+def hand_gaps(verts: np.ndarray, parts: np.ndarray, hand: int):
+    """Gap (m) from the hand's vertices to the body outside its own arm, and the closest pair
+    (hand vertex, body vertex). verts (Vc, 3)."""
+    from scipy.spatial import cKDTree
+    h = np.flatnonzero(parts == hand)
+    body = np.flatnonzero(~np.isin(parts, ARM_PARTS[hand]))
+    d, k = cKDTree(verts[body]).query(verts[h])
+    i = int(np.argmin(d))
+    return float(d[i]), int(h[i]), int(body[k[i]])
+
+
+def penetration(verts: np.ndarray, faces: np.ndarray, parts: np.ndarray, hand: int) -> float:
+    """Deepest hand vertex inside the body outside its own arm (m; 0: none inside)."""
+    from scipy.spatial import cKDTree
+    h = np.flatnonzero(parts == hand)
+    normals = vertex_normals(torch.tensor(verts, dtype=torch.float32)[None],
+                             torch.tensor(faces))[0].numpy()
+    inside = inside_mask(verts, faces, verts[h] + INSIDE_OFFSET * normals[h], "rays")
+    if not inside.any():
+        return 0.0
+    body = np.flatnonzero(~np.isin(parts, ARM_PARTS[hand]))
+    d, _ = cKDTree(verts[body]).query(verts[h][inside])
+    return float(d.max())
+
+
+def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8.0):
+    """Fits of held-out CMU poses with a hand in true contact, contact heatmap made from the
+    true pose's contacts (a blob on the projected midpoint of each contact's closest pair, all
+    contacts, visible or not), with and without the contact terms."""
+    sys.path.insert(0, str(REPO / "tests" / "bench"))
+    import bench_fit as bf
+    from sketch2pose_addon.core.lbs import batch_rodrigues
+    from sketch2pose_addon.core.pipeline import FitOptions, pose_from_keypoints
+    from sketch2pose_addon.core.rough_fit import KP_IDX
+    from sketch2pose_addon.core.self_contact import body_parts
+    torch.set_num_threads(1)           # CPU time is not inflated by spinning threads
+    d = np.load(REPO / "models" / "work" / "cmu_smplx.npz")
+    sel = np.flatnonzero(d["heldout"] & (d["kind"] == "cmu"))
+    rng = np.random.default_rng(seed)
+    parts = body_parts(body.lbs_weights[body.contact_vertices].numpy())
+    faces = body.contact_faces.numpy()
+    cases = []
+    for chunk in np.array_split(rng.permutation(sel), max(1, len(sel) // 256)):
+        with torch.no_grad():
+            v, _ = body.contact_forward(torch.tensor(d["global_orient"][chunk]),
+                                        torch.tensor(d["body_pose"][chunk]))
+        for k, vv in zip(chunk, v.numpy()):
+            g = {hand: hand_gaps(vv, parts, hand) for hand in (20, 21)}
+            if min(x[0] for x in g.values()) < 0.02:
+                cases.append((k, g))
+        if len(cases) >= n:
+            break
+    print(f"\n[held-out contacts] {len(cases)} held-out CMU poses with a hand within 2 cm of "
+          f"the body outside its arm (of {len(sel)}), random views, exact joints, 1 torch thread")
+    res = {use: [] for use in (False, True)}
+    vrng = np.random.default_rng(seed + 1)
+    for ci, (k, g) in enumerate(cases[:n]):
+        Rv = bf.random_view(vrng)
+        R = Rv @ batch_rodrigues(torch.tensor(d["global_orient"][k])[None].float())[0].numpy()
+        go = torch.tensor(bf.rotation_to_axis_angle(R))[None].float()
+        bp = torch.tensor(d["body_pose"][k])[None]
+        with torch.no_grad():
+            v, j = body.contact_forward(go, bp)
+        v, j = v[0].numpy(), j[0].numpy()
+        root = j[0]
+        kp = bf.project(j[list(KP_IDX)] - root)
+        gt18 = j[list(KP_IDX)] - root
+        yy, xx = np.mgrid[:bf.IMAGE[1], :bf.IMAGE[0]]
+        hm = np.zeros(bf.IMAGE[::-1], np.float32)
+        for hand, (gap, a, b) in g.items():
+            if gap < 0.02:
+                p = bf.project((0.5 * (v[a] + v[b]) - root)[None])[0]
+                hm = np.maximum(hm, np.exp(-((xx - p[0]) ** 2 + (yy - p[1]) ** 2)
+                                           / (2 * sigma_px ** 2)).astype(np.float32))
+        for use in (False, True):
+            t0, c0 = time.perf_counter(), time.process_time()
+            r = pose_from_keypoints(kp, bf.IMAGE, FitOptions(use_contacts=use),
+                                    contacts_heatmap=hm)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            p = {key: torch.tensor(val)[None] for key, val in r.smplx.items()}
+            with torch.no_grad():
+                fv, _ = body.contact_forward(p["global_orient"], p["body_pose"])
+            fv = fv[0].numpy()
+            if DEBUG:
+                print("   regions", [(c.bones, c.regions, c.gap_m) for c in r.contacts],
+                      "energies", r.extras["energies"])
+            row = {"wall": wall, "cpu": cpu, "regions": len(r.contacts),
+                   "angle": bf.bone_angle_error(r.joints_3d[list(KP_IDX)], gt18),
+                   "gaps": [r_.gap_m for r_ in r.contacts]}
+            for hand, (gap, _, _) in g.items():
+                fgap = hand_gaps(fv, parts, hand)[0]
+                kind = "contact" if gap < 0.02 else ("free" if gap > 0.10 else "near")
+                row.setdefault(kind, []).append(fgap)
+                if kind == "contact":
+                    row.setdefault("pen", []).append(penetration(fv, faces, parts, hand))
+            res[use].append(row)
+        print(f"  {ci + 1}/{min(n, len(cases))}: gaps off/on "
+              f"{res[False][-1].get('contact')} / {res[True][-1].get('contact')}", flush=True)
+    print("| contact terms | true contacts kept (< 2 cm) | mean gap cm | kept < 3 cm | "
+          "deepest penetration cm (mean / max) | free hands pulled on (< 2 cm) | "
+          "bone error deg | wall s/fit | CPU s/fit |")
+    for use in (False, True):
+        rows = res[use]
+        cg = np.array([x for r_ in rows for x in r_.get("contact", [])])
+        fg = np.array([x for r_ in rows for x in r_.get("free", [])])
+        pen = np.array([x for r_ in rows for x in r_.get("pen", [])])
+        print(f"| {'on' if use else 'off'} | {np.sum(cg < 0.02)}/{len(cg)} | "
+              f"{cg.mean() * 100:.1f} | {np.sum(cg < 0.03)}/{len(cg)} | "
+              f"{pen.mean() * 100:.1f} / {pen.max() * 100:.1f} | "
+              f"{np.sum(fg < 0.02)}/{len(fg)} | {np.mean([r_['angle'] for r_ in rows]):.1f} | "
+              f"{np.mean([r_['wall'] for r_ in rows]):.2f} | "
+              f"{np.mean([r_['cpu'] for r_ in rows]):.2f} |")
+    on = res[True]
+    print(f"fits with contact regions: {sum(r_['regions'] > 0 for r_ in on)}/{len(on)}; "
+          f"reported gap_m (mean): {np.mean([x for r_ in on for x in r_['gaps']] or [np.nan]):.3f}")
 
 
 if __name__ == "__main__":
