@@ -18,7 +18,8 @@ from .foreshortening import (HEAD_BONES, TORSO_BONES, shown_foreshortening,
 from .losses import (angle_prior, bone_vectors, depth_angle_loss, foreshortening_loss,
                      parallel_loss, parallel_weights, regularity_loss, regularity_targets,
                      drawn_bones, BONE_CHILDREN, BONE_PARENTS)
-from .rough_fit import KP_IDX, RoughFit, body_joints, smplx_params
+from .joint_names import KEYPOINT_SMPLX_INDICES
+from .rough_fit import RoughFit, body_joints, smplx_params
 
 
 # The network's joints (tests/bench/README.md, "noisy"): E_parallel bone weights for a joint
@@ -102,12 +103,12 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     drawn = drawn_bones_viewer(kp, parents)
     w_parallel = parallel_weights(kp, parents, valid, terms.parallel_noise,
                                   terms.parallel_tolerance, terms.parallel_confidence)
-    rough_j = rough.joints_viewer[list(KP_IDX)]
+    rough_j = rough.joints_viewer[list(KEYPOINT_SMPLX_INDICES)]
     rough_bones = rough_j[BONE_CHILDREN.numpy()] - rough_j[parents]
     lifter_pose = rough.extras.get("lifter_pose")
     if lifter_pose is not None:
         with torch.no_grad():
-            lj = body_joints(body, *lifter_pose)[0, KP_IDX].numpy()
+            lj = body_joints(body, *lifter_pose)[0, list(KEYPOINT_SMPLX_INDICES)].numpy()
         lifter_bones = lj[BONE_CHILDREN.numpy()] - lj[parents]
     lengths = np.linalg.norm(rough_bones, axis=-1)
     phi_bones = lifter_bones if terms.phi_source == "lifter" and lifter_pose is not None \
@@ -150,7 +151,7 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             j = j55[:, :22]
         else:
             j = body_joints(body, go, bp, transl)
-        b3 = bone_vectors(j[:, KP_IDX], parents)
+        b3 = bone_vectors(j[:, list(KEYPOINT_SMPLX_INDICES)], parents)
         b2 = b3[..., :2]
         parts = {}
         if terms.parallel:
@@ -204,7 +205,7 @@ def align_camera(body, go, bp, keypoints, rough: RoughFit):
     vis = kp[:, 2] > 0
     with torch.no_grad():
         j = body_joints(body, go, bp)[0].numpy()
-    jk = j[list(KP_IDX)][vis, :2]
+    jk = j[list(KEYPOINT_SMPLX_INDICES)][vis, :2]
     drawn = rough.to_viewer(kp[vis, :2]) / rough.scale     # pixels about the origin, y up
     jm, dm = jk.mean(0), drawn.mean(0)
     denom = float(((drawn - dm) ** 2).sum())

@@ -24,7 +24,6 @@ from .joint_names import KEYPOINT_SMPLX_INDICES
 from .losses import angle_prior, bone_vectors, reprojection_loss
 
 N_BODY = 22                                  # pelvis .. right_wrist: all that the keypoints see
-KP_IDX = torch.tensor(KEYPOINT_SMPLX_INDICES)
 
 
 @dataclass
@@ -117,7 +116,7 @@ def keypoint_scale(kp: np.ndarray, valid: np.ndarray) -> float:
 
 def initial_scale(body, kp: np.ndarray, valid: np.ndarray) -> float:
     """Metres per pixel from drawn vs. rest bone lengths (the rest skeleton is T-posed)."""
-    rest = body.joints_rest[:N_BODY][KP_IDX].detach().numpy()
+    rest = body.joints_rest[:N_BODY][list(KEYPOINT_SMPLX_INDICES)].detach().numpy()
     from .losses import BONE_CHILDREN, BONE_PARENTS
     pa, ch = BONE_PARENTS.numpy(), BONE_CHILDREN.numpy()
     ok = valid[pa] & valid[ch]
@@ -179,7 +178,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     # camera: log scale and the 2D translation (metres, viewer frame) placing the pelvis
     with torch.no_grad():
         go0, bp0 = pose_model()
-        j0 = body_joints(body, go0, bp0)[:, KP_IDX]
+        j0 = body_joints(body, go0, bp0)[:, list(KEYPOINT_SMPLX_INDICES)]
     anchor = valid.copy()
     cam_xy = np.zeros((B, 2))
     for b in range(B):
@@ -201,7 +200,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
 
     def energy():
         go, bp = pose_model()
-        j = body_joints(body, go, bp)[:, KP_IDX]
+        j = body_joints(body, go, bp)[:, list(KEYPOINT_SMPLX_INDICES)]
         s = torch.exp(log_s)[:, None]
         px = torch.stack([cx + (j[..., 0] + txy[:, None, 0]) / s,
                           cy - (j[..., 1] + txy[:, None, 1]) / s], -1)

@@ -32,9 +32,10 @@ sys.path.insert(0, str(ROOT))
 
 from sketch2pose_addon.core import pipeline  # noqa: E402
 from sketch2pose_addon.core.final_fit import DETECTION_NOISE  # noqa: E402
-from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX, SKETCH_BONES  # noqa: E402
+from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,  # noqa: E402
+                                                SKETCH_BONES)
 from sketch2pose_addon.core.lbs import batch_rodrigues  # noqa: E402
-from sketch2pose_addon.core.rough_fit import KP_IDX, body_joints  # noqa: E402
+from sketch2pose_addon.core.rough_fit import body_joints  # noqa: E402
 
 IMAGE = (512, 512)
 PX_PER_M = 230.0       # a 1.7 m figure spans ~390 px
@@ -169,7 +170,7 @@ def main():
         gov = rotation_to_axis_angle(R)
         with torch.no_grad():
             j = body_joints(body, torch.tensor(gov)[None].float(),
-                            torch.tensor(bp)[None].float())[0, KP_IDX].numpy()
+                            torch.tensor(bp)[None].float())[0, list(KEYPOINT_SMPLX_INDICES)].numpy()
         j = j - j[KEYPOINT_INDEX["pelvis"]]
         drawn = project(draw_skeleton(j, rng))
         noisy = detect_noise(project(j), rng_noise)   # own stream: views as before
@@ -211,7 +212,7 @@ def main():
                 dt = time.perf_counter() - t0
                 st = stats[(v, m)]
                 st["cpu"].append(time.process_time() - c0)
-                pred = r.joints_3d[list(KP_IDX)]
+                pred = r.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
                 st["angle"].append(bone_angle_error(pred, case["gt"]))
                 st["pampjpe"].append(1000 * pa_mpjpe(pred, case["gt"]))
                 st["time"].append(dt)

@@ -279,8 +279,8 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
     sys.path.insert(0, str(REPO / "tests" / "bench"))
     import bench_fit as bf
     from sketch2pose_addon.core.lbs import batch_rodrigues
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
     from sketch2pose_addon.core.pipeline import FitOptions, pose_from_keypoints
-    from sketch2pose_addon.core.rough_fit import KP_IDX
     from sketch2pose_addon.core.self_contact import body_parts
     torch.set_num_threads(1)           # CPU time is not inflated by spinning threads
     d = np.load(REPO / "models" / "work" / "cmu_smplx.npz")
@@ -312,8 +312,8 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
             v, j = body.contact_forward(go, bp)
         v, j = v[0].numpy(), j[0].numpy()
         root = j[0]
-        kp = bf.project(j[list(KP_IDX)] - root)
-        gt18 = j[list(KP_IDX)] - root
+        kp = bf.project(j[list(KEYPOINT_SMPLX_INDICES)] - root)
+        gt18 = j[list(KEYPOINT_SMPLX_INDICES)] - root
         yy, xx = np.mgrid[:bf.IMAGE[1], :bf.IMAGE[0]]
         hm = np.zeros(bf.IMAGE[::-1], np.float32)
         for hand, (gap, a, b) in g.items():
@@ -334,7 +334,7 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
                 print("   regions", [(c.bones, c.regions, c.gap_m) for c in r.contacts],
                       "energies", r.extras["energies"])
             row = {"wall": wall, "cpu": cpu, "regions": len(r.contacts),
-                   "angle": bf.bone_angle_error(r.joints_3d[list(KP_IDX)], gt18),
+                   "angle": bf.bone_angle_error(r.joints_3d[list(KEYPOINT_SMPLX_INDICES)], gt18),
                    "gaps": [r_.gap_m for r_ in r.contacts]}
             for hand, (gap, _, _) in g.items():
                 fgap = hand_gaps(fv, parts, hand)[0]
