@@ -40,7 +40,7 @@ from .worker import PoseRequest  # noqa: F401  (the request type, public here as
 
 PUMP_INTERVAL_S = 0.05      # timer period while the core runs
 APPLY_INTERVAL_S = 0.01     # timer period while the result goes into the scene
-APPLY_BUDGET_S = 0.05       # start no new slice after this much main-thread time in a tick
+APPLY_BUDGET_S = 0.03       # start no new slice after this much main-thread time in a tick
 SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
 REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"
@@ -409,7 +409,8 @@ class PoseJob:
         req = self.request
         if req is not None and req.image_name is None and req.image_pixels is None and \
                 os.path.isfile(req.image_path):          # the sketch, read by Blender
-            existing = {im.name for im in bpy.data.images}
+            yield                                        # the first load sets up colour
+            existing = {im.name for im in bpy.data.images}   # management: a slice of its own
             image = bpy.data.images.load(req.image_path, check_existing=True)
             self.prebuilt_image = image.name
             self.image_is_new = image.name not in existing
@@ -575,9 +576,10 @@ def _popup(message):
                       title="Sketch2Pose", icon="ERROR")
 
 
-def start_job(job: PoseJob, execution="AUTO") -> bool:
+def start_job(job: PoseJob, execution="AUTO", timer=True) -> bool:
     """Run ``job`` as ``execution`` says (see the module docstring). Returns True when it is
-    over (BLOCKING), False when it runs on (its timer pumps it). Raises InputError when the
+    over (BLOCKING), False when it runs on (its timer pumps it; ``timer=False``: the caller
+    calls ``pump_job``, as a modal operator does). Raises InputError when the
     core cannot be imported in-process."""
     global _JOB
     status = _status()
@@ -608,7 +610,8 @@ def start_job(job: PoseJob, execution="AUTO") -> bool:
         raise
     _JOB = job
     _redraw()
-    bpy.app.timers.register(pump_job, first_interval=PUMP_INTERVAL_S)
+    if timer:
+        bpy.app.timers.register(pump_job, first_interval=PUMP_INTERVAL_S)
     return False
 
 

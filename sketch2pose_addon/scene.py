@@ -203,6 +203,7 @@ def body_mesh_steps(coll, rest: RestBody, body_obj=None):
     mesh = bpy.data.meshes.new("Sketch2Pose Body")
     mesh.vertices.add(len(verts))
     mesh.vertices.foreach_set("co", verts.ravel())
+    yield None
     mesh.loops.add(faces.size)
     mesh.loops.foreach_set("vertex_index", faces.ravel())
     yield None
@@ -236,7 +237,7 @@ def body_mesh_steps(coll, rest: RestBody, body_obj=None):
         add = group.add
         for i, wi in zip(idx[w < 0.9999].tolist(), w[w < 0.9999].tolist()):
             add((i,), wi, "REPLACE")
-        if j % 4 == 3:
+        if j % 2 == 1:
             yield None
     body_obj[PROP_BODY] = rest.key
     body_obj[PROP_BODY_WEIGHTS] = rest.body_key
