@@ -291,6 +291,9 @@ class Check:
             p["addon_timer_main_s"] = round(sum(c[1] - c[0] for c in self.calls), 3)
             p["longest_addon_call_ms"] = round(max((c[1] - c[0] for c in self.calls),
                                                    default=0) * 1000, 1)
+            p["longest_addon_call_cpu_ms"] = round(max((c[2] for c in self.calls),
+                                                       default=0) * 1000, 1)
+            p["addon_timer_cpu_s"] = round(sum(c[2] for c in self.calls), 3)
             # gaps of the 10 ms timer, from the press (its own block included) to the result
             gaps = self.gaps(self.t_press - 0.011, now)
             press_end = self.t_press + p["press_s"]
