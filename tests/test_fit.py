@@ -335,11 +335,14 @@ def test_shown_foreshortening_reads_proportions_not_depth():
                                             ("right_hip", "right_knee"),
                                             ("right_knee", "right_ankle"))]
     drawn[legs] *= 0.6                        # a cartoon's short legs: not the scale
-    drawn[HEAD_BONES[0]] *= 3.0               # a big head: in the picture plane
-    drawn[TORSO_BONES[1]] *= 0.5              # a torso drawn half as long: it leans
+    drawn[HEAD_BONES[0]] *= 3.0               # and a big head: in the picture plane
     phi = shown_foreshortening(drawn, model, valid, TORSO_BONES + HEAD_BONES)
-    assert phi[HEAD_BONES[0]] == 1.0
-    assert phi[TORSO_BONES[0]] == pytest.approx(0.75) and phi[TORSO_BONES[1]] == pytest.approx(0.75)
+    assert phi[HEAD_BONES[0]] == 1.0 and np.all(phi[list(TORSO_BONES)] == 1.0)
+    drawn = model * 200.0
+    drawn[list(TORSO_BONES)] *= 0.5           # a torso drawn half as long: it leans
+    drawn[HEAD_BONES[0]] *= 1.5               # a head a little big: no say on its pitch
+    phi = shown_foreshortening(drawn, model, valid, TORSO_BONES + HEAD_BONES)
+    assert np.allclose(phi[list(TORSO_BONES)], 0.5) and phi[HEAD_BONES[0]] == 0.0
     assert np.all(np.delete(phi, TORSO_BONES + HEAD_BONES) == 0)
 
 

@@ -117,9 +117,11 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
                                 terms.subtract_min)
     shown_w = np.zeros(len(phi))
     if terms.shown_bones:
-        phi = np.maximum(phi, shown_foreshortening(np.linalg.norm(drawn, axis=-1), lengths,
-                                                   valid, terms.shown_bones))
-        shown_w[list(terms.shown_bones)] = terms.lambda_shown * valid[list(terms.shown_bones)]
+        shown = shown_foreshortening(np.linalg.norm(drawn, axis=-1), lengths, valid,
+                                     terms.shown_bones)
+        held = (shown > 0) & (shown >= phi)     # the drawing shows less depth than the lifter
+        phi = np.where(held, shown, phi)
+        shown_w[held] = terms.lambda_shown
     sin_target = np.sqrt(np.clip(1.0 - phi ** 2, 0.0, 1.0))
     pairs, signs, feet = regularity_targets(drawn * rough.scale, valid,
                                             min_length=0.02, scope=terms.regularity_scope,

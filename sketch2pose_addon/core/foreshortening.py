@@ -69,6 +69,7 @@ SCALE_GROUPS = (
 )
 TORSO_BONES = SCALE_GROUPS[2]
 HEAD_BONES = (_BONE[("neck", "head")],)
+CARTOON_HEAD = 2.0      # a neck -> head bone drawn this much longer than the scale gives
 
 
 def drawn_scale(drawn_lengths, model_lengths, valid) -> float | None:
@@ -83,7 +84,9 @@ def drawn_scale(drawn_lengths, model_lengths, valid) -> float | None:
     per_group = []
     for g in SCALE_GROUPS:
         sel = [i for i in g if ok[i] and d[i] > 0]
-        if sel:
+        if g == TORSO_BONES and len(sel) > 1:     # the torso as one line, as it is measured
+            per_group.append(d[sel].sum() / m[sel].sum())
+        elif sel:
             per_group.append(max(d[i] / m[i] for i in sel))
     return float(np.median(per_group)) if len(per_group) >= 2 else None
 
@@ -100,6 +103,10 @@ def shown_foreshortening(drawn_lengths, model_lengths, valid, bones) -> np.ndarr
     m = np.maximum(np.asarray(model_lengths, float), 1e-9)
     idx = [i for i in bones if valid[i]]
     phi[idx] = np.minimum(d[idx] / (m[idx] * s), 1.0)
+    for i in set(idx) & set(HEAD_BONES):
+        # a head drawn at its size or a little bigger says nothing about its pitch; one drawn
+        # CARTOON_HEAD times too big is a cartoon's head, drawn facing the viewer
+        phi[i] = 1.0 if d[i] / (m[i] * s) >= CARTOON_HEAD else 0.0
     torso = [i for i in TORSO_BONES if i in idx]
     if len(torso) > 1:                 # the spine drawn: the torso as one line sets both
         phi[torso] = min(d[torso].sum() / (m[torso].sum() * s), 1.0)

@@ -4,10 +4,13 @@
     .venv/bin/python tests/bench/bench_fit.py                 # 200 poses, 2 threads
     .venv/bin/python tests/bench/bench_fit.py --n 40 --speed 0 # quick look
 
-Two variants of the 2D input: "exact" (orthographic projection of the 18 keypoints) and
-"drawn" (each sketch bone's length scaled by a log-normal factor, sigma 0.15, the head bone
-enlarged 1.5x, then projected: the bone directions are those of the pose, the proportions are
-not — the paper's "drawn foreshortening is unreliable" case). Each is fitted by the full method
+Variants of the 2D input: "exact" (orthographic projection of the 18 keypoints), "drawn"
+(each sketch bone's length scaled by a log-normal factor, sigma 0.15, the head bone enlarged
+1.5x, then projected: the bone directions are those of the pose, the proportions are not — the
+paper's "drawn foreshortening is unreliable" case) and "noisy" (the exact joints placed as a
+detector does: ``detect_noise``, Gaussian 10 px per axis — median 11.8 px, 3 % of the figure —
+5 % gross outliers of 40-100 px, confidences that only partly flag them; fitted as the product
+fits the network's joints, ``keypoint_noise=DETECTION_NOISE``; "noisy-c1": every confidence 1). Each is fitted by the full method
 (Eq. 4) and by --mode reprojection (Eq. 1 only); reported: mean bone-direction angle error
 (degrees, 17 sketch bones, viewer frame) and PA-MPJPE (mm, the 18 keypoint joints, similarity
 Procrustes) against the ground-truth pose, and seconds per fit. Also times the "paper"

@@ -2,6 +2,7 @@
 cost of the contact terms inside a whole fit.
 
     .venv/bin/python tests/bench/bench_self_contact.py [--out /tmp/self_contact_bench] [--skip-fit]
+    .venv/bin/python tests/bench/bench_self_contact.py --heldout 20   # contacts on held-out poses
 
 On the free body's contact mesh, posed with a hand pushed into the torso (and one with the
 hand resting on the belly): compares the three inside tests of ``self_contact.inside_mask``
@@ -11,6 +12,10 @@ posed body with contact / inside / region vertices coloured. One thread for the 
 Last, ``pose_from_keypoints`` on keypoints projected from a hand-on-knee pose with a heatmap blob
 over the wrist and the knee: fit time with and without contacts (2 threads), the wrist-knee
 distance, and a picture of both results.
+``--heldout N``: N held-out CMU poses (``models/work/cmu_smplx.npz``) with a hand within 2 cm of
+the body outside its own arm, from random views, exact joints, a contact heatmap made from the
+true pose's contacts (a blob at each contact); fitted with and without the contact terms:
+contacts kept, gaps, penetration, free hands pulled onto the body, bone error, time.
 """
 import argparse
 import os
