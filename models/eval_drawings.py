@@ -112,14 +112,14 @@ def eval_real(nets, flip, out_dir: Path):
         sw = det.keypoints[[KI[mirror_name(n)] for n in KEYPOINT_NAMES]]
         good_sw = sum(np.hypot(sw[KI[k], 0] - x, sw[KI[k], 1] - y) <= 0.1 * ref for k, (x, y) in gt.items())
         swaps.append(good_sw > good)
-        per_fig.append((name, good / len(gt), det.figure_confidence))
+        per_fig.append((name, good / len(gt), det.figure_confidence, det.facing))
         ov = draw_overlay(img, det.keypoints, gt, f"{name} pck {good / len(gt):.2f} fig {det.figure_confidence:.2f}")
         cv2.imwrite(str(out_dir / f"{name}.png"), ov)
         tiles.append(ov)
     for name, path in nonhuman_sets():
         img = load_image(path)
         det = nets.detect(img, flip_test=flip)
-        per_fig.append((name, None, det.figure_confidence))
+        per_fig.append((name, None, det.figure_confidence, det.facing))
         ov = draw_overlay(img, det.keypoints, None, f"{name} fig {det.figure_confidence:.2f} "
                                                     f"{'FIGURE' if det.is_figure else 'not a figure'}")
         cv2.imwrite(str(out_dir / f"{name}.png"), ov)
@@ -225,6 +225,9 @@ def eval_views(nets, folder: Path, flip=True, subcell=None):
         if fac is not None and sure.any():
             r["facing_acc"] = float(((fac[sure] >= 0.5) == (fz[sure] > 0)).mean())
             r["facing_n"] = int(sure.sum())
+            # read as facing away at a stricter threshold (how often a product rule "away only
+            # when facing < 0.3" turns a view around)
+            r["facing_away_below_0.3"] = float((fac[sure] < 0.3).mean())
         res[name] = r
     return res
 
@@ -288,7 +291,8 @@ def main(argv=None):
         print(f"Held-out synthetic, every azimuth ({a.views.name}):")
         print("| view | n | PCK@0.1 | PCK@0.05 | median error | facing accuracy |\n|---|---|---|---|---|---|")
         for name, r in vr.items():
-            fa = f"{r['facing_acc']:.3f} ({r['facing_n']})" if "facing_acc" in r else "-"
+            fa = (f"{r['facing_acc']:.3f} ({r['facing_n']}); facing < 0.3: {r['facing_away_below_0.3']:.3f}"
+                  if "facing_acc" in r else "-")
             print(f"| {name} | {r['n']} | {r['pck10']:.3f} | {r['pck05']:.3f} | {r['median_err_pct']:.2f} % | {fa} |")
         if a.views_only:
             if a.json:
@@ -301,9 +305,14 @@ def main(argv=None):
     print("| joint | PCK@0.1 | n |\n|---|---|---|")
     for j in np.flatnonzero(used):
         print(f"| {KEYPOINT_NAMES[j]} | {ok[j] / tot[j]:.2f} | {int(tot[j])} |")
-    print("per figure (PCK@0.1, figure confidence):")
-    for name, p, c in per_fig:
-        print(f"  {name:12s} {'-' if p is None else f'{p:.2f}':>5s}  fig {c:.2f}")
+    print("per figure (PCK@0.1, figure confidence, facing = P(faces the viewer)):")
+    for name, p, c, f in per_fig:
+        print(f"  {name:12s} {'-' if p is None else f'{p:.2f}':>5s}  fig {c:.2f}"
+              + ("" if f is None else f"  facing {f:.2f}"))
+    facings = [f for _, p, _, f in per_fig if p is not None and f is not None]
+    if facings:
+        print(f"real drawings read as facing the viewer (facing >= 0.5): {np.mean(np.array(facings) >= 0.5):.3f} "
+              f"of {len(facings)} (all are drawn from the front or three-quarter front)")
     res = dict(real_pck10=float(ok.sum() / tot.sum()),
                real_per_joint={KEYPOINT_NAMES[j]: float(ok[j] / tot[j]) for j in np.flatnonzero(used)},
                per_figure=per_fig)

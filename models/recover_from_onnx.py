@@ -58,14 +58,16 @@ def following_bn(net: nn.Module, conv_name: str):
 
 
 def recover(onnx_path: Path, contact_refiner: bool = True, h: int = 160, w: int = 128) -> SketchNet:
-    """SketchNet with the file's weights; version 2 (a ``facing`` output) gets the
-    1/2-resolution heatmap head and the facing head too."""
+    """SketchNet with the file's weights, with the 1/2-resolution heatmap head when the file's
+    heatmaps are at 1/2 resolution and the facing head when it has a ``facing`` output."""
     import onnx
     from onnx import numpy_helper
     model = onnx.load(str(onnx_path))
     init = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
-    v2 = "facing" in [o.name for o in model.graph.output]
-    net = SketchNet(1.0, contact_refiner=contact_refiner, hires=v2, facing=v2).eval()
+    outs = {o.name: o for o in model.graph.output}
+    facing = "facing" in outs
+    hires = "net.hires.out.weight" in init   # 1/2-resolution heatmap head (its last layer has no BatchNorm)
+    net = SketchNet(1.0, contact_refiner=contact_refiner, hires=hires, facing=facing).eval()
     mods = dict(net.named_modules())
     order = conv_call_order(net, h, w)
     # ONNX weight-bearing nodes in graph order: Conv (weight, bias) and Gemm / MatMul+Add
@@ -140,10 +142,9 @@ def main(argv=None):
         raise SystemExit("recovered network does not reproduce the ONNX outputs")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     sd = net.state_dict()
-    v2 = net.facing is not None
     torch.save(dict(model=sd, ema=sd, step=a.step, seen=0, best=-1.0, width=1.0, net_h=160, net_w=128,
-                    contact_refiner=True, hires=v2, facing=v2, recovered_from=a.onnx.name, max_diff=err),
-               a.out)
+                    contact_refiner=True, hires=net.hires is not None, facing=net.facing is not None,
+                    recovered_from=a.onnx.name, max_diff=err), a.out)
     print(f"wrote {a.out}")
 
 

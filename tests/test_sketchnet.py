@@ -274,3 +274,14 @@ def test_phone_photo_exif_orientation_is_applied(tmp_path):
             assert img.shape == shown.shape, (v, order)
             assert np.abs(img.astype(int) - shown).max() <= 1, (v, order)
     assert exif_orientation(jpg) == 1 and exif_orientation(b"\x89PNG") == 1
+
+
+def test_detection_reports_which_way_the_figure_faces(nets):
+    # the committed network has a facing output: the bundled example is drawn from the front;
+    # its mirror image faces the same way (the flip test averages both)
+    det = nets.detect(EXAMPLE)
+    assert "facing" in nets.output_names, "the committed network has no facing output"
+    assert det.facing is not None and 0.0 <= det.facing <= 1.0
+    assert det.facing > 0.5
+    mirrored = nets.detect(load_image(EXAMPLE)[:, ::-1].copy())
+    assert abs(mirrored.facing - det.facing) < 0.15

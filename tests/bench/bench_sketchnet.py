@@ -1,6 +1,6 @@
 """Sketch networks: inference time per image (load + framing + network + decoding), by hand.
 
-    .venv/bin/python tests/bench/bench_sketchnet.py [--threads 2] [--n 30]
+    .venv/bin/python tests/bench/bench_sketchnet.py [--threads 2] [--n 30] [--model FILE.onnx]
 
 Budget: <= 60 ms per image on 2 CPU cores (network and decoding, image already loaded), ONNX
 file <= 30 MB. Also times the synthetic-drawing generator (>= 20 labelled images/s wanted).
@@ -36,12 +36,13 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--n", type=int, default=30)
     ap.add_argument("--gen", type=int, default=100, help="generator samples to time (0: skip)")
+    ap.add_argument("--model", type=Path, default=ROOT / "models" / "sketch_keypoints.onnx")
     a = ap.parse_args()
     cv2.setNumThreads(1)
-    model = ROOT / "models" / "sketch_keypoints.onnx"
+    model = a.model
     print(f"model {model.name}: {model.stat().st_size / 1e6:.1f} MB")
     t = time.perf_counter()
-    nets = SketchNetworks(threads=a.threads)
+    nets = SketchNetworks(model_path=model, threads=a.threads)
     print(f"session creation: {1000 * (time.perf_counter() - t):.0f} ms (once per process)")
     img = load_image(ROOT / "sketch2pose_addon" / "examples" / "char1.png")
     rows = []
