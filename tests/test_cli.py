@@ -156,17 +156,20 @@ def test_paper_quality_run(tmp_path, capsys):
     assert np.median(np.linalg.norm(fitted - drawn, axis=1)) < 60     # "fast": 42 px
 
 
-def test_joints_file_for_another_image_size_fits_the_same(good_run, tmp_path, capsys):
+def test_joints_file_for_another_image_size_fits_the_same(tmp_path, capsys):
     """A joints file written for a copy of the sketch twice as big ("image" size) is scaled
-    onto the sketch: the same pose as the file in the sketch's own pixels."""
-    _, out, _ = good_run
+    onto the sketch: the same pose as the file in the sketch's own pixels (one process, so
+    both fits run the same code)."""
+    own = _write(tmp_path / "own.json", {"keypoints": {k: v + [1.0] for k, v in CHAR1.items()}})
     big = _write(tmp_path / "big.json", {"image": {"width": 1016, "height": 1204},
                                          "keypoints": {k: [2 * v[0], 2 * v[1], 1.0]
                                                        for k, v in CHAR1.items()}})
-    rc = cli.main([str(EXAMPLE), "--out", str(tmp_path / "o"), "--keypoints", big, *FAST])
-    assert rc == 0, capsys.readouterr().err
-    d2 = json.loads((tmp_path / "o" / "char1.json").read_text())
-    d = json.loads((out / "char1.json").read_text())
+    for name, joints in (("own", own), ("big", big)):
+        rc = cli.main([str(EXAMPLE), "--out", str(tmp_path / name), "--keypoints", joints,
+                       "--mode", "reprojection", *FAST])
+        assert rc == 0, capsys.readouterr().err
+    d = json.loads((tmp_path / "own" / "char1.json").read_text())
+    d2 = json.loads((tmp_path / "big" / "char1.json").read_text())
     assert d2["keypoints"]["left_wrist"] == [449.0, 278.0, 1.0]
     j = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
     j2 = np.array([d2["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
