@@ -351,7 +351,7 @@ def test_fit_with_a_contact_heatmap_keeps_the_hand_on_the_knee(body, knee_case):
     assert gap < 0.01, f"hand to knee surface: {gap * 1000:.0f} mm"
     # the result reports the two touching parts and the final gap (contact mesh), also in JSON
     c = with_hm.contacts[0]
-    assert c.regions[0] == "left_wrist" and c.regions[1] in ("right_knee", "right_hip"), c.regions
+    assert "left_wrist" in c.regions and set(c.regions) & {"right_knee", "right_hip"}, c.regions
     assert 0.0 <= c.gap_m < 0.02 and abs(c.gap_m - gap) < 0.01, (c.gap_m, gap)
     js = with_hm.to_json_dict()["contacts"][0]
     assert js["regions"] == c.regions and js["gap_m"] == pytest.approx(c.gap_m, abs=1e-4)

@@ -340,9 +340,12 @@ def test_shown_foreshortening_reads_proportions_not_depth():
     assert phi[HEAD_BONES[0]] == 1.0 and np.all(phi[list(TORSO_BONES)] == 1.0)
     drawn = model * 200.0
     drawn[list(TORSO_BONES)] *= 0.5           # a torso drawn half as long: it leans
-    drawn[HEAD_BONES[0]] *= 1.5               # a head a little big: no say on its pitch
+    drawn[HEAD_BONES[0]] *= 3.0
     phi = shown_foreshortening(drawn, model, valid, TORSO_BONES + HEAD_BONES)
-    assert np.allclose(phi[list(TORSO_BONES)], 0.5) and phi[HEAD_BONES[0]] == 0.0
+    assert np.allclose(phi[list(TORSO_BONES)], 0.5) and phi[HEAD_BONES[0]] == 1.0
+    drawn[HEAD_BONES[0]] /= 2.0               # a head a little big: realistic proportions,
+    phi = shown_foreshortening(drawn, model, valid, TORSO_BONES + HEAD_BONES)
+    assert np.all(phi == 0)                   # the lifter reads the depth
     assert np.all(np.delete(phi, TORSO_BONES + HEAD_BONES) == 0)
 
 

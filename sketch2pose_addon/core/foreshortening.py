@@ -92,21 +92,24 @@ def drawn_scale(drawn_lengths, model_lengths, valid) -> float | None:
 
 
 def shown_foreshortening(drawn_lengths, model_lengths, valid, bones) -> np.ndarray:
-    """phi (17,) that the drawing shows for ``bones``: their drawn length over the length the
-    drawing's scale gives them (clipped to 1; a bone drawn at or above its length is in the
-    picture plane); 0 for the other bones and when the scale is unknown."""
+    """phi (17,) that a cartoon's drawing shows for ``bones``: their drawn length over the
+    length the drawing's scale gives them (clipped to 1; a bone drawn at or above its length
+    is in the picture plane, the cartoon's big head faces the viewer); 0 for the other bones,
+    when the scale is unknown and when the figure is not drawn as a cartoon."""
     phi = np.zeros(len(SKETCH_BONES))
     s = drawn_scale(drawn_lengths, model_lengths, valid)
     if s is None:
         return phi
     d = np.asarray(drawn_lengths, float)
     m = np.maximum(np.asarray(model_lengths, float), 1e-9)
+    # Only a cartoon, told by its head (drawn CARTOON_HEAD times too big), is read this way:
+    # on realistic proportions the scale estimate is too rough (its longest bones are rarely
+    # all in the picture plane), and the lifter reads depth better (held-out bench: 1 deg).
+    head = [i for i in HEAD_BONES if valid[i]]
+    if not head or d[head[0]] / (m[head[0]] * s) < CARTOON_HEAD:
+        return phi
     idx = [i for i in bones if valid[i]]
     phi[idx] = np.minimum(d[idx] / (m[idx] * s), 1.0)
-    for i in set(idx) & set(HEAD_BONES):
-        # a head drawn at its size or a little bigger says nothing about its pitch; one drawn
-        # CARTOON_HEAD times too big is a cartoon's head, drawn facing the viewer
-        phi[i] = 1.0 if d[i] / (m[i] * s) >= CARTOON_HEAD else 0.0
     torso = [i for i in TORSO_BONES if i in idx]
     if len(torso) > 1:                 # the spine drawn: the torso as one line sets both
         phi[torso] = min(d[torso].sum() / (m[torso].sum() * s), 1.0)
