@@ -130,6 +130,10 @@ def make_request(context) -> PoseRequest:
         if not settings.image_path:
             raise InputError("choose a sketch file")
         path = bpy.path.abspath(settings.image_path)
+    arm = settings.armature
+    if arm is not None and arm.name in bpy.data.objects and arm.type != "ARMATURE":
+        raise InputError(f"the result armature slot holds {arm.name!r}, which is not an "
+                         "armature: clear the slot (Pose from Sketch makes its armature)")
     body_path = preferences.body_path(context)
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
@@ -714,7 +718,33 @@ def current_result(context):
     return res
 
 
+def _unwritable(path):
+    """Why ``path`` cannot be written (its folder is missing, a file, or read-only), or None."""
+    folder = os.path.dirname(os.path.abspath(path)) or "."
+    probe = folder
+    while not os.path.exists(probe) and os.path.dirname(probe) != probe:
+        probe = os.path.dirname(probe)                   # the first part that exists
+    if not os.path.isdir(probe):
+        return f"{probe} is a file, not a folder"
+    if not os.access(probe, os.W_OK):
+        return f"{probe} is not writable"
+    if os.path.isdir(path):
+        return "it is a folder"
+    return None
+
+
 class _ResultOperator:
+    def execute(self, context):
+        """An export: ``self.export`` when the path can be written, else a one-line message."""
+        why = _unwritable(self.filepath)
+        if why is None:
+            try:
+                return self.export(context)
+            except (OSError, RuntimeError) as e:
+                why = " ".join(str(getattr(e, "strerror", None) or e).split())[:200]
+        self.report({"ERROR"}, f"cannot write {self.filepath}: {why}")
+        return {"CANCELLED"}
+
     @classmethod
     def poll(cls, context):
         if _result_armature(context) is None:
@@ -730,7 +760,7 @@ class SKETCH2POSE_OT_export_smplx(_ResultOperator, bpy.types.Operator, ExportHel
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json;*.npz", options={"HIDDEN"})
 
-    def execute(self, context):
+    def export(self, context):
         res = current_result(context)
         out_dir, name = os.path.split(self.filepath)
         stem = os.path.splitext(name)[0]
@@ -772,7 +802,7 @@ class SKETCH2POSE_OT_export_bvh(_ResultOperator, bpy.types.Operator, ExportHelpe
     filename_ext = ".bvh"
     filter_glob: StringProperty(default="*.bvh", options={"HIDDEN"})
 
-    def execute(self, context):
+    def export(self, context):
         arm = _result_armature(context)
         frame = context.scene.frame_current
         with _selection(context, [arm]):
@@ -791,7 +821,7 @@ class SKETCH2POSE_OT_export_fbx(_ResultOperator, bpy.types.Operator, ExportHelpe
     filename_ext = ".fbx"
     filter_glob: StringProperty(default="*.fbx", options={"HIDDEN"})
 
-    def execute(self, context):
+    def export(self, context):
         settings = context.scene.sketch2pose
         arm = _result_armature(context)
         with _selection(context, [arm, settings.body]):
