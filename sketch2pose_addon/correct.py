@@ -5,10 +5,12 @@ Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
 ``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
 
-Each re-solve is warm-started from the shown pose (``core.corrections``) and is a job the
-operator waits for (``operators.PoseJob`` calling ``correct_calls``: the warm worker process in
-the UI, in-process in the bpy module): under a second (tests/bench/README.md), so the operator
-holds the UI that long and its own undo step covers the change. The result goes into the scene
+Each re-solve is warm-started from the shown pose (``core.corrections``) and is a job
+(``operators.PoseJob`` calling ``correct_calls``). Pressed in the UI the operator is modal: the
+job runs in the warm worker process and a window timer pumps it, so the panel goes on (no
+main-thread block over a few milliseconds, tests/bench/README.md); Esc cancels. From a script or
+in background mode it waits for the job (in-process in the bpy module). Either way the
+operator's own undo step covers the change. The result goes into the scene
 through ``scene.apply_result_steps``, as a fit does. A bone is pinned by its
 ``sketch2pose_pinned`` flag (Pose Mode, the panel's Pin): a re-solve keeps its rotation as the
 artist set it.
@@ -35,6 +37,7 @@ JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
 PROP_ALTERNATIVES = "sketch2pose_alternatives"   # on the armature: JSON list of result texts
 AUTO_REFIT_MAX_S = 1.0       # refit after an edit automatically while a re-solve is this fast
+MODAL_PUMP_S = 0.02          # the window timer that pumps a correction's job in the UI
 LIMB_BUTTONS = (("Upper Arm", "elbow"), ("Forearm", "wrist"), ("Thigh", "knee"),
                 ("Shin", "ankle"))
 
@@ -229,23 +232,39 @@ def _apply(job, context, value):
             context, job.result, joints_object(context))
 
 
+def busy_message(job) -> str:
+    """Why a correction cannot start while ``job`` runs."""
+    if job.request is None:
+        return "The pose is being re-solved: wait for it, or press Esc to cancel"
+    return "A sketch is being posed: wait for it, or cancel it"
+
+
 class _CorrectionOperator:
-    """A correction: the core call (``correct_calls``) as a job the operator waits for (the
-    worker process in the UI; the bpy module runs it in-process), then the result into the
-    scene; the operator's own undo step covers all of it."""
+    """A correction: the core call (``correct_calls``) as a job, then the result into the
+    scene, as one undo step.
+
+    Pressed in the UI (``invoke``) it is a modal operator: the job runs in the worker process
+    while a window timer pumps it in ``modal`` (each pump a few milliseconds; other events pass
+    through), and the operator finishes when the result is in the scene, so Blender pushes its
+    undo step then. Esc (or the panel's Cancel) cancels: the pose stays and no undo step is
+    pushed. From a script (``execute``, and always in background mode, where timers never
+    fire) it waits for the job before returning.
+    """
     call = ""
 
     @classmethod
     def poll(cls, context):
-        if operators.current_job() is not None:
-            cls.poll_message_set("A sketch is being posed")
+        job = operators.current_job()
+        if job is not None:
+            cls.poll_message_set(busy_message(job))
             return False
         if operators._result_armature(context) is None:
             cls.poll_message_set("Pose a sketch first")
             return False
         return True
 
-    def execute(self, context):
+    def _job(self, context):
+        """The job of this correction, or None after reporting why it cannot run."""
         status = context.window_manager.sketch2pose_job
         arm = operators._result_armature(context)
         try:
@@ -253,25 +272,88 @@ class _CorrectionOperator:
         except (InputError, ValueError) as e:
             status.message, status.message_is_error = str(e), True
             self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return None
         kwargs.update(text=arm[scene.PROP_RESULT], options=fit_options(context),
                       pins=pins_of(arm))
-        job = operators.PoseJob(None, context.scene.name, call=f"correct_calls.{self.call}",
-                                kwargs=kwargs, apply=_apply,
-                                message=lambda j: j.value["message"], undo_message=None)
-        t0 = time.perf_counter()
+        return operators.PoseJob(None, context.scene.name, call=f"correct_calls.{self.call}",
+                                 kwargs=kwargs, apply=_apply,
+                                 message=lambda j: j.value["message"], undo_message=None)
+
+    def _start(self, context, job, execution) -> bool:
         try:
-            operators.start_job(job, "BLOCKING")
+            operators.start_job(job, execution, timer=False)
         except (InputError, OSError) as e:
+            status = context.window_manager.sketch2pose_job
             status.message, status.message_is_error = str(e), True
             self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+            return False
+        return True
+
+    def _end(self, context, job, t0):
         if job.outcome != "finished":
             self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
             return {"CANCELLED"}
         context.scene.sketch2pose_correct.last_solve_s = time.perf_counter() - t0
         self.report({"INFO"}, job.message)
         return {"FINISHED"}
+
+    def execute(self, context):
+        job = self._job(context)
+        t0 = time.perf_counter()
+        if job is None or not self._start(context, job, "BLOCKING"):
+            return {"CANCELLED"}
+        return self._end(context, job, t0)
+
+    def invoke(self, context, event):
+        if bpy.app.background or context.window is None:
+            return self.execute(context)
+        job = self._job(context)
+        self._t0 = time.perf_counter()
+        if job is None or not self._start(context, job, "PROCESS"):
+            return {"CANCELLED"}
+        self._pose_job = job
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(MODAL_PUMP_S, window=context.window)
+        wm.modal_handler_add(self)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        job = self._pose_job
+        if event.type == "TIMER":
+            if operators.current_job() is job:
+                operators.pump_job()          # a few ms: drain events, one slice of the scene
+            elif job.outcome is None:         # stopped from outside (the add-on unregistered)
+                job.outcome, job.message = "cancelled", "Cancelled: the scene was not changed"
+            if job.outcome is None:
+                return {"RUNNING_MODAL"}
+            self._remove_timer(context)
+            return self._end(context, job, self._t0)
+        if event.type == "ESC" and event.value == "PRESS":
+            if job.steps is None:             # not yet applying: cancel (the pose stays)
+                job.cancel()
+            return {"RUNNING_MODAL"}
+        if event.type == "Z" and (event.ctrl or event.oskey) and event.value == "PRESS":
+            self.report({"WARNING"}, busy_message(job))   # no undo under a running re-solve
+            return {"RUNNING_MODAL"}
+        return {"PASS_THROUGH"}
+
+    def cancel(self, context):
+        """Blender ends the operator (a file is loaded, the window closes): cancel the job and
+        let the add-on's own timer drain it."""
+        job = getattr(self, "_pose_job", None)
+        self._remove_timer(context)
+        if job is not None and job.outcome is None:
+            job.cancel()
+            if operators.current_job() is job and \
+                    not bpy.app.timers.is_registered(operators.pump_job):
+                bpy.app.timers.register(operators.pump_job,
+                                        first_interval=operators.PUMP_INTERVAL_S)
+
+    def _remove_timer(self, context):
+        timer = getattr(self, "_timer", None)
+        if timer is not None:
+            context.window_manager.event_timer_remove(timer)
+            self._timer = None
 
     def job_kwargs(self, context, arm) -> dict:
         return {}
@@ -459,8 +541,15 @@ def _auto_refit():
     try:
         win = ctx.window_manager.windows[0] if ctx.window_manager.windows else None
         kw = {"window": win} if win is not None else {}
+        how = "EXEC_DEFAULT"          # blocking in background mode (no events to invoke with)
+        if win is not None and not bpy.app.background:
+            how = "INVOKE_DEFAULT"    # modal in the UI: the panel goes on while it re-solves
+            area = next((a for a in win.screen.areas if a.type == "VIEW_3D"), None)
+            if area is not None:
+                kw.update(area=area, region=next(r for r in area.regions
+                                                 if r.type == "WINDOW"))
         with ctx.temp_override(**kw):
-            bpy.ops.sketch2pose.refit("EXEC_DEFAULT", True)     # with its undo step
+            bpy.ops.sketch2pose.refit(how, True)     # with its undo step
     except RuntimeError as e:
         print(f"Sketch2Pose: refit after edit: {e}")
     return None

@@ -94,6 +94,10 @@ class SKETCH2POSE_PT_correct(bpy.types.Panel):
     def draw(self, context):
         from . import correct
         layout = self.layout
+        layout.operator_context = "INVOKE_DEFAULT"   # modal re-solves: the panel goes on
+        job = operators.current_job()
+        if job is not None and job.request is None:  # a correction runs
+            layout.label(text="Re-solving: Esc cancels", icon="TIME")
         arm = operators._result_armature(context)
         pb = context.active_pose_bone
         if pb is not None and pb.id_data == arm:

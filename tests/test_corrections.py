@@ -335,11 +335,12 @@ def test_exported_result_records_the_choices(posed, tmp_path):
     assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
         "FINISHED"}
     d = json.loads((tmp_path / "pose.json").read_text())
-    assert d["extras"]["depth"] == {"left_wrist": "away"}        # the flip above
+    flipped = {"left_wrist": C.depth_of(_scene_joints(_arm()), "left_wrist")}  # the flip above
+    assert d["extras"]["depth"] == flipped
     assert d["extras"]["facing"]["value"] in ("toward", "away")
     opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",
                                  argparse.Namespace(facing=None))
-    assert opts.depth == {"left_wrist": "away"}
+    assert opts.depth == flipped
     assert opts.facing == d["extras"]["facing"]["value"]
 
 
@@ -471,3 +472,34 @@ def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
     correct._on_depsgraph_update(bpy.context.scene, None)
     assert not bpy.app.timers.is_registered(correct._auto_refit)
     bpy.ops.ed.redo()
+
+
+def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose(posed):
+    """While a correction's job runs (pumped by its caller, as the modal operator does) a
+    second press is refused with the reason; cancelling it leaves the pose as it was."""
+    import time
+    from sketch2pose_addon import correct, operators
+    arm = _arm()
+    before = _state(arm)
+    kwargs = dict(text=before[1], joint="left_knee", options=correct.fit_options(bpy.context),
+                  pins=correct.pins_of(arm))
+    job = operators.PoseJob(None, bpy.context.scene.name, call="correct_calls.flip_depth",
+                            kwargs=kwargs, apply=correct._apply,
+                            message=lambda j: j.value["message"], undo_message=None)
+    assert operators.start_job(job, "THREAD", timer=False) is False
+    try:
+        assert operators.current_job() is job
+        assert not bpy.app.timers.is_registered(operators.pump_job)
+        assert not bpy.ops.sketch2pose.flip_depth.poll()
+        with pytest.raises(RuntimeError, match="being re-solved.*Esc"):
+            bpy.ops.sketch2pose.flip_depth(joint="left_knee")
+        with pytest.raises(RuntimeError, match="being re-solved"):
+            bpy.ops.sketch2pose.refit()
+        job.cancel()
+    finally:
+        t0 = time.perf_counter()
+        while operators.pump_job() is not None and time.perf_counter() - t0 < 60:
+            job.wait(0.02)
+    assert job.outcome == "cancelled" and operators.current_job() is None
+    assert _same_state(_state(_arm()), before)
+    assert bpy.ops.sketch2pose.flip_depth.poll()
