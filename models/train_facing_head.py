@@ -10,8 +10,8 @@ The facing head (``SketchNet.facing``: 256 -> 64 -> 1 on the pooled bottleneck, 
 as the figure logit) reads whether the figure faces the viewer. The network's bottleneck
 already has to know it (the keypoints are named by the character's own sides, so a back view
 puts the character's left on the image's left), so the frozen encoder features are computed
-once per drawing (a mirrored drawing faces the same way), and the head is fitted on
-them (the drawings, mirrored for validation as the flip test does): BCE on ``facing_z > 0``, weighted down toward side views (``train_sketchnet.FACING_SURE``).
+once per drawing and its mirror image (a mirrored drawing faces the same way; validation
+averages both, as the flip test does), and the head is fitted on them: BCE on ``facing_z > 0``, weighted down toward side views (``train_sketchnet.FACING_SURE``).
 Selected by facing accuracy on ``--val`` (drawings whose chest is within 50 deg of facing
 toward or away from the viewer).
 """
@@ -68,6 +68,7 @@ def main(argv=None):
     ap.add_argument("--lr", type=float, default=3e-3)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--max-train", type=int, default=0, help="use at most this many training figures")
+    ap.add_argument("--no-mirror", action="store_true", help="no mirrored copies of the training drawings")
     ap.add_argument("--test", type=Path, help="also report facing accuracy per view on this set")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -88,6 +89,9 @@ def main(argv=None):
     fv = va["is_figure"].astype(bool)
     Xt = pooled_features(net, tr["image"][ft])
     zt = tr["facing_z"][ft]
+    if not a.no_mirror:          # a mirrored drawing faces the same way
+        Xt = np.concatenate([Xt, pooled_features(net, tr["image"][ft], mirror=True)])
+        zt = np.concatenate([zt, zt])
     Xv = pooled_features(net, va["image"][fv])
     Xv_m = pooled_features(net, va["image"][fv], mirror=True)
     zv = va["facing_z"][fv]
