@@ -8,15 +8,14 @@ Each takes plain values (the shown result as its JSON text, the fit options as a
 """
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
 
 from . import worker
 from .core import corrections
-from .core.joint_names import KEYPOINT_NAMES, SKETCH_BONES, SMPLX_JOINT_NAMES, mirror_name
-from .core.result import ContactRegion, PoseResult, check_smplx
+from .core.joint_names import SKETCH_BONES, mirror_name
+from .core.result import result_from_text, result_to_text
 
 TOWARD = {"toward": "toward the viewer", "away": "away from the viewer"}
 PARTS = {"elbow": "upper arm", "wrist": "forearm", "knee": "thigh", "ankle": "shin",
@@ -29,24 +28,6 @@ def bone_label(joint: str) -> str:
         return {"neck": "torso", "spine": "lower torso", "head": "head"}[joint]
     side, part = joint.split("_", 1)
     return f"{side} {PARTS.get(part, part)}"
-
-
-def result_text(result) -> str:
-    """The result JSON text, as the scene stores it (``scene.result_to_prop``)."""
-    return json.dumps(result.to_json_dict())
-
-
-def result_from_text(text: str) -> PoseResult:
-    d = json.loads(text)
-    kp = np.array([d["keypoints"].get(n, [0, 0, 0]) for n in KEYPOINT_NAMES], float)
-    j3 = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES], float)
-    return PoseResult(image_path=d["image"]["path"],
-                      image_size=(d["image"]["width"], d["image"]["height"]),
-                      keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
-                      contacts=[ContactRegion(c["bones"],
-                                              np.asarray(c["points"], float).reshape(-1, 2))
-                                for c in d.get("contacts", [])],
-                      timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
 
 
 def _payload(result, options, message, t0, pinned=None, **more) -> dict:
@@ -104,7 +85,7 @@ def next_solution(text, texts, options, pins=None, progress=None, cancel=None) -
     if text not in texts:
         result = result_from_text(text)
         alts = corrections.alternatives(result, options, pins=pins, cancel=cancel)
-        texts = [text if r is result else result_text(r) for r in alts]
+        texts = [text if r is result else result_to_text(r) for r in alts]
         if text not in texts:
             texts.insert(0, text)
     i = (texts.index(text) + 1) % len(texts)

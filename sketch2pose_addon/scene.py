@@ -26,7 +26,6 @@ are Blender's ``mathutils``, the mesh is written with ``foreach_set``.
 """
 from __future__ import annotations
 
-import json
 import time
 
 import bpy
@@ -35,9 +34,9 @@ from mathutils import Matrix, Vector
 
 from . import worker
 from .core import hands
-from .core.joint_names import (KEYPOINT_INDEX, KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,
+from .core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
                                SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES, SMPLX_PARENTS)
-from .core.result import PoseResult, check_smplx
+from .core.result import PoseResult, result_from_text, result_to_text
 
 # viewer/body frame -> Blender frame
 C = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -305,22 +304,12 @@ def joints_world(arm_obj, depsgraph_update=True) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- result
-def result_to_prop(result: PoseResult) -> str:
-    return json.dumps(result.to_json_dict())
-
-
 def result_from_prop(arm_obj) -> PoseResult | None:
     """The fitted result stored on an armature built by ``apply_result_steps``."""
     text = arm_obj.get(PROP_RESULT) if arm_obj is not None else None
     if not text:
         return None
-    d = json.loads(text)
-    kp = np.array([d["keypoints"].get(n, [0, 0, 0]) for n in KEYPOINT_NAMES], float)
-    j3 = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES], float)
-    return PoseResult(image_path=d["image"]["path"],
-                      image_size=(d["image"]["width"], d["image"]["height"]),
-                      keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
-                      timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
+    return result_from_text(text)
 
 
 HAND_PRESET_ITEMS = ("FITTED",) + tuple(p.upper() for p in hands.HAND_PRESETS)
@@ -488,7 +477,7 @@ def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
     settings.armature = arm_obj
     _bind_to_armature(body_obj, arm_obj)
     settings.body = body_obj
-    arm_obj[PROP_RESULT] = result_to_prop(result)
+    arm_obj[PROP_RESULT] = result_to_text(result)
     apply_pose(arm_obj, effective_smplx(arm_obj, settings, result.smplx),
                pelvis_viewer=result.joints_3d[0])
     settings.reference = ensure_reference(coll, result.image_path, result, settings.reference,

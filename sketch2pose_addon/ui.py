@@ -54,12 +54,23 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
             box.label(text=status.message, icon="ERROR" if status.message_is_error else "INFO")
 
 
-class SKETCH2POSE_PT_options(bpy.types.Panel):
-    bl_label = "Options"
+class _SubPanel:
+    """A box of the Sketch2Pose tab."""
     bl_parent_id = "SKETCH2POSE_PT_main"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = "Sketch2Pose"
+
+
+class _ResultSubPanel(_SubPanel):
+    """A box of the Sketch2Pose tab shown once a result is in the scene."""
+    @classmethod
+    def poll(cls, context):
+        return operators._result_armature(context) is not None
+
+
+class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
+    bl_label = "Options"
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
@@ -79,17 +90,9 @@ class SKETCH2POSE_PT_options(bpy.types.Panel):
         layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
 
 
-class SKETCH2POSE_PT_correct(bpy.types.Panel):
+class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
     """Depth flips, facing, alternatives, edited joints and pins (``correct.py``)."""
     bl_label = "Correct the Pose"
-    bl_parent_id = "SKETCH2POSE_PT_main"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Sketch2Pose"
-
-    @classmethod
-    def poll(cls, context):
-        return operators._result_armature(context) is not None
 
     def draw(self, context):
         from . import correct
@@ -142,16 +145,8 @@ class SKETCH2POSE_PT_correct(bpy.types.Panel):
         row.operator("sketch2pose.pin_bones", text="", icon="UNPINNED").pin = False
 
 
-class SKETCH2POSE_PT_adjust(bpy.types.Panel):
+class SKETCH2POSE_PT_adjust(_ResultSubPanel, bpy.types.Panel):
     bl_label = "Hands and Head"
-    bl_parent_id = "SKETCH2POSE_PT_main"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Sketch2Pose"
-
-    @classmethod
-    def poll(cls, context):
-        return operators._result_armature(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -166,17 +161,9 @@ class SKETCH2POSE_PT_adjust(bpy.types.Panel):
         layout.operator("sketch2pose.keyframe_pose", icon="KEY_HLT")
 
 
-class SKETCH2POSE_PT_export(bpy.types.Panel):
+class SKETCH2POSE_PT_export(_ResultSubPanel, bpy.types.Panel):
     bl_label = "Export"
-    bl_parent_id = "SKETCH2POSE_PT_main"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Sketch2Pose"
     bl_options = {"DEFAULT_CLOSED"}
-
-    @classmethod
-    def poll(cls, context):
-        return operators._result_armature(context) is not None
 
     def draw(self, context):
         col = self.layout.column(align=True)
@@ -185,12 +172,8 @@ class SKETCH2POSE_PT_export(bpy.types.Panel):
         col.operator("sketch2pose.export_fbx", text="FBX", icon="EXPORT")
 
 
-class SKETCH2POSE_PT_retarget(bpy.types.Panel):
+class SKETCH2POSE_PT_retarget(_SubPanel, bpy.types.Panel):
     bl_label = "Retarget"
-    bl_parent_id = "SKETCH2POSE_PT_main"
-    bl_space_type = "VIEW_3D"
-    bl_region_type = "UI"
-    bl_category = "Sketch2Pose"
     bl_options = {"DEFAULT_CLOSED"}
 
     @classmethod

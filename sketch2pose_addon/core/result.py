@@ -96,6 +96,11 @@ def read_result(json_path) -> PoseResult:
     d = json.loads(Path(json_path).read_text())
     if d.get("format") != FORMAT:
         raise ValueError(f"{json_path}: not a {FORMAT} file")
+    return result_from_json_dict(d)
+
+
+def result_from_json_dict(d: dict) -> PoseResult:
+    """A PoseResult from its ``to_json_dict`` form (a result file, or the copy a scene keeps)."""
     kp = np.array([d["keypoints"].get(n, [0, 0, 0]) for n in KEYPOINT_NAMES], float)
     j3 = np.array([d["joints_3d"][n] for n in SMPLX_JOINT_NAMES], float)
     return PoseResult(
@@ -105,3 +110,12 @@ def read_result(json_path) -> PoseResult:
                                 list(c.get("regions", [])), c.get("gap_m"))
                   for c in d.get("contacts", [])],
         timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
+
+
+def result_to_text(result: PoseResult) -> str:
+    """The result as compact JSON text (what a scene keeps on the result armature)."""
+    return json.dumps(result.to_json_dict())
+
+
+def result_from_text(text: str) -> PoseResult:
+    return result_from_json_dict(json.loads(text))
