@@ -33,15 +33,22 @@ def raster(prims2d, H, W):
             ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)
             d2 = b[:2] - a[:2]
             L2 = float(d2 @ d2)
+            # Python floats, not numpy float64 scalars, against the float32 pixel grid: the
+            # per-pixel arithmetic then stays float32 under numpy 1's value-based casting and
+            # numpy 2's NEP 50 promotion alike (a float64 scalar makes it float64 in numpy 2,
+            # which moves outline pixels and so changes every later random draw)
+            ax, ay, az = (float(v) for v in a)
+            dx, dy, dz = float(d2[0]), float(d2[1]), float(b[2] - a[2])
+            ra, rb = float(ra), float(rb)
             if L2 < 1e-6:
                 t = np.zeros_like(xs)
             else:
-                t = np.clip(((xs - a[0]) * d2[0] + (ys - a[1]) * d2[1]) / L2, 0, 1)
-            cx, cy = a[0] + t * d2[0], a[1] + t * d2[1]
+                t = np.clip(((xs - ax) * dx + (ys - ay) * dy) / L2, 0, 1)
+            cx, cy = ax + t * dx, ay + t * dy
             rr = ra + t * (rb - ra)
             q = rr * rr - (xs - cx) ** 2 - (ys - cy) ** 2
             inside = q > 0
-            z = a[2] + t * (b[2] - a[2]) + np.sqrt(np.maximum(q, 0))
+            z = az + t * dz + np.sqrt(np.maximum(q, 0))
         else:
             _, pid, c, A = pr
             r = float(np.sqrt((A ** 2).sum(axis=1)).max())
@@ -54,17 +61,19 @@ def raster(prims2d, H, W):
             except np.linalg.LinAlgError:
                 continue
             ys, xs = np.mgrid[y0:y1, x0:x1].astype(np.float32)
-            px, py = xs - c[0], ys - c[1]
             w = M[:, 2]
             ww = float(w @ w)
-            u0 = M[0, 0] * px + M[0, 1] * py
-            u1 = M[1, 0] * px + M[1, 1] * py
-            u2 = M[2, 0] * px + M[2, 1] * py
-            uw = u0 * w[0] + u1 * w[1] + u2 * w[2]
+            m = M.tolist()          # Python floats: float32 pixel arithmetic (see above)
+            c0, c1, c2 = (float(v) for v in c)
+            px, py = xs - c0, ys - c1
+            u0 = m[0][0] * px + m[0][1] * py
+            u1 = m[1][0] * px + m[1][1] * py
+            u2 = m[2][0] * px + m[2][1] * py
+            uw = u0 * m[0][2] + u1 * m[1][2] + u2 * m[2][2]
             uu = u0 * u0 + u1 * u1 + u2 * u2
             disc = uw * uw - ww * (uu - 1)
             inside = disc > 0
-            z = c[2] + (-uw + np.sqrt(np.maximum(disc, 0))) / ww
+            z = c2 + (-uw + np.sqrt(np.maximum(disc, 0))) / ww
         sub_d = depth[y0:y1, x0:x1]
         win = inside & (z > sub_d)
         sub_d[win] = z[win]
@@ -303,7 +312,7 @@ def light_and_camera(img, rng, kps_list):
     kps_list: list of (N, 2) arrays, transformed in place. Returns the new image."""
     H, W = img.shape[:2]
     if rng.random() < 0.35:
-        gx, gy = rng.uniform(-0.35, 0.35, size=2)
+        gx, gy = rng.uniform(-0.35, 0.35, size=2).tolist()   # Python floats: stays float32
         yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
         g = 1 + gx * (xx / W - 0.5) + gy * (yy / H - 0.5)
         if rng.random() < 0.5:
