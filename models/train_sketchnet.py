@@ -86,7 +86,8 @@ class Pool:
             self.arr = {k: np.zeros((self.cap,) + v.shape[1:], v.dtype) for k, v in d.items()}
         for i in range(m):
             for k in self.arr:
-                self.arr[k][self.write] = d[k][i]
+                if k in d:      # shards of older generator versions lack the newer keys
+                    self.arr[k][self.write] = d[k][i]
             self.write = (self.write + 1) % self.cap
             self.n = min(self.n + 1, self.cap)
         self.total_loaded += m
@@ -97,7 +98,8 @@ def load_folder(folder: Path):
     ds = [dict(np.load(f)) for f in files if not f.endswith(".tmp.npz")]
     if not ds:
         return None
-    return {k: np.concatenate([d[k] for d in ds]) for k in ds[0]}
+    keys = set.intersection(*(set(d) for d in ds))
+    return {k: np.concatenate([d[k] for d in ds]) for k in ds[0] if k in keys}
 
 
 def gaussian_maps(kps, hm_h, hm_w, sigma=SIGMA, stride=STRIDE):

@@ -129,13 +129,24 @@ SKIN = [(180, 200, 240), (150, 180, 225), (100, 140, 190), (80, 110, 150), (200,
 
 
 class Generator:
-    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12, views: str = "default"):
-        self.poses, keys = load_poses(split)
+    def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12, views: str = "default",
+                 mesh_p: float = 0.0):
+        """``mesh_p``: fraction of the figures drawn from the free body's mesh
+        (``models/synth/mesh.py``) instead of the primitive body."""
+        # "val": held-out primitive poses, mesh poses from the validation share of the
+        # lifter's held-out clips (models/synth/mesh.py)
+        self.poses, keys = load_poses("heldout" if split == "val" else split)
+        self.mesh_p = mesh_p
+        self.mesh = None
+        if mesh_p > 0:
+            from models.synth.mesh import MeshBody
+            self.mesh = MeshBody(split)
         self.w = clip_weights(keys)
         self.cdf = np.cumsum(self.w)
         self.rng = np.random.default_rng(seed)
         self.neg_p = neg_p
         self.views = views
+        self.keep_canvas = False
 
     # ------------------------------------------------------------------ one sample
     def sample(self):
@@ -153,12 +164,22 @@ class Generator:
         drawn = np.ones(18, bool)
         labels3d = None
         head = None
+        fig = None
+        mesh_pts = None
         if negative:
             kind = rng.choice(["creature"] * 5 + ["text", "empty", "scribble"])
             cface = None
             prims, cface = B.build_creature(rng) if kind == "creature" else ([], None)
             if style == "stick":
                 style = "contour"
+        elif self.mesh is not None and rng.random() < self.mesh_p:
+            from models.synth.mesh import extra_prims
+            kind = "human"
+            cartoon = rng.random() < 0.2
+            fig = self.mesh.sample_figure(rng, cartoon=cartoon)
+            labels3d, head, contacts3d = fig.labels3d, fig.head, fig.contacts3d
+            prims = extra_prims(fig, rng, cartoon)
+            mesh_pts = fig.verts[::4]
         else:
             kind = "human"
             i = min(int(np.searchsorted(self.cdf, rng.random())), len(self.poses) - 1)
@@ -193,6 +214,8 @@ class Generator:
         # ---------------------------------------------------------- view and canvas
         R = view_rotation(rng, self.views)
         pts3 = _prim_points(prims) if prims else np.array([[-0.3, 0, 0], [0.3, 1.7, 0]])
+        if mesh_pts is not None:
+            pts3 = np.vstack([mesh_pts, pts3]) if prims else mesh_pts
         if labels3d is not None:
             pts3 = np.vstack([pts3, labels3d])
         v = pts3 @ (np.diag([1, -1, 1]) @ R).T
@@ -208,7 +231,13 @@ class Generator:
         p2 = proj.prims(prims)
         scale = fig_px / 256.0
 
-        depth, label = D.raster(p2, Hc, Wc)
+        crease = None
+        if fig is not None:
+            from models.synth.mesh import add_prims
+            depth, label, crease = self.mesh.render(fig, proj, Hc, Wc, crease_deg=rng.uniform(45, 70))
+            depth, label = add_prims(depth, label, p2)
+        else:
+            depth, label = D.raster(p2, Hc, Wc)
         paper = D.make_paper(Hc, Wc, rng)
         layer = np.zeros((Hc, Wc), np.uint8)       # ink alpha
         img = paper.copy()
@@ -230,6 +259,9 @@ class Generator:
         else:
             seams = style == "mannequin"
             E = D.edge_map(depth, label, 0.08 * s, seams)
+            if crease is not None and rng.random() < 0.75:
+                # folds of the surface (nose, chin, knees, between the fingers), not on hair/skirt
+                E |= crease & (label >= 0) & (label < B.P_ID["hair"])
             if style in ("filled", "fill_only"):
                 img = self._fill(img, label, rng, soft=(style == "fill_only"))
             if style == "sketchy":
@@ -324,8 +356,16 @@ class Generator:
             nc = len(cc)
             cons[:nc] = cc
         facing_z = np.float32(torso_facing(labels3d, R)) if kind == "human" else np.float32(0.0)
-        return dict(image=crop, kps=kps, contacts=cons, ncontacts=nc,
-                    is_figure=int(kind == "human"), style=STYLES.index(style), facing_z=facing_z)
+        out = dict(image=crop, kps=kps, contacts=cons, ncontacts=nc,
+                   is_figure=int(kind == "human"), style=STYLES.index(style), facing_z=facing_z,
+                   mesh=np.uint8(fig is not None))
+        if self.keep_canvas:    # the end-to-end test set: the whole drawing and the 3D truth
+            out["canvas"] = img_u8
+            out["canvas_kps"] = np.concatenate([kp2, kps[:, 2:]], 1).astype(np.float32) if kind == "human" else None
+            out["joints3d_view"] = (labels3d @ R.T).astype(np.float32) if kind == "human" else None
+            out["figure"] = fig
+            out["view_R"] = R
+        return out
 
     # ------------------------------------------------------------------ helpers
     @staticmethod
@@ -560,9 +600,10 @@ class Generator:
 
 # ----------------------------------------------------------------------------- CLI
 def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None,
-                 neg_p: float = 0.12, keep: int | None = None, views: str = "default"):
+                 neg_p: float = 0.12, keep: int | None = None, views: str = "default",
+                 mesh_p: float = 0.0):
     out.mkdir(parents=True, exist_ok=True)
-    gen = Generator(split=split, seed=seed, neg_p=neg_p, views=views)
+    gen = Generator(split=split, seed=seed, neg_p=neg_p, views=views, mesh_p=mesh_p)
     k = 0
     while max_shards is None or k < max_shards:
         name = out / f"shard_{split}_{seed:04d}_{k:05d}.npz"
@@ -585,8 +626,8 @@ def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: 
                 f.unlink(missing_ok=True)
 
 
-def preview(path: str, n: int, seed: int, split: str, views: str = "default"):
-    gen = Generator(split=split, seed=seed, views=views)
+def preview(path: str, n: int, seed: int, split: str, views: str = "default", mesh_p: float = 0.0):
+    gen = Generator(split=split, seed=seed, views=views, mesh_p=mesh_p)
     tiles = []
     for _ in range(n):
         s = gen.sample()
@@ -612,10 +653,56 @@ def preview(path: str, n: int, seed: int, split: str, views: str = "default"):
     cv2.imwrite(path, np.vstack(rows))
 
 
+def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p: float):
+    """Whole drawings with their 3D truth, for the end-to-end evaluation
+    (``tests/bench/bench_end_to_end.py``): ``out/images/NNNNN.png`` and ``out/labels.npz`` with
+    keypoints (N,18,3) canvas px + flag (0 not drawn, 1 occluded, 2 visible), joints3d (N,18,3)
+    metres in the viewer frame (x right, y up, z toward the viewer, pelvis-relative as drawn),
+    facing_z, yaw_deg (0 = chest to the viewer), style, mesh, hand_gap (N,2) m (left, right: a
+    hand's 3D gap to the body outside its own arm; NaN for primitive figures), contacts3d
+    (N,24,3) viewer frame + ncontacts, and the SMPL-X parameters of mesh figures (global_orient
+    in the body frame, body_pose, betas) with view_R (N,3,3) body -> viewer."""
+    out = Path(out)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    gen = Generator(split=split, seed=seed, neg_p=0.0, views=views, mesh_p=mesh_p)
+    gen.keep_canvas = True
+    rows = []
+    while len(rows) < n:
+        smp = gen.sample()
+        if not smp["is_figure"]:
+            continue
+        k = len(rows)
+        name = f"{k:05d}.png"
+        cv2.imwrite(str(out / "images" / name), smp["canvas"])
+        fig, R = smp["figure"], smp["view_R"]
+        fwd = R @ np.array([0.0, 0.0, 1.0])
+        c3 = np.zeros((MAX_CONTACTS, 3), np.float32)
+        nc = 0
+        if fig is not None and len(fig.contacts3d):
+            cc = fig.contacts3d[:MAX_CONTACTS] @ R.T
+            nc = len(cc)
+            c3[:nc] = cc
+        rows.append(dict(
+            name=name, keypoints=smp["canvas_kps"], joints3d=smp["joints3d_view"],
+            facing_z=smp["facing_z"], yaw_deg=np.float32(np.degrees(np.arctan2(fwd[0], fwd[2]))),
+            style=STYLES[smp["style"]], mesh=smp["mesh"],
+            hand_gap=(fig.hand_gap if fig is not None else np.full(2, np.nan, np.float32)),
+            contacts3d=c3, ncontacts=np.int32(nc),
+            global_orient=(fig.params["global_orient"] if fig is not None else np.zeros(3, np.float32)),
+            body_pose=(fig.params["body_pose"] if fig is not None else np.zeros(63, np.float32)),
+            betas=(fig.params["betas"] if fig is not None else np.zeros(10, np.float32)),
+            pose_kind=(fig.params["pose_kind"] if fig is not None else "primitive"),
+            view_R=R.astype(np.float32)))
+        if (k + 1) % 50 == 0:
+            print(f"{time.strftime('%H:%M:%S')} {k + 1}/{n}", flush=True)
+    arrs = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+    np.savez(out / "labels.npz", **arrs)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path)
-    ap.add_argument("--split", default="train", choices=["train", "heldout"])
+    ap.add_argument("--split", default="train", choices=["train", "heldout", "val"])
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--shard-size", type=int, default=500)
     ap.add_argument("--max-shards", type=int)
@@ -627,20 +714,27 @@ def main(argv=None):
     ap.add_argument("--views", default="default", choices=sorted(VIEW_MIXES),
                     help="view mix: default (40 %% front, 28 %% side, 32 %% back), v1 (the first "
                     "network's 50/32/18), uniform (every azimuth)")
+    ap.add_argument("--mesh-p", type=float, default=0.0,
+                    help="fraction of the figures drawn from the body mesh (models/synth/mesh.py)")
+    ap.add_argument("--export-dir", type=Path,
+                    help="write --n whole drawings with their 3D truth (end-to-end test set)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
-        preview(a.preview, a.n, a.seed, a.split, a.views)
+        preview(a.preview, a.n, a.seed, a.split, a.views, a.mesh_p)
     if a.bench:
-        gen = Generator(split=a.split, seed=a.seed, views=a.views)
+        gen = Generator(split=a.split, seed=a.seed, views=a.views, mesh_p=a.mesh_p)
         gen.sample()
         t0 = time.time()
         for _ in range(a.bench):
             gen.sample()
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
+    if a.export_dir:
+        export_testset(a.export_dir, a.n, a.seed, a.split, a.views, a.mesh_p)
     if a.out:
-        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep, a.views)
+        write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep, a.views,
+                     a.mesh_p)
 
 
 if __name__ == "__main__":
