@@ -147,6 +147,7 @@ class Generator:
         self.neg_p = neg_p
         self.views = views
         self.keep_canvas = False
+        self.contact_kind = None    # mesh figures: always this pose (MeshBody.CONTACT_KINDS)
 
     # ------------------------------------------------------------------ one sample
     def sample(self):
@@ -176,7 +177,7 @@ class Generator:
             from models.synth.mesh import extra_prims
             kind = "human"
             cartoon = rng.random() < 0.2
-            fig = self.mesh.sample_figure(rng, cartoon=cartoon)
+            fig = self.mesh.sample_figure(rng, cartoon=cartoon, contact_kind=self.contact_kind)
             labels3d, head, contacts3d = fig.labels3d, fig.head, fig.contacts3d
             prims = extra_prims(fig, rng, cartoon)
             mesh_pts = fig.verts[::4]
