@@ -77,14 +77,18 @@ def setup() -> None:
     STAMP.write_text(digest)
 
 
+PY313_WHERE = "python3.13 on PATH, then $PYENV_ROOT/versions/3.13*/bin/python3.13 (~/.pyenv)"
+
+
 def find_python313() -> str | None:
-    """A Python 3.13 interpreter: python3.13 on PATH, else one of pyenv's versions."""
+    """A Python 3.13 interpreter with venv and ensurepip: python3.13 on PATH, else one of
+    pyenv's versions (PY313_WHERE)."""
     candidates = [shutil.which("python3.13")]
     pyenv_root = os.environ.get("PYENV_ROOT", str(Path.home() / ".pyenv"))
     candidates += sorted(glob.glob(f"{pyenv_root}/versions/3.13*/bin/python3.13"), reverse=True)
     for c in filter(None, candidates):
-        ok = subprocess.run([c, "-c", "import sys, venv; assert sys.version_info[:2] == (3, 13)"],
-                            capture_output=True)
+        ok = subprocess.run([c, "-c", "import sys, venv, ensurepip; "
+                             "assert sys.version_info[:2] == (3, 13)"], capture_output=True)
         if ok.returncode == 0:
             return c
     return None
@@ -105,8 +109,11 @@ def setup313() -> None:
     if not PY313.exists():
         py = find_python313()
         if py is None:
-            sys.exit("no Python 3.13 found (python3.13 on PATH or a pyenv 3.13): it is needed "
-                     "for .venv313/, the Blender 5.1+ test environment")
+            # Debian 12 packages only Python 3.11: a 3.13 comes from pyenv or a source build
+            sys.exit("build.py setup313: no Python 3.13 with venv and ensurepip found (looked "
+                     f"for {PY313_WHERE}). .venv313/, the Blender 5.1+ test environment, is "
+                     "made with it: install one (e.g. `pyenv install 3.13`, or build "
+                     "python.org's 3.13 source with `make altinstall`) and run this again")
         run(py, "-m", "venv", VENV313)
     run(PY313, "-m", "pip", "install", "-q", "--upgrade", "pip")
     run(PY313, "-m", "pip", "install", "-q", *reqs)
@@ -130,11 +137,13 @@ def test(args) -> None:
 TORCH_PROBE = textwrap.dedent(r'''
     # pytest plugin for test313: records each test's outcome, and whether it failed (or was
     # skipped) only because torch is missing -- in the test process or in a process whose
-    # result the test was handed (a fixture's subprocess.CompletedProcess).
+    # result the test was handed (a fixture's subprocess.CompletedProcess). Such a failure
+    # is reported to pytest as a skip that says so; any other failure stays a failure.
     import os, subprocess
     import pytest
     MARKS = ("No module named 'torch'", "No module named \\'torch\\'",
              "could not import 'torch'")
+    REASON = "needs torch, which .venv313 (Python 3.13) does not have"
     def _texts(obj, depth=0):
         if isinstance(obj, subprocess.CompletedProcess):
             yield f"{obj.stdout}{obj.stderr}"
@@ -146,16 +155,27 @@ TORCH_PROBE = textwrap.dedent(r'''
             f.write(f"{kind} {nodeid}\n")
     def _kind(text):
         return "torch" if any(m in text for m in MARKS) else "failed"
-    def pytest_collectreport(report):
+    def _as_skip(rep, path, lineno):
+        rep.outcome = "skipped"
+        rep.longrepr = (str(path), lineno, f"Skipped: {REASON}")
+    @pytest.hookimpl(hookwrapper=True)    # the report as made: before anything counts it
+    def pytest_make_collect_report(collector):
+        report = (yield).get_result()
         if report.failed or report.skipped:
-            _log(_kind(str(report.longrepr)), report.nodeid)
+            kind = _kind(str(report.longrepr))
+            _log(kind, report.nodeid)
+            if kind == "torch" and report.failed:
+                _as_skip(report, report.nodeid, 0)
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_makereport(item, call):
         rep = (yield).get_result()
         if rep.failed or rep.skipped:
             text = str(rep.longrepr) + "".join(
                 t for v in getattr(item, "funcargs", {}).values() for t in _texts(v))
-            _log(_kind(text), item.nodeid)
+            kind = _kind(text)
+            _log(kind, item.nodeid)
+            if kind == "torch" and rep.failed:
+                _as_skip(rep, item.location[0], (item.location[1] or 0) + 1)
         elif rep.when == "call":
             _log("passed", item.nodeid)
 ''')
@@ -163,9 +183,11 @@ TORCH_PROBE = textwrap.dedent(r'''
 
 def test313(args) -> None:
     """The whole test suite in .venv313 (Python 3.13, numpy 2.x, bpy 5.2.3, no torch). A test
-    that fails only because torch is missing there is listed by name as not run; any other
-    failure fails the command. (tests/test_install.py drives .venv's bpy 5.0.1 and bpy 4.2
-    itself; the Python 3.13 install test is ``build.py package --target linux-x64-py313``.)"""
+    that fails only because torch is missing there is skipped with that reason and listed by
+    name as not run; any other failure fails the command. Ends on a closing line
+    ``test313: N passed, N failed, N skipped``. (tests/test_install.py drives .venv's bpy 5.0.1
+    and bpy 4.2 itself; the Python 3.13 install test is ``build.py package --target
+    linux-x64-py313``.)"""
     setup313()
     files = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_*.py")
                    if p.name != "test_install.py")
@@ -174,8 +196,9 @@ def test313(args) -> None:
         log = Path(tmp) / "outcomes.txt"
         log.touch()
         env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{tmp}", S2P_TEST313_LOG=str(log))
-        run(PY313, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "s2p_torch_probe",
-            "--continue-on-collection-errors", *files, *args, cwd=ROOT, env=env, check=False)
+        rc = run(PY313, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "s2p_torch_probe",
+                 "--continue-on-collection-errors", *files, *args, cwd=ROOT, env=env,
+                 check=False).returncode
         outcomes = {}
         for line in log.read_text().splitlines():
             kind, nodeid = line.split(" ", 1)
@@ -184,12 +207,17 @@ def test313(args) -> None:
     by_kind = {k: sorted(n for n, v in outcomes.items() if v == k)
                for k in ("passed", "torch", "failed")}
     print(f"\n.venv313 (Python 3.13, numpy 2.x, bpy 5.2.3): {len(by_kind['passed'])} passed; "
-          f"{len(by_kind['torch'])} not run, they need torch, which .venv313 does not have:")
+          f"{len(by_kind['torch'])} not run (skipped), they need torch, which .venv313 does not "
+          "have:")
     for n in by_kind["torch"]:
         print("  not run:", n)
     for n in by_kind["failed"]:
         print("  FAILED:", n)
-    if by_kind["failed"] or not by_kind["passed"]:
+    if rc != 0 and not by_kind["failed"]:
+        print(f"  pytest exited with {rc}")
+    print(f"test313: {len(by_kind['passed'])} passed, {len(by_kind['failed'])} failed, "
+          f"{len(by_kind['torch'])} skipped")
+    if by_kind["failed"] or not by_kind["passed"] or rc != 0:
         sys.exit(1)
 
 

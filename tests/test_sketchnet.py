@@ -57,7 +57,14 @@ def test_generator_labels_lie_on_the_drawn_figure():
         s = g.sample()
         img, kps = s["image"], s["kps"]
         assert img.shape == (NET_H, NET_W) and img.dtype == np.uint8
-        ink = img > 60
+        # ink: darker than the paper (the median) by half the drawing's own contrast (its
+        # darkest 200 pixels), at most 60: a drawing in dark ink keeps the threshold of 60, a
+        # pale watercolour wash ("fill_only" style, darkest pixels about 40-50 over paper at
+        # 5-10) is measured against its own tone instead of vanishing
+        paper = float(np.median(img))
+        darkest = float(np.sort(img, axis=None)[-200])
+        assert darkest - paper >= 25, "a figure sample must contain ink"   # blank paper: <= 20
+        ink = img > min(60.0, paper + 0.5 * (darkest - paper))
         ys, xs = np.nonzero(ink)
         assert len(xs) > 50, "a figure sample must contain ink"
         drawn = kps[:, 2] > 0
