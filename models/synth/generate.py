@@ -548,7 +548,8 @@ class Generator:
                 for sh in (ls, rs):
                     top = jit(nk + 0.55 * (sh - nk) + 0.15 * (sp - nk))
                     bot = jit(top + 0.55 * (sp - nk) + 0.15 * (nk + 0.5 * (sh - nk) - top))
-                    side = np.sign(np.cross(bot - top, sp - top)) or 1.0
+                    u, w2 = bot - top, sp - top      # 2D cross product (numpy 2 has no 2-vector np.cross)
+                    side = np.sign(u[0] * w2[1] - u[1] * w2[0]) or 1.0
                     D.masked_polyline(layer, D.arc_points(top, bot, -0.25 * side), w, v, torso)
             if rng.random() < 0.6:
                 mid = jit(0.5 * (sp + pv), 0.03)
