@@ -114,8 +114,9 @@ class MeshBody:
         self.mask = b.contact_mask.numpy()
         self.w_head = W[:, [J["head"], J["jaw"], J["left_eye_smplhf"], J["right_eye_smplhf"]]].sum(1)
         # contact candidates: hands, the distal half of the forearms, shins and feet
-        rest = b.contact_template.numpy()
-        jr = b.joints_rest.numpy()
+        # float64 throughout: numpy 1 and 2 (NEP 50) then compute the same numbers
+        rest = b.contact_template.numpy().astype(np.float64)
+        jr = b.joints_rest.numpy().astype(np.float64)
         self.rest = rest
         cand = np.isin(self.vpart, [B.P_ID[p] for p in ("l_hand", "r_hand", "l_shin", "r_shin",
                                                         "l_foot", "r_foot")])
