@@ -30,6 +30,11 @@ def _update_head(self, context):
     scene.update_live_pose(self.armature, self, "head")
 
 
+def _redraw_views(self, context):
+    from . import overlay
+    overlay.redraw_views(context)
+
+
 def _poll_armature(self, obj):
     return obj.type == "ARMATURE"
 
@@ -94,6 +99,12 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
         name="Head Turn", description="Turn the head about the neck's axis (positive: towards "
         "the character's left)", default=0.0, min=-math.radians(90), max=math.radians(90),
         subtype="ANGLE", unit="ROTATION", update=_update_head)
+
+    show_contacts: BoolProperty(
+        name="Show Contacts",
+        description="Draw the self-contacts found in the sketch over the reference sketch in "
+                    "the 3D View (the two body parts that touch and their gap)",
+        default=True, update=_redraw_views)
 
     armature: PointerProperty(name="Result Armature", type=bpy.types.Object,
                               poll=_poll_armature,

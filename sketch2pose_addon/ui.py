@@ -52,6 +52,26 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
         if status.message and operators.current_job() is None:
             box = layout.box()
             box.label(text=status.message, icon="ERROR" if status.message_is_error else "INFO")
+        if operators._result_armature(context) is not None:
+            draw_contacts(layout, context, settings)
+
+
+def draw_contacts(layout, context, settings):
+    """The "Show Contacts" box and, when it is on, one line per self-contact of the result."""
+    from . import overlay
+    col = layout.column(align=True)
+    col.prop(settings, "show_contacts")
+    if not settings.show_contacts:
+        return
+    arm = overlay.result_armature(context)
+    result = overlay.stored_result(arm) if arm is not None else None
+    contacts = result.contacts if result is not None else []
+    sub = col.column(align=True)
+    sub.scale_y = 0.8
+    if not contacts:
+        sub.label(text="No self-contact found")
+    for c in contacts:
+        sub.label(text=overlay.contact_label(c), icon="DOT")
 
 
 class _SubPanel:
@@ -196,12 +216,16 @@ CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_correct,
 
 
 def register():
+    from . import overlay
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_MT_object.append(draw_object_menu)
+    overlay.register()          # the contacts over the sketch (not in background mode)
 
 
 def unregister():
+    from . import overlay
+    overlay.unregister()
     bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -96,6 +96,24 @@ def test_register_unregister_twice():
         assert "SKETCH2POSE_PT_main" not in dir(bpy.types)
 
 
+def test_contact_overlay_handlers_go_with_unregister():
+    """The viewport's contact overlay: no draw handler in background mode; handlers added
+    (as in a window) are all removed by unregister."""
+    from sketch2pose_addon import overlay
+    addon.register()
+    try:
+        assert bpy.app.background and overlay._handles == []
+        overlay.add_handlers()
+        handles = list(overlay._handles)
+        assert len(handles) == 2
+    finally:
+        addon.unregister()
+    assert overlay._handles == []
+    for region_type, handle in handles:          # really gone from the 3D View
+        with pytest.raises(ValueError):
+            bpy.types.SpaceView3D.draw_handler_remove(handle, region_type)
+
+
 def test_core_imports_without_bpy():
     import subprocess
     import sys
@@ -172,6 +190,79 @@ def test_reference_image_and_2d_joints_align_with_result(posed):
     assert j2d.type == "CURVE" and len(j2d.data.splines) >= 10
     pts = np.array([p.co[:3] for sp in j2d.data.splines for p in sp.points])
     assert np.allclose(pts[:, 1], pts[0, 1])                           # in one plane
+
+
+def test_contact_points_lie_on_the_sketch(posed):
+    """The overlay puts a contact's pixels where the image Empty shows them: through the fit's
+    camera on the fitted pose in Front view, in the sketch's plane; it draws nothing when
+    switched off, when the result is gone or when the sketch object is deleted, and it never
+    writes to the scene."""
+    from sketch2pose_addon import overlay, scene
+    from sketch2pose_addon.core.result import ContactRegion, result_to_text
+    arm, ref = posed.armature, posed.reference
+    text = arm[scene.PROP_RESULT]
+    result = scene.result_from_prop(arm)
+    kp = result.keypoints
+    wrist, hip = kp[KEYPOINT_NAMES.index("right_wrist"), :2], kp[KEYPOINT_NAMES.index("right_hip"), :2]
+    pts = np.stack([wrist, hip, (wrist + hip) / 2 + [5.0, -3.0]])
+    result.contacts = [ContactRegion(["right_wrist", "right_hip"], pts,
+                                     ["right_wrist", "pelvis"], 0.004)]
+    arm[scene.PROP_RESULT] = result_to_text(result)
+    try:
+        bpy.context.view_layer.update()
+        before = _scene_snapshot()
+        data = overlay.contact_draw_data(bpy.context)
+        assert data is not None and len(data) == 1
+        c = data[0]
+        assert c["label"] == "right_wrist-pelvis 0.4 cm"
+        sc, bx, by = scene.image_similarity(result)
+        assert np.allclose(c["points"][:, 0], sc * pts[:, 0] + bx, atol=1e-5)
+        assert np.allclose(c["points"][:, 2], -sc * pts[:, 1] + by, atol=1e-5)
+        assert np.allclose(c["points"][:, 1], ref.matrix_world.translation.y, atol=1e-6)
+        # the drawn wrist's pixel lands a few cm from the fitted wrist in Front view (x, z)
+        fitted = scene.joints_world(arm)[SMPLX_INDEX["right_wrist"]]
+        assert np.linalg.norm((c["points"][0] - fitted)[[0, 2]]) < 0.15
+        # the image's corners are the Empty's displayed corners, wherever the Empty is moved
+        w, h = result.image_size
+        ref.location.x += 0.25
+        ref.scale = (2.0, 2.0, 2.0)
+        bpy.context.view_layer.update()
+        corners = overlay.pixels_to_world(ref, (w, h), [[0, 0], [w, h]])
+        side = ref.empty_display_size
+        m = np.array(ref.matrix_world)
+        local = np.array([[-w / 2 / max(w, h) * side, h / 2 / max(w, h) * side, 0, 1],
+                          [w / 2 / max(w, h) * side, -h / 2 / max(w, h) * side, 0, 1]])
+        assert np.allclose(corners, (local @ m.T)[:, :3], atol=1e-6)
+        moved = overlay.contact_draw_data(bpy.context)[0]["points"]
+        assert np.allclose(moved[:, 0] - ref.matrix_world.translation.x,
+                           2 * (c["points"][:, 0] - (ref.matrix_world.translation.x - 0.25)),
+                           atol=1e-5)
+        ref.location.x -= 0.25
+        ref.scale = (1.0, 1.0, 1.0)
+        bpy.context.view_layer.update()
+        assert _scene_snapshot() == before             # reading it wrote nothing
+        # the label list in the sidebar and the checkbox
+        posed.show_contacts = False
+        assert overlay.contact_draw_data(bpy.context) is None
+        posed.show_contacts = True
+        del arm[scene.PROP_RESULT]                     # a result gone
+        assert overlay.contact_draw_data(bpy.context) is None
+    finally:
+        arm[scene.PROP_RESULT] = text
+    # the sketch object deleted: nothing to draw, and the draw callbacks return quietly
+    # (before any GPU call, which background mode would refuse)
+    image = ref.data
+    bpy.data.objects.remove(ref)
+    assert overlay.contact_draw_data(bpy.context) is None
+    overlay.draw_view()
+    overlay.draw_labels()
+    # a re-run brings the sketch object back
+    posed.image_source, posed.image = "IMAGE", image
+    try:
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+    finally:
+        posed.image_source = "FILE"
+    assert posed.reference is not None and posed.reference.name in bpy.context.scene.objects
 
 
 def test_rerun_replaces_the_pose(posed, joints_file):
