@@ -87,7 +87,8 @@ def main(argv=None):
     rng = np.random.default_rng(int(time.time()))
 
     ck = torch.load(a.ckpt, map_location="cpu", weights_only=False)
-    net = SketchNet(ck.get("width", 1.0), contact_refiner=True)
+    net = SketchNet(ck.get("width", 1.0), contact_refiner=True, hires=ck.get("hires", False),
+                    facing=ck.get("facing", False))
     missing, unexpected = net.load_state_dict(ck["ema"], strict=False)
     assert not unexpected and all(k.startswith("refiner.") for k in missing), (missing, unexpected)
     for name, p in net.named_parameters():

@@ -186,9 +186,28 @@ def distort_groups(kp3d, gen, sigma=0.08, fixed=None):
     return out
 
 
+def detector_noise(kp2d, vis, gen, p=0.5, sigma=(0.02, 0.07), outlier_p=0.05, drop_p=0.04):
+    """Joints as the keypoint network places them, on a share ``p`` of the figures (normalised
+    units: 1 = half the figure's larger side): Gaussian placement noise with a per-figure sigma
+    (0.02-0.07 ~ 1-3.5 % of the figure), a few gross outliers (0.15-0.45) and a few joints lost."""
+    B = kp2d.shape[0]
+    on = (torch.rand(B, generator=gen) < p).float()[:, None, None]
+    sig = sigma[0] + (sigma[1] - sigma[0]) * torch.rand(B, 1, 1, generator=gen)
+    d = torch.randn(kp2d.shape, generator=gen) * sig
+    bad = (torch.rand(B, 18, 1, generator=gen) < outlier_p).float()
+    ang = torch.rand(B, 18, generator=gen) * 2 * math.pi
+    r = 0.15 + 0.3 * torch.rand(B, 18, generator=gen)
+    d = d + bad * torch.stack([r * torch.cos(ang), r * torch.sin(ang)], -1)
+    lost = (torch.rand(B, 18, generator=gen) < drop_p).float() * on[:, :, 0]
+    lost[:, KEYPOINT_INDEX["pelvis"]] = 0.0
+    vis = vis * (1 - lost)
+    return (kp2d + on * d) * vis[..., None], vis
+
+
 def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, drop_p=0.03,
-               mirror=True, views=None, drawn=None, head=None, group_p=0.0):
-    """Synthetic lifter inputs/targets for the poses idx."""
+               mirror=True, views=None, drawn=None, head=None, group_p=0.0, det_noise_p=0.0):
+    """Synthetic lifter inputs/targets for the poses idx (``det_noise_p``: share of figures
+    with detector-like joint noise, ``detector_noise``)."""
     B = len(idx)
     go, bp = ps.go[idx], ps.bp[idx]
     if mirror:
@@ -221,6 +240,8 @@ def make_batch(ps: PoseSet, sk: Skeleton, idx, gen, drawn_p=0.7, noise=0.01, dro
     vis[:, KEYPOINT_INDEX["pelvis"]] = 1.0
     kp2d, _, _ = P.normalize_keypoints_torch(kp3d[..., :2], vis)
     kp2d = (kp2d + torch.randn(kp2d.shape, generator=gen) * noise) * vis[..., None]
+    if det_noise_p > 0:
+        kp2d, vis = detector_noise(kp2d, vis, gen, p=det_noise_p)
     return kp2d, vis, R, joints
 
 
@@ -327,13 +348,15 @@ def finetune_lifter(ps, sk, args, start_path):
     vidx = ps.test_cmu[torch.randint(len(ps.test_cmu), (1024,), generator=vgen).numpy()]
     vb_drawn = make_batch(ps, sk, vidx, vgen, drop_p=0.0)
     vb_cart = make_batch(ps, sk, vidx, vgen, drop_p=0.0, drawn="cartoon")
+    vb_noisy = make_batch(ps, sk, vidx, vgen, drop_p=0.0, det_noise_p=1.0)
     t0 = time.time()
     run = 0.0
     for step in range(steps):
         net.train()
         idx = ps.train[torch.multinomial(ps.weights, args.batch, replacement=True,
                                          generator=gen).numpy()]
-        kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drawn_p=0.75, group_p=0.5)
+        kp2d, vis, R, j = make_batch(ps, sk, idx, gen, drawn_p=0.75, group_p=0.5,
+                                     det_noise_p=args.det_noise_p)
         loss, _, _ = lifter_loss(net, sk, kp2d, vis, R, j)
         opt.zero_grad()
         loss.backward()
@@ -346,8 +369,9 @@ def finetune_lifter(ps, sk, args, start_path):
             with torch.no_grad():
                 _, _, vj = lifter_loss(net, sk, *vb_drawn)
                 _, _, vc = lifter_loss(net, sk, *vb_cart)
+                _, _, vn = lifter_loss(net, sk, *vb_noisy)
             log(f"finetune step {step + 1}/{steps} loss {run:.4f} | val joints drawn "
-                f"{vj * 1000:.1f} mm cartoon {vc * 1000:.1f} mm | {el:.0f} s")
+                f"{vj * 1000:.1f} mm cartoon {vc * 1000:.1f} mm noisy {vn * 1000:.1f} mm | {el:.0f} s")
         if args.max_minutes and el > args.max_minutes * 60:
             log(f"finetune: time budget reached at step {step + 1}")
             break
@@ -611,6 +635,9 @@ def main():
     ap.add_argument("--finetune-proportions", action="store_true",
                     help="fine-tune the committed lifter with group proportion augmentation "
                          "(use with --only lifter --steps 6000 --lr 2e-4 --max-minutes 14)")
+    ap.add_argument("--det-noise-p", type=float, default=0.0,
+                    help="with --finetune-proportions: share of figures with detector-like joint "
+                         "noise (train_prior.detector_noise)")
     ap.add_argument("--max-minutes", type=float, default=0.0)
     ap.add_argument("--drawings-check", nargs="+", metavar="LIFTER",
                     help="print the torso/leg depth tilts of these lifter files on the real "
