@@ -191,6 +191,15 @@ def test_contact_2d_term(body, knee_case):
     e = float(terms.loss_2d(moved, rough.to_pixels))                   # in the 224-px frame
     e2 = float(terms.loss_2d(moved, (rough.scale, rough.center)))
     assert e > 1.0 and e == pytest.approx(e2, rel=1e-5)
+    # the pairs as one batch of tensors: the sum of |c - c^|^2 over the pairs, one by one
+    from sketch2pose_addon.core.joint_names import SKETCH_BONE_INDICES
+    px = rough.to_pixels(moved[:, list(KEYPOINT_SMPLX_INDICES)]) * terms.frame_scale
+    ref = 0.0
+    for b1, t1, b2, t2, target in terms.pairs_2d:
+        (a1, e1), (a2, e2_) = SKETCH_BONE_INDICES[b1], SKETCH_BONE_INDICES[b2]
+        c = torch.lerp(px[:, a2], px[:, e2_], t2) - torch.lerp(px[:, a1], px[:, e1], t1)
+        ref += float(((c - target) ** 2).sum())
+    assert e == pytest.approx(ref, rel=1e-5)
 
 
 def test_contact_3d_term_prefers_touching(body, knee_case):
@@ -293,6 +302,45 @@ def test_inside_test_agrees_with_winding_numbers(body):
     arm_or_torso = {SMPLX_INDEX[j] for j in ("left_elbow", "left_wrist", "pelvis", "spine1",
                                              "spine2", "spine3", "right_hip", "left_hip")}
     assert set(parts.tolist()) <= arm_or_torso
+
+
+def test_kept_partners_equal_the_full_search(body):
+    """Keeping each candidate's 16 nearest far vertices (the default) gives, on a refresh, the
+    candidates, nearest partners, terms and gradient of the search over every far vertex
+    within the radius, which match a brute-force search; the incidence-table normals are the
+    mesh's vertex normals."""
+    from sketch2pose_addon.core.self_contact import CANDIDATE_RADIUS, normals_at
+    with torch.no_grad():
+        v, _ = body.contact_forward(torch.zeros(1, 3), body_pose(HAND_IN_TORSO))
+    kept = SelfContactLoss.for_body(body, inside="rays")
+    full = SelfContactLoss.for_body(body, inside="rays", max_partners=None)
+    sk, sf = kept._refresh(v[0]), full._refresh(v[0])
+    assert torch.equal(sk["cand"], sf["cand"]) and len(sk["cand"]) > 200
+    assert sk["nbr"].shape[1] == 16 < sf["nbr"].shape[1]
+    cand = sk["cand"]
+    d_kept = (v[0, cand, None] - v[0, sk["nbr"]]).norm(dim=-1)
+    assert torch.all(d_kept[:, 1:] >= d_kept[:, :1])              # the nearest comes first
+    # brute force over the far matrix: the nearest valid far vertex of every valid vertex
+    far = body.contact_geodesic_far.clone()
+    ok = body.contact_mask.bool()
+    far[:, ~ok] = False
+    d = torch.cdist(v[0], v[0], compute_mode="donot_use_mm_for_euclid_dist")
+    d = d.masked_fill(~far, float("inf")).amin(1)
+    d[~ok] = float("inf")
+    assert torch.equal(torch.nonzero(d < CANDIDATE_RADIUS)[:, 0], cand)
+    assert torch.allclose(d_kept[:, 0], d[cand], atol=1e-6)
+    x_k, x_f = v.clone().requires_grad_(True), v.clone().requires_grad_(True)
+    tk, tf = kept(x_k), full(x_f)
+    for k in ("pull", "push", "align", "total"):
+        assert float(tk[k].detach()) == pytest.approx(float(tf[k].detach()), rel=1e-5,
+                                                      abs=1e-7), k
+    assert float(tk["push"].detach()) > 0 and float(tk["align"].detach()) > 0
+    tk["total"].backward()
+    tf["total"].backward()
+    assert torch.allclose(x_k.grad, x_f.grad, atol=1e-6)
+    vn = vertex_normals(v, body.contact_faces)[0]
+    assert torch.allclose(normals_at(v[0], cand, kept._vf, kept._faces_pad), vn[cand],
+                          atol=1e-5)
 
 
 def test_push_resolves_interpenetration(body):

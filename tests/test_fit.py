@@ -263,6 +263,23 @@ def test_progress_and_cancel(known_pose):
         pipeline.pose_from_keypoints(kp, IMAGE, cancel=cancel)
 
 
+def test_contact_skin_equals_the_contact_mesh_forward():
+    """The final fit's contact-mesh skinning by the 22 body joints (hand, jaw and eye weights
+    on their body ancestor) is the body's contact_forward, joints those of body_joints."""
+    from sketch2pose_addon.core.final_fit import ContactSkin
+    body = pipeline.get_body()
+    g = torch.Generator().manual_seed(0)
+    go, bp = 0.6 * torch.randn(2, 3, generator=g), 0.5 * torch.randn(2, 63, generator=g)
+    transl = torch.randn(2, 3, generator=g)
+    v_ref, j_ref = body.contact_forward(go, bp, transl=transl)
+    v, j = ContactSkin(body)(go, bp.requires_grad_(True), transl)
+    assert v.shape == v_ref.shape and torch.allclose(v, v_ref, atol=1e-5)
+    assert torch.allclose(j, j_ref[:, :22], atol=1e-6)
+    assert torch.allclose(j, body_joints(body, go, bp, transl), atol=1e-6)
+    v.sum().backward()
+    assert bp.grad.abs().sum() > 0
+
+
 def test_bad_keypoints_raise_input_error():
     kp = np.ones((18, 3)) * 10
     with pytest.raises(InputError, match="shape"):

@@ -293,22 +293,33 @@ class ContactTerms:
             j = joints_viewer[:, kj]
             px = torch.stack([cx + j[..., 0] / s, cy - j[..., 1] / s], -1)
         px = px * self.frame_scale
-        total = joints_viewer.sum() * 0.0
-        for b1, t1, b2, t2, target in self.pairs_2d:
-            p1 = torch.lerp(px[:, SKETCH_BONE_INDICES[b1][0]], px[:, SKETCH_BONE_INDICES[b1][1]], t1)
-            p2 = torch.lerp(px[:, SKETCH_BONE_INDICES[b2][0]], px[:, SKETCH_BONE_INDICES[b2][1]], t2)
-            c = p2 - p1
-            total = total + ((c - target.to(c.dtype)) ** 2).sum()
-        return total
+        a, b, t, target = self._pairs_2d_tensors()
+        p = torch.lerp(px[:, a], px[:, b], t.to(px.dtype))            # (B, 2, P, 2): both ends
+        c = p[:, 1] - p[:, 0]
+        return ((c - target.to(c.dtype)) ** 2).sum()
+
+    def _pairs_2d_tensors(self):
+        """``pairs_2d`` as index / weight tensors (rebuilt when the list changes): keypoint
+        indices a, b (2, P) of each pair's two bones, their parameters t (2, P, 1) and the drawn
+        vectors (P, 2)."""
+        key = (id(self.pairs_2d), len(self.pairs_2d))
+        if getattr(self, "_pairs_2d_key", None) != key:
+            ends = [[SKETCH_BONE_INDICES[q[k]] for q in self.pairs_2d] for k in (0, 2)]
+            self._pairs_2d_cache = (
+                torch.tensor([[e[0] for e in side] for side in ends]),
+                torch.tensor([[e[1] for e in side] for side in ends]),
+                torch.tensor([[float(q[k]) for q in self.pairs_2d] for k in (1, 3)])[..., None],
+                torch.stack([q[4] for q in self.pairs_2d]))
+            self._pairs_2d_key = key
+        return self._pairs_2d_cache
 
     def loss(self, vertices, joints_viewer, to_pixels) -> torch.Tensor:
         """lambda_3D E_cont3D + lambda_2D E_cont2D (the paper's E_contacts) + lambda_close
         times the regions' squared gaps (``SelfContactLoss.closing``)."""
-        e = (self.lambda_3d * self.loss_3d(vertices)
-             + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels))
-        if self.lambda_close > 0 and not self.empty and self.self_contact is not None:
-            e = e + self.lambda_close * self.self_contact.closing(
-                self.contact_mesh_vertices(vertices))
+        t3 = self.loss_3d_terms(vertices)
+        e = self.lambda_3d * t3["total"] + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels)
+        if self.lambda_close > 0 and "closing" in t3:
+            e = e + self.lambda_close * t3["closing"]
         return e
 
     def measure(self, vertices: torch.Tensor) -> list:

@@ -19,7 +19,8 @@ from .losses import (angle_prior, bone_vectors, depth_angle_loss, foreshortening
                      parallel_loss, parallel_weights, regularity_loss, regularity_targets,
                      drawn_bones, BONE_CHILDREN, BONE_PARENTS)
 from .joint_names import KEYPOINT_SMPLX_INDICES
-from .rough_fit import RoughFit, body_joints, smplx_params
+from .lbs import batch_rodrigues, forward_kinematics
+from .rough_fit import N_BODY, RoughFit, body_joints, smplx_params
 
 
 # The network's joints (tests/bench/README.md, "noisy"): E_parallel bone weights for a joint
@@ -72,13 +73,55 @@ def drawn_bones_viewer(keypoints: np.ndarray, parents=None) -> np.ndarray:
     return (kp[BONE_CHILDREN.numpy()] - kp[pa]) * np.array([1.0, -1.0])
 
 
-def posed_mesh(body, go, bp, transl, fast: bool):
-    """Posed mesh and all 55 joints (B, 55, 3), viewer frame, for the contact terms.
+class ContactSkin:
+    """The decimated contact mesh posed by the 22 body joints: ``(go, bp, transl) -> (vertices
+    (B, Vc, 3), joints (B, 22, 3))``, equal to ``body.contact_forward(go, bp, transl=transl)``
+    (and its first 22 joints). The hands, jaw and eyes keep their zero pose there, so each of
+    their joints moves rigidly with its nearest body ancestor (the wrist, the head): their
+    skinning weights are added to that joint's, and one forward kinematics of the trunk and
+    limbs (the one ``body_joints`` does) poses both joints and mesh. Skinning is one product
+    with constant features: v = sum_j w_j A_j [x; 1] = (w (x) [x; 1]) . vec(A), A_j the 3x4
+    rest-to-posed transform of joint j."""
+
+    def __init__(self, body):
+        parents = [int(p) for p in body.parents.tolist()]
+        owner = []
+        for j in range(len(parents)):
+            a = j
+            while a >= N_BODY:
+                a = parents[a]
+            owner.append(a)
+        w = body.contact_weights.float()
+        w = torch.zeros(len(w), N_BODY).index_add(1, torch.tensor(owner), w)     # (Vc, 22)
+        x = torch.cat([body.contact_template.float(), torch.ones(len(w), 1)], 1)  # (Vc, 4)
+        self.features = (w[:, :, None] * x[:, None, :]).reshape(len(w), 4 * N_BODY)
+        self.joints_rest = body.joints_rest[:N_BODY].float()
+        self.parents = parents[:N_BODY]
+
+    def __call__(self, go, bp, transl=None):
+        B = go.shape[0]
+        R = batch_rodrigues(torch.cat([go, bp], 1).reshape(B, N_BODY, 3))
+        joints, world = forward_kinematics(R, self.joints_rest, self.parents)
+        Rw = world[..., :3, :3]
+        t = joints - (Rw @ self.joints_rest[..., None])[..., 0]         # rest -> posed
+        A = torch.cat([Rw, t[..., None]], -1)                           # (B, 22, 3, 4)
+        verts = self.features @ A.transpose(-1, -2).reshape(B, 4 * N_BODY, 3)
+        if transl is not None:
+            t = torch.as_tensor(transl).to(verts.dtype).reshape(-1, 1, 3)
+            verts, joints = verts + t, joints + t
+        return verts, joints
+
+
+def posed_mesh(body, go, bp, transl, fast: bool, skin: ContactSkin | None = None):
+    """Posed mesh and joints (B, 55 | 22, 3), viewer frame, for the contact terms.
 
     fast: only the decimated contact mesh is skinned ((B, Vc, 3), all the contact terms
-    read); otherwise the body's full mesh ((B, V, 3), the paper's setting).
+    read; with ``skin``, by the 22 body joints); otherwise the body's full mesh ((B, V, 3),
+    the paper's setting).
     """
     if fast:
+        if skin is not None:
+            return skin(go, bp, transl)
         return body.contact_forward(go, bp, transl=transl)
     return body.forward(go, bp, transl=transl)
 
@@ -146,10 +189,12 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     opt = torch.optim.Adam(pose_model.parameters(), lr=1e-4 if lifter_mode else lr)
     transl = rough.params["transl"]
 
+    skin = ContactSkin(body) if use_contacts and fast else None
+
     def energy():
         go, bp = pose_model()
         if use_contacts:
-            verts, j55 = posed_mesh(body, go, bp, transl, fast)
+            verts, j55 = posed_mesh(body, go, bp, transl, fast, skin)
             j = j55[:, :22]
         else:
             j = body_joints(body, go, bp, transl)
@@ -190,7 +235,7 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
         e, parts = energy()
         go, bp = pose_model()
         if use_contacts:                 # each region's touching parts and final gap
-            contacts.measure(posed_mesh(body, go, bp, transl, True)[0])
+            contacts.measure(posed_mesh(body, go, bp, transl, True, skin)[0])
     info = {k: float(v.sum()) for k, v in parts.items()}
     info["regularity_pairs"] = int(len(pairs))
     info["flat_feet"] = int(len(feet))

@@ -22,8 +22,12 @@ Deviations, for speed (the paper spends 90 % of 90 s on a GPU in winding numbers
   ``radius`` = 6 cm; tanh^2(f/0.04) is nearly flat beyond) are found with k-d trees on the
   detached vertices, between body parts (dominant skinning joint; a rigid part cannot touch
   itself 30 cm away) whose inflated bounding boxes overlap, and refreshed every
-  ``refresh_every`` (10) iterations; each iteration picks the nearest partner among those pairs
-  and differentiates the distances to it.
+  ``refresh_every`` (10) iterations. A refresh keeps each candidate's ``max_partners`` (16)
+  nearest far vertices (a k-nearest query between parts whose vertices are all far apart, a
+  tested radius search between adjacent ones): on the refresh the terms equal those over every
+  pair within the radius; each iteration picks the nearest partner among the kept ones and
+  differentiates the distance to it. All the vertices an iteration reads are gathered once,
+  and the normals of L_A come from the faces around the pairs in close contact only.
 - The inside test selects a set and needs no gradient: it runs on the candidate vertices only, on
   points offset 1 mm along their outward normal (so a vertex's own surface does not count; as
   Müller offsets the HD points). ``inside="auto"`` (default): Embree ray parity (``trimesh`` +
@@ -53,6 +57,7 @@ BETA2 = 0.04
 INSIDE_OFFSET = 1e-3    # m, outward offset of a vertex before the inside test
 CANDIDATE_RADIUS = 0.06  # m
 CLOSE_K = 8             # vertices whose distances make a region's gap (``closing``)
+MAX_PARTNERS = 16       # nearest far vertices kept per candidate between refreshes
 
 
 # ----------------------------------------------------------------------------- geometry helpers
@@ -148,6 +153,61 @@ def body_parts(weights) -> np.ndarray:
     return w.argmax(1)
 
 
+def _incidence(faces: np.ndarray, nv: int):
+    """Vertex -> face table (Vc, D) padded with a degenerate face, and the faces (F + 1, 3) with
+    that face appended: the normals of a few vertices without a scatter over the mesh."""
+    flat = faces.reshape(-1)
+    order = np.argsort(flat, kind="stable")
+    vert, face = flat[order], order // 3
+    counts = np.bincount(vert, minlength=nv)
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    table = np.full((nv, max(int(counts.max(initial=0)), 1)), len(faces), np.int64)
+    table[vert, np.arange(len(vert)) - start[vert]] = face
+    pad = np.concatenate([faces, np.zeros((1, 3), np.int64)])
+    return torch.as_tensor(table), torch.as_tensor(pad)
+
+
+def normals_at(vertices: torch.Tensor, idx: torch.Tensor, table: torch.Tensor,
+               faces_pad: torch.Tensor) -> torch.Tensor:
+    """Area-weighted unit normals (n, 3) of the posed mesh (Vc, 3) at the vertices idx (n,), from
+    the faces around each (``_incidence``); equals ``vertex_normals`` there, differentiable."""
+    tri = vertices[faces_pad[table[idx]]]                            # (n, D, 3, 3)
+    fn = torch.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :], dim=-1)
+    return torch.nn.functional.normalize(fn.sum(1), dim=-1, eps=1e-12)
+
+
+_PART_PAIRS = {}        # (far matrix, parts, valid) -> _part_pairs (holds the matrix)
+
+
+def _part_pairs(far: np.ndarray, parts: np.ndarray, ok: np.ndarray):
+    """The searched part pairs: (a, b, None) when every vertex of part a is geodesically far
+    from every vertex of part b (most: e.g. a hand and the head), (a, b, (sa, sb)) when only
+    some are (adjacent parts, e.g. a thigh and the pelvis: sa, sb the vertices with a far vertex
+    in the other part; the pairs found are tested). Returns (the parts' vertices, the pairs,
+    the vertices by part, each part's start there, the pairs' a and b)."""
+    labels = np.unique(parts[ok])
+    groups = [ok[parts[ok] == p] for p in labels]
+    pairs = []
+    for a in range(len(labels)):
+        pa = groups[a]
+        block = far[pa]                                          # (|a|, Vc)
+        far_any, far_all = block.any(0), block.all(0)
+        for b in range(a + 1, len(labels)):
+            pb = groups[b]
+            hit = far_any[pb]
+            if not hit.any():
+                continue
+            if far_all[pb].all():
+                pairs.append((a, b, None))
+                continue
+            sb = pb[hit]
+            pairs.append((a, b, (pa[block[:, sb].any(1)], sb)))
+    return (groups, pairs, np.concatenate(groups),
+            np.r_[0, np.cumsum([len(g) for g in groups])[:-1]],
+            np.array([a for a, _, _ in pairs], np.int64),
+            np.array([b for _, b, _ in pairs], np.int64))
+
+
 # ----------------------------------------------------------------------------- the loss module
 
 class SelfContactLoss:
@@ -162,18 +222,21 @@ class SelfContactLoss:
 
     def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
                  radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
-                 max_region_vertices: int = 800, general: bool = True, region_labels=None):
+                 max_region_vertices: int = 800, general: bool = True, region_labels=None,
+                 max_partners: int | None = MAX_PARTNERS):
         self.faces_np = np.asarray(faces, np.int64)
         self.faces = torch.as_tensor(self.faces_np)
         nv = int(self.faces_np.max()) + 1 if self.faces_np.size else 0
         self.far = unpack_far(far, None if np.asarray(far).dtype == bool else nv)
         self.nv = self.far.shape[0]
+        self._vf, self._faces_pad = _incidence(self.faces_np, self.nv)
         self.valid = (np.ones(self.nv, bool) if valid is None
                       else np.asarray(valid, bool).reshape(self.nv))
         self.radius = float(radius)
         self.refresh_every = max(int(refresh_every), 1)
         self.inside = inside
         self.general = general
+        self.max_partners = None if max_partners is None else max(int(max_partners), 1)
         self.regions = []
         for ri, r in enumerate(regions):
             idx = np.unique(np.asarray(r, np.int64))
@@ -189,17 +252,20 @@ class SelfContactLoss:
                 self.regions.append((torch.as_tensor(idx[keep]),
                                      torch.as_tensor(sub[np.ix_(keep, keep)])))
         self._ok = np.flatnonzero(self.valid)
-        # part pairs that hold geodesically far vertices: only those are searched
+        # part pairs that hold geodesically far vertices: only those are searched (the same
+        # for every sketch on a body: kept while its far matrix lives)
         self.parts = None
         if parts is not None:
             parts = np.asarray(parts).reshape(self.nv)
-            labels = np.unique(parts[self._ok])
-            self.parts = [self._ok[parts[self._ok] == p] for p in labels]
-            self.part_pairs = []
-            for a in range(len(labels)):
-                far_a = self.far[self.parts[a]].any(0)
-                self.part_pairs += [(a, b) for b in range(a + 1, len(labels))
-                                    if far_a[self.parts[b]].any()]
+            key = (self.far.__array_interface__["data"][0], self.far.shape, self.far.strides,
+                   parts.tobytes(), self.valid.tobytes())
+            hit = _PART_PAIRS.get(key)
+            if hit is None:
+                hit = (self.far, _part_pairs(self.far, parts, self._ok))
+                _PART_PAIRS.clear()                      # one body at a time
+                _PART_PAIRS[key] = hit
+            (self.parts, self.part_pairs, self._part_order, self._part_starts, self._pair_a,
+             self._pair_b) = hit[1]
         self.step = 0
         self._n_refresh = 0
         self._state = None
@@ -221,19 +287,14 @@ class SelfContactLoss:
         vn = v.detach().double().numpy()
         st = {"cand": torch.zeros(0, dtype=torch.long)}
         if self.general:
-            pi, pj = self._close_pairs(vn)
-            far = self.far[pi, pj]
-            pi, pj = pi[far], pj[far]
-            ii, jj = np.concatenate([pi, pj]), np.concatenate([pj, pi])
-            cand, inv = np.unique(ii, return_inverse=True)
+            cand, nbr = self._partners(vn)
             inside = np.zeros(len(cand), bool)
-            sub_faces = np.zeros(0, np.int64)
             if len(cand):
-                # normals only where they are read: faces around candidates and partners
-                touched = np.zeros(self.nv, bool)
-                touched[cand] = True
-                sub_faces = np.flatnonzero(touched[self.faces_np].any(1))
-                normals = vertex_normals(v.detach()[None], self.faces[sub_faces])[0].numpy()
+                # normals only where they are read: at the candidates (their partners are
+                # candidates too: the pairs are symmetric)
+                normals = np.zeros((self.nv, 3))
+                normals[cand] = normals_at(v.detach(), torch.as_tensor(cand), self._vf,
+                                           self._faces_pad).double().numpy()
                 pts = vn[cand] + INSIDE_OFFSET * normals[cand]
                 # "auto": exact ray parity on the first refresh (the rough fit may hold deep
                 # interpenetrations), then the nearest-far-vertex normal sign, which agrees
@@ -243,19 +304,12 @@ class SelfContactLoss:
                     method = "rays" if self._n_refresh == 0 else "normal"
                 if method == "rays" and not _embree_available():
                     method = "normal"
-                partner = None
-                if method == "normal":
-                    d = np.linalg.norm(vn[ii] - vn[jj], axis=1)
-                    order = np.lexsort((d, inv))
-                    first = np.r_[True, inv[order][1:] != inv[order][:-1]]
-                    partner = jj[order][first]
+                partner = nbr[:, 0] if method == "normal" else None
                 inside = inside_mask(vn, self.faces_np, pts, method, partner, normals)
             if override is None:
                 self._n_refresh += 1
-            st.update(cand=torch.as_tensor(cand), inv=torch.as_tensor(inv),
-                      jj=torch.as_tensor(jj), ii=torch.as_tensor(ii),
-                      inside=torch.as_tensor(inside),
-                      faces=self.faces[torch.as_tensor(sub_faces)])
+            st.update(cand=torch.as_tensor(cand), nbr=torch.as_tensor(nbr),
+                      inside=torch.as_tensor(inside))
         regs = []
         with torch.no_grad():
             for idx, far in self.regions:
@@ -263,40 +317,105 @@ class SelfContactLoss:
                 d = d.masked_fill(~far, float("inf"))
                 regs.append(idx[d.argmin(1)])
         st["region_partner"] = regs
+        # every vertex the terms read, in one gather per iteration: each region and its
+        # partners, then the candidates and their kept partners
+        parts = [x for (idx, _), pr in zip(self.regions, regs) for x in (idx, pr)]
+        if self.general:
+            parts += [st["cand"], st["nbr"].reshape(-1)]
+        st["gather"] = torch.cat(parts) if parts else torch.zeros(0, dtype=torch.long)
         return st
 
+    def _partners(self, vn: np.ndarray):
+        """Candidates (C,): valid vertices with a geodesically-far vertex closer than
+        ``radius``; and per candidate its nearest such vertices, nearest first (C, K), K =
+        ``max_partners`` (None: all of them), a row with fewer repeating its nearest."""
+        ii, jj, dd = self._close_pairs(vn)
+        if len(ii) == 0:
+            return np.zeros(0, np.int64), np.zeros((0, 1), np.int64)
+        order = np.argsort(ii + dd / (2.0 * self.radius), kind="stable")  # by vertex, then d
+        ii, jj = ii[order], jj[order]
+        first = np.r_[True, ii[1:] != ii[:-1]]
+        starts = np.flatnonzero(first)
+        group = np.cumsum(first) - 1
+        rank = np.arange(len(ii)) - starts[group]
+        width = int(rank.max()) + 1
+        if self.max_partners is not None:
+            width = min(width, self.max_partners)
+        keep = rank < width
+        nbr = np.repeat(jj[starts][:, None], width, axis=1)
+        nbr[group[keep], rank[keep]] = jj[keep]
+        return ii[starts], nbr
+
     def _close_pairs(self, vn: np.ndarray):
-        """Vertex pairs (i, j) closer than ``radius`` (valid vertices). With parts: only pairs
-        between two different parts (a rigid part cannot touch itself farther than 30 cm
-        away), the parts' bounding boxes pruning the search."""
+        """Geodesically-far vertex pairs closer than ``radius`` among the valid vertices, both
+        ways: (i, j, distance). With parts: only pairs between two different parts (a rigid
+        part cannot touch itself farther than 30 cm away), the parts' bounding boxes pruning
+        the search; between two parts whose vertices are all far apart, with ``max_partners``
+        set, only each vertex's ``max_partners`` nearest in the other part (k-d tree k-nearest
+        query: what ``_partners`` keeps of them is the same)."""
         r = self.radius
         if self.parts is None:
             ok = self._ok
             pairs = cKDTree(vn[ok]).query_pairs(r, output_type="ndarray")
-            return ok[pairs[:, 0]], ok[pairs[:, 1]]
-        lo = np.array([vn[p].min(0) for p in self.parts]) - r
-        hi = np.array([vn[p].max(0) for p in self.parts]) + r
-        out_i, out_j = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)]
-        for a, b in self.part_pairs:
-            if (lo[a] > hi[b]).any() or (lo[b] > hi[a]).any():
-                continue
-            pa, pb = self.parts[a], self.parts[b]
-            pa = pa[((vn[pa] >= lo[b]) & (vn[pa] <= hi[b])).all(1)]
-            pb = pb[((vn[pb] >= lo[a]) & (vn[pb] <= hi[a])).all(1)]
+            i, j = ok[pairs[:, 0]], ok[pairs[:, 1]]
+            f = self.far[i, j]
+            i, j = i[f], j[f]
+            d = np.linalg.norm(vn[i] - vn[j], axis=1)
+            return np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([d, d])
+        k = self.max_partners
+        pv = vn[self._part_order]
+        lo = np.minimum.reduceat(pv, self._part_starts) - r
+        hi = np.maximum.reduceat(pv, self._part_starts) + r
+        apart = (lo[:, None] > hi[None]).any(-1)
+        apart |= apart.T
+        live = np.flatnonzero(~apart[self._pair_a, self._pair_b])
+        if len(live) == 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        # which vertices lie in which part's (grown) box: the only ones searched against it
+        boxes = np.unique(np.concatenate([self._pair_a[live], self._pair_b[live]]))
+        inbox = np.zeros((self.nv, len(self.parts)), bool)
+        inbox[:, boxes] = ((vn[:, None] >= lo[boxes]) & (vn[:, None] <= hi[boxes])).all(-1)
+        trees = {}
+
+        def tree(a):
+            if a not in trees:
+                trees[a] = cKDTree(vn[self.parts[a]])
+            return trees[a]
+
+        out_i, out_j, out_d = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0)]
+        for n in live:
+            a, b, sub = self.part_pairs[n]
+            pa, pb = (self.parts[a], self.parts[b]) if sub is None else sub
+            pa, pb = pa[inbox[pa, b]], pb[inbox[pb, a]]
             if len(pa) == 0 or len(pb) == 0:
                 continue
-            m = cKDTree(vn[pa]).sparse_distance_matrix(cKDTree(vn[pb]), r,
-                                                       output_type="ndarray")
-            out_i.append(pa[m["i"]])
-            out_j.append(pb[m["j"]])
-        return np.concatenate(out_i), np.concatenate(out_j)
+            if sub is None and k is not None:
+                for src, dst in ((pa, b), (pb, a)):
+                    kk = min(k, len(self.parts[dst]))
+                    d, j = tree(dst).query(vn[src], k=kk, distance_upper_bound=r * (1 + 1e-9))
+                    d, j = d.reshape(len(src), kk), j.reshape(len(src), kk)
+                    hit = d <= r
+                    out_i.append(np.broadcast_to(src[:, None], d.shape)[hit])
+                    out_j.append(self.parts[dst][j[hit]])
+                    out_d.append(d[hit])
+                continue
+            m = cKDTree(vn[pa]).sparse_distance_matrix(cKDTree(vn[pb]), r, output_type="ndarray")
+            i, j, d = pa[m["i"]], pb[m["j"]], m["v"]
+            if sub is not None:
+                f = self.far[i, j]
+                i, j, d = i[f], j[f], d[f]
+            out_i += [i, j]
+            out_j += [j, i]
+            out_d += [d, d]
+        return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_d)
 
     def __call__(self, vertices: torch.Tensor) -> dict:
         return self.loss(vertices)
 
     def loss(self, vertices: torch.Tensor) -> dict:
         """Terms summed over the batch: contact_set (L_C~), pull (L_C), push (L_P),
-        align (L_A) and their sum ``total`` (unweighted: the caller applies lambda_3D)."""
+        align (L_A) and their sum ``total`` (unweighted: the caller applies lambda_3D); also
+        ``closing`` (the regions' squared gaps, as ``closing``; not in ``total``)."""
         if vertices.dim() == 2:
             vertices = vertices[None]
         if self._state is None or self.step % self.refresh_every == 0 \
@@ -304,33 +423,35 @@ class SelfContactLoss:
             self._state = [self._refresh(v) for v in vertices]
         self.step += 1
         zero = vertices.sum() * 0.0
-        terms = {k: zero for k in ("contact_set", "pull", "push", "align")}
+        terms = {k: zero for k in ("contact_set", "pull", "push", "align", "closing")}
         for v, st in zip(vertices, self._state):
-            for (idx, _), partner in zip(self.regions, st["region_partner"]):
-                fg = (v[idx] - v[partner]).norm(dim=-1)
+            sub = v[st["gather"]]
+            o = 0
+            for idx, _ in self.regions:
+                n = len(idx)
+                fg = (sub[o:o + n] - sub[o + n:o + 2 * n]).norm(dim=-1)
+                o += 2 * n
                 terms["contact_set"] = terms["contact_set"] + torch.tanh(fg).mean()
+                g = torch.topk(fg, min(CLOSE_K, n), largest=False).values.mean()
+                terms["closing"] = terms["closing"] + g ** 2
             if not self.general or len(st["cand"]) == 0:
                 continue
-            cand, inv, ii, jj = st["cand"], st["inv"], st["ii"], st["jj"]
-            with torch.no_grad():                        # nearest far partner among the pairs
-                d = (v[ii] - v[jj]).norm(dim=-1)
-                dmin = torch.full((len(cand),), float("inf")).scatter_reduce(
-                    0, inv, d, "amin", include_self=True)
-                hit = d <= dmin[inv]
-                pidx = torch.full((len(cand),), len(ii), dtype=torch.long).scatter_reduce(
-                    0, inv[hit], torch.arange(len(ii))[hit], "amin", include_self=True)
-            partner = jj[pidx]
-            fg = (v[cand] - v[partner]).norm(dim=-1)
-            inside = st["inside"]
-            contact = fg.detach() < T_EUCL
-            outside_c = contact & ~inside
-            terms["pull"] = terms["pull"] + ALPHA1 * (torch.tanh(fg[outside_c] / ALPHA2) ** 2).sum()
-            terms["push"] = terms["push"] + BETA1 * (torch.tanh(fg[inside] / BETA2) ** 2).sum()
-            close = fg.detach() < T_ALIGN
+            cand, nbr, inside = st["cand"], st["nbr"], st["inside"]
+            c, k = nbr.shape
+            # f_g: the nearest far vertex among each candidate's kept partners
+            d = (sub[o:o + c, None] - sub[o + c:].view(c, k, 3)).norm(dim=-1)   # (C, K)
+            fg, which = d.min(1)
+            free = fg.detach()
+            pull = (free < T_EUCL) & ~inside              # in contact, outside: pulled
+            terms["pull"] = terms["pull"] + ALPHA1 * (
+                torch.tanh(fg / ALPHA2) ** 2 * pull).sum()
+            terms["push"] = terms["push"] + BETA1 * (torch.tanh(fg / BETA2) ** 2 * inside).sum()
+            close = free < T_ALIGN
             if close.any():
-                n = vertex_normals(v[None], st["faces"])[0]
-                terms["align"] = terms["align"] + (
-                    1 + (n[cand[close]] * n[partner[close]]).sum(-1)).sum()
+                i = cand[close]
+                j = nbr[close].gather(1, which[close, None])[:, 0]
+                n = normals_at(v, torch.cat([i, j]), self._vf, self._faces_pad)
+                terms["align"] = terms["align"] + (1 + (n[:len(i)] * n[len(i):]).sum(-1)).sum()
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
 
@@ -385,9 +506,8 @@ class SelfContactLoss:
         incontact = np.zeros(self.nv, bool)
         inside = np.zeros(self.nv, bool)
         if self.general and len(st["cand"]):
-            d = (v[st["ii"]] - v[st["jj"]]).norm(dim=-1)
-            dmin = torch.full((len(st["cand"]),), float("inf")).scatter_reduce(
-                0, st["inv"], d, "amin", include_self=True)
-            incontact[st["cand"].numpy()] = (dmin < T_EUCL).numpy()
-            inside[st["cand"].numpy()] = st["inside"].numpy()
+            cand = st["cand"]
+            dmin = (v[cand][:, None] - v[st["nbr"]]).norm(dim=-1).amin(1)
+            incontact[cand.numpy()] = (dmin < T_EUCL).numpy()
+            inside[cand.numpy()] = st["inside"].numpy()
         return {"in_contact": incontact, "inside": inside}

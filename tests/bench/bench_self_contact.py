@@ -90,13 +90,14 @@ def main(argv=None):
     ap.add_argument("--skip-fit", action="store_true")
     ap.add_argument("--heldout", type=int, default=0,
                     help="only the held-out contact fits, on this many poses")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for the held-out fits")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     body = load_body()
     if args.heldout:
-        return heldout_contacts(body, Path(args.out), args.heldout)
+        return heldout_contacts(body, Path(args.out), args.heldout, threads=args.threads)
     faces = body.contact_faces.numpy()
     print(f"contact mesh: {len(body.contact_vertices)} vertices, {len(faces)} faces; "
           f"load average {os.getloadavg()[0]:.1f}")
@@ -119,11 +120,7 @@ def main(argv=None):
         for method in ("winding", "rays", "normal"):
             partner = None
             if method == "normal":
-                ii, jj, inv = st["ii"].numpy(), st["jj"].numpy(), st["inv"].numpy()
-                d = np.linalg.norm(vn[ii] - vn[jj], axis=1)
-                order = np.lexsort((d, inv))
-                first = np.r_[True, inv[order][1:] != inv[order][:-1]]
-                partner = jj[order][first]
+                partner = st["nbr"][:, 0].numpy()          # the nearest far vertex
             reps = 1 if method == "winding" else 5
             t = time.perf_counter()
             for _ in range(reps):
@@ -277,7 +274,8 @@ def penetration(verts: np.ndarray, faces: np.ndarray, parts: np.ndarray, hand: i
     return float(d.max())
 
 
-def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8.0):
+def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8.0,
+                     threads: int = 1):
     """Fits of held-out CMU poses with a hand in true contact, contact heatmap made from the
     true pose's contacts (a blob on the projected midpoint of each contact's closest pair, all
     contacts, visible or not), with and without the contact terms."""
@@ -287,7 +285,7 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
     from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
     from sketch2pose_addon.core.pipeline import FitOptions, pose_from_keypoints
     from sketch2pose_addon.core.self_contact import body_parts
-    torch.set_num_threads(1)           # CPU time is not inflated by spinning threads
+    torch.set_num_threads(threads)     # 1: CPU time is not inflated by spinning threads
     d = np.load(REPO / "models" / "work" / "cmu_smplx.npz")
     sel = np.flatnonzero(d["heldout"] & (d["kind"] == "cmu"))
     rng = np.random.default_rng(seed)
@@ -305,7 +303,8 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
         if len(cases) >= n:
             break
     print(f"\n[held-out contacts] {len(cases)} held-out CMU poses with a hand within 2 cm of "
-          f"the body outside its arm (of {len(sel)}), random views, exact joints, 1 torch thread")
+          f"the body outside its arm (of {len(sel)}), random views, exact joints, {threads} torch "
+          f"thread(s), load average {os.getloadavg()[0]:.1f}")
     res = {use: [] for use in (False, True)}
     vrng = np.random.default_rng(seed + 1)
     for ci, (k, g) in enumerate(cases[:n]):
@@ -364,6 +363,7 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
               f"{np.sum(fg < 0.02)}/{len(fg)} | {np.mean([r_['angle'] for r_ in rows]):.1f} | "
               f"{np.mean([r_['wall'] for r_ in rows]):.2f} | "
               f"{np.mean([r_['cpu'] for r_ in rows]):.2f} |")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
     on = res[True]
     print(f"fits with contact regions: {sum(r_['regions'] > 0 for r_ in on)}/{len(on)}; "
           f"reported gap_m (mean): {np.mean([x for r_ in on for x in r_['gaps']] or [np.nan]):.3f}")
