@@ -79,9 +79,8 @@ class ContactSkin:
     (and its first 22 joints). The hands, jaw and eyes keep their zero pose there, so each of
     their joints moves rigidly with its nearest body ancestor (the wrist, the head): their
     skinning weights are added to that joint's, and one forward kinematics of the trunk and
-    limbs (the one ``body_joints`` does) poses both joints and mesh. Skinning is one product
-    with constant features: v = sum_j w_j A_j [x; 1] = (w (x) [x; 1]) . vec(A), A_j the 3x4
-    rest-to-posed transform of joint j."""
+    limbs (the one ``body_joints`` does) poses both joints and mesh: v = (sum_j w_j A_j) [x; 1],
+    A_j the 3x4 rest-to-posed transform of joint j."""
 
     def __init__(self, body):
         parents = [int(p) for p in body.parents.tolist()]
@@ -93,8 +92,8 @@ class ContactSkin:
             owner.append(a)
         w = body.contact_weights.float()
         w = torch.zeros(len(w), N_BODY).index_add(1, torch.tensor(owner), w)     # (Vc, 22)
-        x = torch.cat([body.contact_template.float(), torch.ones(len(w), 1)], 1)  # (Vc, 4)
-        self.features = (w[:, :, None] * x[:, None, :]).reshape(len(w), 4 * N_BODY)
+        self.weights = w
+        self.template = body.contact_template.float()[:, None, :]            # (Vc, 1, 3)
         self.joints_rest = body.joints_rest[:N_BODY].float()
         self.parents = parents[:N_BODY]
 
@@ -105,7 +104,8 @@ class ContactSkin:
         Rw = world[..., :3, :3]
         t = joints - (Rw @ self.joints_rest[..., None])[..., 0]         # rest -> posed
         A = torch.cat([Rw, t[..., None]], -1)                           # (B, 22, 3, 4)
-        verts = self.features @ A.transpose(-1, -2).reshape(B, 4 * N_BODY, 3)
+        M = (self.weights @ A.reshape(B, N_BODY, 12)).reshape(B, -1, 3, 4)   # blended A
+        verts = (M[..., :3] * self.template).sum(-1) + M[..., 3]
         if transl is not None:
             t = torch.as_tensor(transl).to(verts.dtype).reshape(-1, 1, 3)
             verts, joints = verts + t, joints + t
