@@ -187,7 +187,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     p = options.facing_prob
     if (options.facing == "auto" and options.warm_start is None
             and (p is None or max(p, 1 - p) < corrections.FACING_CONFIDENT)):
-        # no confident facing from the network: fit both readings, keep the one of lower
+        # no facing from the network (given joints): fit both readings, keep the one of lower
         # energy (Eq. 4). The joints' own labels are evidence too (the network tells left from
         # right by the drawing), so the mirrored reading must be lower by FACING_MARGIN.
         kw = dict(contacts_heatmap=contacts_heatmap, progress=progress, cancel=cancel,
