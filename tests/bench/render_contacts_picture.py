@@ -4,7 +4,7 @@ the fitted body leaves between the two body parts of the detected contact.
 
 Run by hand (a few minutes on a busy 2-core machine):
 
-    .venv/bin/python tests/bench/render_contacts_picture.py [--draw --seed 78] [--work DIR] [--reuse]
+    .venv/bin/python tests/bench/render_contacts_picture.py [--draw --seed 329] [--work DIR] [--reuse]
 
 ``--draw`` first makes the drawing, ``sketch2pose_addon/examples/hand_on_hip.png``, with the
 project's own generator (``models/synth``: a held-out mesh figure forced into the "hips" hand
@@ -101,7 +101,7 @@ def label_bar(width: int, text: str, height: int = 30) -> np.ndarray:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--draw", action="store_true", help="make the drawing first")
-    ap.add_argument("--seed", type=int, default=78)
+    ap.add_argument("--seed", type=int, default=329)
     ap.add_argument("--work", default=str(ROOT / "out" / "contacts_picture"))
     ap.add_argument("--out", default=str(PICTURE))
     ap.add_argument("--reuse", action="store_true",
