@@ -47,10 +47,11 @@ from pathlib import Path
 import addon_utils
 import bpy
 
-ROOT = Path(__file__).resolve().parent.parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from gui_common import char1_joints_file, char1_sketch, view3d, watch_draws  # noqa: E402
+
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui"))
 OUT.mkdir(parents=True, exist_ok=True)
-EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 USE_JOINTS = os.environ.get("S2P_JOINTS") == "1"
 PRESSES = int(os.environ.get("S2P_PRESSES", "2"))
 GAP_S = 0.1        # the budget for one main-thread block
@@ -61,35 +62,7 @@ report = {"blender": bpy.app.version_string, "python": sys.version.split()[0],
 def sketch_path() -> Path:
     if os.environ.get("S2P_SKETCH"):
         return Path(os.environ["S2P_SKETCH"])
-    path = OUT / "char1_250.png"
-    img = bpy.data.images.load(str(EXAMPLE))
-    w, h = img.size
-    s = 250 / max(w, h)
-    img.scale(round(w * s), round(h * s))
-    img.filepath_raw, img.file_format = str(path), "PNG"
-    img.save()
-    bpy.data.images.remove(img)
-    return path
-
-
-def joints_file():
-    ann = json.loads((ROOT / "sketch2pose_addon" / "examples"
-                      / "char1.annotation.json").read_text())["keypoints"]
-    names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
-             "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
-             "left_ankle", "right_hip", "right_knee", "right_ankle")
-    path = OUT / "char1_joints.json"
-    path.write_text(json.dumps({"keypoints": {n: ann[n] for n in names},
-                                "image": {"width": 508, "height": 602}}))
-    return path
-
-
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"),
-               key=lambda a: a.width * a.height)
-    region = next(r for r in area.regions if r.type == "WINDOW")
-    return win, area, region
+    return char1_sketch(OUT)
 
 
 def screenshot(name):
@@ -131,17 +104,7 @@ class Check:
         """Time stamps of the 3D viewport's and the sidebar's draws (draw handlers): which
         gaps are Blender drawing."""
         self.draws = []
-
-        def pre(kind):
-            self.draws.append([kind, time.perf_counter(), None])
-
-        def post(kind):
-            if self.draws and self.draws[-1][0] == kind and self.draws[-1][2] is None:
-                self.draws[-1][2] = time.perf_counter()
-        sv = bpy.types.SpaceView3D
-        sv.draw_handler_add(pre, ("view",), "WINDOW", "PRE_VIEW")
-        sv.draw_handler_add(post, ("view",), "WINDOW", "POST_PIXEL")
-        sv.draw_handler_add(pre, ("sidebar",), "UI", "POST_PIXEL")
+        watch_draws(self.draws)
 
     # a 10 ms timer: how late it fires is how long the main thread was blocked
     def heartbeat(self):
@@ -198,7 +161,7 @@ class Check:
                 bpy.data.objects.remove(ob)
             s.image_source = "FILE"
             s.image_path = str(sketch_path())
-            s.keypoints_path = str(joints_file()) if USE_JOINTS else ""
+            s.keypoints_path = str(char1_joints_file(OUT)) if USE_JOINTS else ""
             report["sketch"] = s.image_path
             self.state = "tab"
             return 0.5

@@ -29,6 +29,7 @@ checks).
 import json
 import os
 import subprocess
+import sys
 import time
 import traceback
 from pathlib import Path
@@ -37,44 +38,14 @@ import addon_utils
 import bpy
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from gui_common import char1_joints_file, char1_sketch, view3d, watch_draws  # noqa: E402
+
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui_correct"))
 OUT.mkdir(parents=True, exist_ok=True)
-SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 PROBE_S = 0.02     # the main-thread probe's period
 GAP_S = 0.1        # the budget for one main-thread block
 report = {"blender": bpy.app.version_string}
-
-
-def joints_file():
-    ann = json.loads((ROOT / "sketch2pose_addon" / "examples"
-                      / "char1.annotation.json").read_text())["keypoints"]
-    names = ("head", "neck", "pelvis", "left_shoulder", "left_elbow", "left_wrist",
-             "right_shoulder", "right_elbow", "right_wrist", "left_hip", "left_knee",
-             "left_ankle", "right_hip", "right_knee", "right_ankle")
-    path = OUT / "char1_joints.json"
-    path.write_text(json.dumps({"keypoints": {n: ann[n] for n in names},
-                                "image": {"width": 508, "height": 602}}))
-    return path
-
-
-def sketch_path() -> Path:
-    """char1 at 250 px on its longer side (as tests/bench/gui_check.py shows it)."""
-    path = OUT / "char1_250.png"
-    img = bpy.data.images.load(str(SKETCH))
-    w, h = img.size
-    img.scale(round(w * 250 / max(w, h)), round(h * 250 / max(w, h)))
-    img.filepath_raw, img.file_format = str(path), "PNG"
-    img.save()
-    bpy.data.images.remove(img)
-    return path
-
-
-def view3d():
-    win = bpy.context.window_manager.windows[0]
-    area = max((a for a in win.screen.areas if a.type == "VIEW_3D"),
-               key=lambda a: a.width * a.height)
-    return win, area, next(r for r in area.regions if r.type == "WINDOW")
 
 
 def pose_state():
@@ -120,16 +91,7 @@ class Check:
         pump_job.__wrapped__ = inner
         operators.pump_job = pump_job
 
-        def pre(kind):
-            self.draws.append([kind, time.perf_counter(), None])
-
-        def post(kind):
-            if self.draws and self.draws[-1][0] == kind and self.draws[-1][2] is None:
-                self.draws[-1][2] = time.perf_counter()
-        sv = bpy.types.SpaceView3D
-        sv.draw_handler_add(pre, ("view",), "WINDOW", "PRE_VIEW")
-        sv.draw_handler_add(post, ("view",), "WINDOW", "POST_PIXEL")
-        sv.draw_handler_add(pre, ("sidebar",), "UI", "POST_PIXEL")
+        watch_draws(self.draws)
 
     def addon_in(self, a, b):
         """The add-on's main-thread time inside (a, b): its pump calls and the press."""
@@ -188,8 +150,8 @@ class Check:
             return 1.5
         if self.state == "pose":
             s = bpy.context.scene.sketch2pose
-            s.image_source, s.image_path = "FILE", str(sketch_path())
-            s.keypoints_path = str(joints_file())
+            s.image_source, s.image_path = "FILE", str(char1_sketch(OUT))
+            s.keypoints_path = str(char1_joints_file(OUT))
             with bpy.context.temp_override(window=win, area=area, region=region):
                 r = bpy.ops.sketch2pose.pose_from_sketch("INVOKE_DEFAULT", True)
             report["posed"] = sorted(r)
