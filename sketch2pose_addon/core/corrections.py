@@ -40,15 +40,6 @@ DEPTH_VALUES = ("toward", "away")
 FACING_VALUES = ("toward", "away", "auto")
 DEPTH_MARGIN = math.sin(math.radians(10.0))  # a constrained bone tilts at least 10 degrees
 DEPTH_WEIGHT = 100.0                         # hinge weight: well above Eq. 4's terms
-# The network's facing is used from this confidence on; below it both readings are fitted and
-# Eq. 4's energy decides. On detected joints the energy cannot undo the network's reading (the
-# joints are named by that same reading: a back view read as a front view has its sides
-# swapped, and its mirrored reading is as natural), so the network is always trusted: on the
-# validation clips' mesh drawings the network alone is right on 64 % of the figures it is
-# unsure of (0.25-0.75), the energy on 55 % of them end to end (tests/bench/bench_end_to_end.py).
-# Joints given without a network facing (a joints file) are still decided by the energy: 96 %
-# right from exact joints.
-FACING_CONFIDENT = 0.5
 FACING_ENERGY_SCALE = 0.02                   # Eq. 4 energy: 0.02 lower -> confidence 0.73
 FACING_MARGIN = 0.02      # the mirrored reading wins only this much lower (char1, paper
 #                           quality: 0.014 lower, yet drawn facing the viewer)

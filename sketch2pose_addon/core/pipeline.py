@@ -185,11 +185,15 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     timings = dict(timings or {})
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
     p = options.facing_prob
-    if (options.facing == "auto" and options.warm_start is None
-            and (p is None or max(p, 1 - p) < corrections.FACING_CONFIDENT)):
+    if options.facing == "auto" and options.warm_start is None and p is None:
         # no facing from the network (given joints): fit both readings, keep the one of lower
-        # energy (Eq. 4). The joints' own labels are evidence too (the network tells left from
-        # right by the drawing), so the mirrored reading must be lower by FACING_MARGIN.
+        # energy (Eq. 4). The joints' own labels are evidence too, so the mirrored reading must
+        # be lower by FACING_MARGIN. With the network's facing that is taken instead, however
+        # unsure: the network names the joints by its own reading (a back view read as a front
+        # view has its sides swapped, and that reading's mirror is as natural), so the energy
+        # cannot undo it. On the validation clips' mesh drawings the network alone is right on
+        # 64 % of the figures it is unsure of (0.25-0.75), the energy on 55 % of them end to end
+        # (tests/bench/bench_end_to_end.py); from exact joints the energy is right on 96 %.
         kw = dict(contacts_heatmap=contacts_heatmap, progress=progress, cancel=cancel,
                   image_path=image_path)
         own = pose_from_keypoints(keypoints, image_size, dataclasses.replace(
@@ -354,7 +358,7 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
     if wanted is None:
         return rough, kp, {"value": value, "confidence": None, "source": "labels"}, False
     confidence, source = 1.0, "user"
-    if wanted == "auto" and p is not None and max(p, 1 - p) >= corrections.FACING_CONFIDENT:
+    if wanted == "auto" and p is not None:
         wanted, confidence, source = ("toward" if p >= 0.5 else "away"), max(p, 1 - p), "network"
     kp_m = corrections.mirror_keypoints(kp)
     if wanted in corrections.DEPTH_VALUES:
