@@ -404,3 +404,10 @@ def test_fit_with_a_contact_heatmap_keeps_the_hand_on_the_knee(body, knee_case):
     js = with_hm.to_json_dict()["contacts"][0]
     assert js["regions"] == c.regions and js["gap_m"] == pytest.approx(c.gap_m, abs=1e-4)
     assert {"bones", "points"} <= set(js)
+    # every region the heatmap gave is listed: the kept one with the gap the rough fit left
+    # (the final fit closed it), the off-figure blob dropped with its reason
+    det = with_hm.extras["contacts_detected"]
+    kept = [d for d in det if d["kept"]]
+    assert len(kept) == 1 and kept[0]["bones"] == list(c.bones)
+    assert kept[0]["rough_gap_m"] >= c.gap_m - 1e-3
+    assert [d["reason"] for d in det if not d["kept"]] == ["touches no drawn bone"]

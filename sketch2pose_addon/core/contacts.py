@@ -231,6 +231,7 @@ class ContactTerms:
     segments: list = field(default_factory=list)         # per region: list[BoneSegment]
     vertex_sets: list = field(default_factory=list)      # per region: contact-mesh indices
     dropped: list = field(default_factory=list)          # (ContactRegion, reason)
+    rough_gaps: list = field(default_factory=list)       # per kept region: rough-fit gap (m)
     image_size: tuple = (0, 0)                            # (W, H)
     contact_vertices: torch.Tensor | None = None          # (Vc,) full-mesh indices
     self_contact: SelfContactLoss | None = None
@@ -352,6 +353,10 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     keypoints_px: (18, 3) pixels + confidence (0 = not drawn).
     body: ``BodyModel`` (lbs_weights, contact_vertices / faces / mask, contact_geodesic_far).
     rough: ``RoughFit`` (joints_viewer (55, 3), vertices (V, 3) viewer frame).
+    Each kept region's gap in the rough fit (closest geodesically-far vertex pair on two bones)
+    goes to ``rough_gaps``. It is no evidence against a contact: on the validation clips'
+    drawings true contacts (hands clasped) start up to 72 cm apart, as far as false ones
+    (``tests/bench/bench_end_to_end.py``, ``contacts_detected``), so no region is dropped by it.
     """
     kp = np.asarray(keypoints_px, float).reshape(len(KEYPOINT_NAMES), 3)
     if contact_heatmap is None:
@@ -401,10 +406,14 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
         sel &= mask & _projects_into(hull, margin, px, hm.shape)
         idx = np.flatnonzero(sel)
         other = bone_of[idx][:, None] != bone_of[idx][None, :]
-        if len(idx) < 2 or not (far[np.ix_(idx, idx)] & other).any():
+        pair_ok = far[np.ix_(idx, idx)] & other if len(idx) >= 2 else np.zeros((0, 0), bool)
+        if not pair_ok.any():
             terms.dropped.append((region, "no geodesically far vertex pair on two bones "
                                           "(one body part)"))
             continue
+        vi = torch.as_tensor(verts[idx], dtype=torch.float32)
+        d = torch.cdist(vi, vi).masked_fill_(~torch.from_numpy(pair_ok), float("inf"))
+        terms.rough_gaps.append(float(d.min()))
         terms.regions.append(region)
         terms.segments.append(segs)
         terms.vertex_sets.append(idx)

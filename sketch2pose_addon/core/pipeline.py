@@ -338,6 +338,14 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     extras["facing"] = facing
     if pins:
         extras["pinned"] = sorted(pins)
+    if contact_terms is not None and (contact_terms.regions or contact_terms.dropped):
+        # every region the contact heatmap gave: kept (with the gap the rough fit left
+        # between its parts, before the contact terms closed it) or dropped (with the reason)
+        extras["contacts_detected"] = (
+            [{"bones": list(r.bones), "kept": True, "rough_gap_m": round(g, 4)}
+             for r, g in zip(contact_terms.regions, contact_terms.rough_gaps)]
+            + [{"bones": list(r.bones), "kept": False, "reason": why}
+               for r, why in contact_terms.dropped])
     out_kp = kp.copy()
     out_kp[:, 2] = np.clip(detected[:, 2], 0.0, 1.0)
     return PoseResult(image_path=str(image_path), image_size=tuple(int(v) for v in image_size),

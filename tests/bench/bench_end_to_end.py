@@ -153,7 +153,8 @@ def evaluate(result, wall, cpu, lab: dict, i: int, body, gaps: HandGaps) -> dict
            "facing": fac.get("value"), "facing_source": fac.get("source"),
            "facing_confidence": fac.get("confidence"), "contacts": len(result.contacts),
            "wall": wall, "cpu": cpu, "timings": result.timings_s,
-           "fitted_labels_pck": pck(result.keypoints[:, :2], lab["keypoints"][i])}
+           "fitted_labels_pck": pck(result.keypoints[:, :2], lab["keypoints"][i]),
+           "contacts_detected": result.extras.get("contacts_detected", [])}
     if np.all(np.isfinite(lab["hand_gap"][i])):
         row["hand_gap_fit"] = fitted_hand_gaps(body, gaps, result.smplx)
     return row
@@ -197,7 +198,7 @@ def run(args, lab, names):
         det = SketchNetworks.shared().detect(img)          # the network's joints, for PCK
         row["detected_pck"] = pck(det.keypoints[:, :2], kp)
         results = {}
-        for run_name in RUNS:
+        for run_name in args.runs:
             try:
                 kp_file = (None if run_name == "e2e" else
                            joints_file(scratch / f"{stem}.joints.json", kp, (w, h)))
@@ -276,7 +277,7 @@ def _frac(k, n):
 
 def table(rows: list, args) -> str:
     groups = [(v, [r for r in rows if r["view"] == v]) for v in VIEWS] + [("all", rows)]
-    ok = {run: lambda r, run=run: "error" not in r[run] for run in RUNS}
+    ok = {run: lambda r, run=run: run in r and "error" not in r[run] for run in RUNS}
     load = np.mean([r["load_average"] for r in rows])
     lines = [f"{len(rows)} drawings ({args.data}), contact terms "
              f"{'on' if all(r['contacts_terms'] for r in rows) else 'off'}, {args.threads} torch "
@@ -343,7 +344,8 @@ def table(rows: list, args) -> str:
             cells += [_mean([x["wall"] for x in fr], "{:.2f}"),
                       _mean([x["cpu"] for x in fr], "{:.2f}")]
         lines.append("| " + " | ".join(cells) + " |")
-    errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS if not ok[run](r)]
+    errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS
+              if run in r and not ok[run](r)]
     if errors:
         lines += ["", f"{len(errors)} runs without a result:"]
         lines += [f"- {n} {run}: {e}" for n, run, e in errors[:20]]
@@ -361,7 +363,12 @@ def main(argv=None):
     ap.add_argument("--no-contacts", action="store_true", help="the CLI's --no-contacts")
     ap.add_argument("--pictures", type=int, default=0, help="pictures of the first K drawings")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_end_to_end"))
+    ap.add_argument("--runs", default=",".join(RUNS), help="which runs: 'e2e,exact' (default), "
+                    "'e2e' alone (e.g. a candidate network, set by SKETCH2POSE_MODELS)")
     args = ap.parse_args(argv)
+    args.runs = tuple(r for r in RUNS if r in args.runs.split(","))
+    if not args.runs:
+        ap.error(f"--runs: choose from {', '.join(RUNS)}")
     lab = np.load(Path(args.data) / "labels.npz")
     names = [str(x) for x in lab["name"]]
     if args.n:
