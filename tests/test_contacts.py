@@ -9,7 +9,7 @@ from sketch2pose_addon.core.body_model import load_body
 from sketch2pose_addon.core.contacts import (SKETCH_BONES, assign_vertices, bone_joint_owners,
                                              build_contact_terms, contact_regions)
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
-                                                SMPLX_INDEX)
+                                                SMPLX_INDEX, SMPLX_JOINT_NAMES)
 from sketch2pose_addon.core.rough_fit import RoughFit
 from sketch2pose_addon.core.self_contact import (INSIDE_OFFSET, SelfContactLoss, body_parts,
                                                  inside_mask, vertex_normals)
@@ -200,6 +200,37 @@ def test_contact_2d_term(body, knee_case):
         c = torch.lerp(px[:, a2], px[:, e2_], t2) - torch.lerp(px[:, a1], px[:, e1], t1)
         ref += float(((c - target) ** 2).sum())
     assert e == pytest.approx(ref, rel=1e-5)
+
+
+def test_a_hand_drawn_touching_gets_its_own_closing(body, knee_case):
+    """Where a region reaches the hand (past the wrist), the hand's vertices get their own gap
+    term to the region off that arm; a region that stops short of the wrist gives none."""
+    rough, kp, _, terms = knee_case
+    wrist, elbow = kp[KEYPOINT_INDEX["left_wrist"], :2], kp[KEYPOINT_INDEX["left_elbow"], :2]
+    knee = kp[KEYPOINT_INDEX["right_knee"], :2]
+    on_hand = build_contact_terms(np.maximum(blob(wrist + 0.4 * (wrist - elbow), 8.0),
+                                             blob(knee, 8.0)), kp, body, rough)
+    assert len(on_hand.regions) == 1 and len(on_hand.hand_sets) == 1
+    hand, others = on_hand.hand_sets[0]
+    cv = body.contact_vertices.numpy()
+    owner = np.asarray(SMPLX_JOINT_NAMES)[body.lbs_weights.numpy()[cv].argmax(1)]
+    assert all(o == "left_wrist" or o.startswith("left_") and o[-1].isdigit()
+               for o in owner[hand]), set(owner[hand])
+    assert not set(owner[others]) & {"left_wrist", "left_elbow", "left_shoulder"}
+    sc = on_hand.self_contact
+    v = torch.as_tensor(rough.vertices[cv], dtype=torch.float32)
+    (gap,) = sc.hand_gaps(v)
+    assert gap < 0.02                                     # this pose has the hand on the knee
+    away = v.clone()
+    away[hand] += torch.tensor([0.0, 0.0, 0.15])          # the hand 15 cm toward the viewer
+    (gap_away,) = sc.hand_gaps(away)
+    assert gap_away > 0.1
+    assert float(sc.loss(away)["closing"]) > float(sc.loss(v)["closing"]) + 0.5 * gap_away ** 2
+    near_elbow = elbow + 0.2 * (wrist - elbow)
+    on_forearm = build_contact_terms(blob(near_elbow, 5.0), kp, body, rough)   # on the waist
+    assert len(on_forearm.regions) == 1 and on_forearm.hand_sets == []
+    assert max(s.t1 for s in on_forearm.segments[0]
+               if SKETCH_BONES[s.bone][1] == "left_wrist") < 1.0
 
 
 def test_contact_3d_term_prefers_touching(body, knee_case):

@@ -24,6 +24,12 @@ Choices (documented, all keyword arguments of ``build_contact_terms``):
   (Müller et al.'s mimicked-contact loss, as in the paper's released code), which is undefined
   for such a region, and a limb cannot be in self-contact with itself. They are kept in
   ``ContactTerms.dropped`` for diagnostics.
+- A region that reaches a hand (its interval on the forearm runs to the wrist) also closes that
+  hand: a gap term from the hand's vertices (skinned to the wrist or fingers) to the region's
+  vertices off that arm, beside the region's own gap. A region over a hand and the waist is
+  otherwise closed as well by the elbow touching the waist. On the validation clips' drawings
+  the detected true hand contacts ending within 2 cm went from 75 % to 96 %
+  (``tests/bench/bench_end_to_end.py``, models/README.md).
 - E_cont2D (points = heatmap maximum along each bone inside the region, all pairs within a
   region, ``sum |c - c^|^2``) is measured in pixels of the frame the paper's networks see: the
   image scaled so that its larger side is 224 px; with it lambda_2D = 1e-3 has the paper's
@@ -93,6 +99,17 @@ def bone_joint_owners(parents=SMPLX_PARENTS) -> np.ndarray:
 # How far past its end joint a drawn bone's flesh reaches, in bone lengths: the hand past the
 # wrist (a hand is ~0.75 forearm), the foot past the ankle is the toe bone already.
 END_REACH = {k: 0.75 for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
+
+# A forearm bone's arm (shoulder, upper arm, forearm): a touching hand's partners are off it.
+ARM_BONES = {k: [j for j, (a2, b2) in enumerate(SKETCH_BONES)
+                 if b2 in (b, b.replace("wrist", "elbow"), b.replace("wrist", "shoulder"))]
+             for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
+
+# A forearm bone's hand: the wrist and finger joints of that side (a vertex is the hand's when
+# one of them carries most of its skin).
+HAND_JOINTS = {k: [j for j, n in enumerate(SMPLX_JOINT_NAMES)
+                   if n == b or (n.startswith(b.split("_")[0] + "_") and n[-1].isdigit())]
+               for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
 
 TERMINAL_BONES = frozenset(
     k for k, (a, b) in enumerate(SKETCH_BONE_INDICES)
@@ -232,6 +249,7 @@ class ContactTerms:
     vertex_sets: list = field(default_factory=list)      # per region: contact-mesh indices
     dropped: list = field(default_factory=list)          # (ContactRegion, reason)
     rough_gaps: list = field(default_factory=list)       # per kept region: rough-fit gap (m)
+    hand_sets: list = field(default_factory=list)        # (hand vertices, region off its arm)
     image_size: tuple = (0, 0)                            # (W, H)
     contact_vertices: torch.Tensor | None = None          # (Vc,) full-mesh indices
     self_contact: SelfContactLoss | None = None
@@ -383,6 +401,7 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     verts = _np(rough.vertices).astype(np.float64)[cv_idx]
     weights = _np(body.lbs_weights)[cv_idx]
     bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
+    owner = weights.argmax(1)                       # the joint carrying each vertex's skin
     px = rough.to_pixels(verts)                     # where the rough fit's surface is drawn
     kj = np.asarray(KEYPOINT_SMPLX_INDICES)
     bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
@@ -405,6 +424,13 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
             sel |= (bone_of == s.bone) & (t_of >= lo) & (t_of <= hi)
         sel &= mask & _projects_into(hull, margin, px, hm.shape)
         idx = np.flatnonzero(sel)
+        hands = []                   # a hand drawn touching: its vertices, the rest off its arm
+        for s in segs:
+            if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand
+                hand = idx[np.isin(owner[idx], HAND_JOINTS[s.bone])]
+                others = idx[~np.isin(bone_of[idx], ARM_BONES[s.bone])]
+                if len(hand) and len(others):
+                    hands.append((hand, others))
         other = bone_of[idx][:, None] != bone_of[idx][None, :]
         pair_ok = far[np.ix_(idx, idx)] & other if len(idx) >= 2 else np.zeros((0, 0), bool)
         if not pair_ok.any():
@@ -414,6 +440,7 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
         vi = torch.as_tensor(verts[idx], dtype=torch.float32)
         d = torch.cdist(vi, vi).masked_fill_(~torch.from_numpy(pair_ok), float("inf"))
         terms.rough_gaps.append(float(d.min()))
+        terms.hand_sets += hands
         terms.regions.append(region)
         terms.segments.append(segs)
         terms.vertex_sets.append(idx)
@@ -432,5 +459,6 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                                              terms.vertex_sets, parts=terms.part_of,
                                              refresh_every=refresh_every, inside=inside,
                                              general=general,
-                                             region_labels=[bone_of] * len(terms.vertex_sets))
+                                             region_labels=[bone_of] * len(terms.vertex_sets),
+                                             hand_sets=terms.hand_sets)
     return terms

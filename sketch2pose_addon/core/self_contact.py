@@ -223,7 +223,7 @@ class SelfContactLoss:
     def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
                  radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
                  max_region_vertices: int = 800, general: bool = True, region_labels=None,
-                 max_partners: int | None = MAX_PARTNERS):
+                 max_partners: int | None = MAX_PARTNERS, hand_sets=()):
         self.faces_np = np.asarray(faces, np.int64)
         self.faces = torch.as_tensor(self.faces_np)
         nv = int(self.faces_np.max()) + 1 if self.faces_np.size else 0
@@ -251,6 +251,20 @@ class SelfContactLoss:
             if keep.any():
                 self.regions.append((torch.as_tensor(idx[keep]),
                                      torch.as_tensor(sub[np.ix_(keep, keep)])))
+        # a hand drawn touching: (hand vertices, the region's vertices off that arm, far mask)
+        self.hand_sets = []
+        for hand, others in hand_sets:
+            hand = np.unique(np.asarray(hand, np.int64))
+            others = np.unique(np.asarray(others, np.int64))
+            hand, others = hand[self.valid[hand]], others[self.valid[others]]
+            if len(others) > max_region_vertices:
+                others = others[np.linspace(0, len(others) - 1,
+                                            max_region_vertices).round().astype(int)]
+            sub = self.far[np.ix_(hand, others)] if len(hand) and len(others) else None
+            if sub is not None and sub.any():
+                keep = sub.any(1)
+                self.hand_sets.append((torch.as_tensor(hand[keep]), torch.as_tensor(others),
+                                       torch.as_tensor(sub[keep])))
         self._ok = np.flatnonzero(self.valid)
         # part pairs that hold geodesically far vertices: only those are searched (the same
         # for every sketch on a body: kept while its far matrix lives)
@@ -434,6 +448,7 @@ class SelfContactLoss:
                 terms["contact_set"] = terms["contact_set"] + torch.tanh(fg).mean()
                 g = torch.topk(fg, min(CLOSE_K, n), largest=False).values.mean()
                 terms["closing"] = terms["closing"] + g ** 2
+            terms["closing"] = terms["closing"] + self._hand_closing(v)
             if not self.general or len(st["cand"]) == 0:
                 continue
             cand, nbr, inside = st["cand"], st["nbr"], st["inside"]
@@ -455,6 +470,23 @@ class SelfContactLoss:
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
 
+    def _hand_closing(self, v: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
+        """Sum over the hands drawn touching of g^2, g the mean of the k smallest distances
+        from a hand vertex to the nearest far vertex of its region off that arm: a region over
+        a hand and the torso is otherwise closed as well by the elbow touching the waist."""
+        total = v.sum() * 0.0
+        for hand, others, far in self.hand_sets:
+            d = torch.cdist(v[hand], v[others]).masked_fill(~far, float("inf")).amin(1)
+            total = total + torch.topk(d, min(k, len(d)), largest=False).values.mean() ** 2
+        return total
+
+    def hand_gaps(self, vertices: torch.Tensor) -> list:
+        """Per hand drawn touching, its gap (m) to its region off that arm (no gradient)."""
+        v = vertices.detach().reshape(-1, 3)
+        with torch.no_grad():
+            return [float(torch.cdist(v[h], v[o]).masked_fill(~f, float("inf")).min())
+                    for h, o, f in self.hand_sets]
+
     def closing(self, vertices: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
         """Sum over the predicted regions of g^2, g the mean of the k smallest distances from a
         region vertex to its nearest geodesically-far vertex of the same region (partners from
@@ -470,6 +502,7 @@ class SelfContactLoss:
                 fg = (v[idx] - v[partner]).norm(dim=-1)
                 g = torch.topk(fg, min(k, len(fg)), largest=False).values.mean()
                 total = total + g ** 2
+            total = total + self._hand_closing(v, k)
         return total
 
     def region_gaps(self, vertices: torch.Tensor) -> list:
