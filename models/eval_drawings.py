@@ -12,7 +12,7 @@
    --seed 999 --shard-size 600 --max-shards 1``, or generated with --synth N): PCK@0.1,
    PCK@0.05, figure-classifier accuracy; and on ``--contact-val`` (val_v3, the same command
    with the generator that labels only the contacts a drawing shows) self-contact pixel and
-   region precision / recall at 0.5.
+   region precision / recall at the product's threshold (``contacts.THRESHOLD``).
 3. ``--views DIR``: held-out synthetic drawings from every azimuth (``python -m
    models.synth.generate --out models/work/sketchnet_v2/test_uniform --split heldout --seed 3001
    --shard-size 300 --max-shards 3 --neg-p 0 --views uniform``), per view (front: the chest
@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sketch2pose_addon.core.contacts import THRESHOLD as CONTACT_THRESHOLD  # noqa: E402
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,  # noqa: E402
                                                mirror_name)
@@ -160,7 +161,7 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
     ok05, _ = pck(preds[isf], val["kps"][isf], 0.05)
     hm_h, hm_w = cps.shape[1:]
     tgt = contact_maps(val["contacts"], val["ncontacts"], hm_h, hm_w) >= 0.5
-    pr = cps >= 0.5
+    pr = cps >= CONTACT_THRESHOLD                      # the product's threshold
     tp = float((pr & tgt).sum())
     # region level (figures only): see train_sketchnet.contact_region_pr
     rp, rr, _, _ = contact_region_pr(pr[isf], tgt[isf])

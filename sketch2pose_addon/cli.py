@@ -45,7 +45,7 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                          "from the viewer; repeatable")
     ap.add_argument("--facing", choices=("toward", "away", "auto"), default=None,
                     help="whether the figure faces the viewer (default auto: the network's "
-                         "facing when confident, else the reading of lower energy)")
+                         "facing; for a joints file, the reading of lower energy)")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     return ap
 

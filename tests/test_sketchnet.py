@@ -109,7 +109,9 @@ def test_onnx_network_on_bundled_example(nets):
 
 def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
     # each zoomed pass is warped back into the unzoomed crop's heatmap cells: the joints it
-    # finds land where the plain pass finds them (a wrong warp shifts them by ~4 cells)
+    # finds land where the plain pass finds them, with no radial shift (a missing or wrong
+    # warp moves a joint r cells from the centre by (z - 1) r, ~2-4 quarter cells here); the
+    # networks themselves differ by about a quarter cell between the zooms
     from sketch2pose_addon.core.keypoints import decode_heatmaps, to_network_input
     img = load_image(EXAMPLE)
     x = to_network_input(img, letterbox_transform(find_figure_box(img)[0]))[None]
@@ -119,8 +121,12 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
         # heatmaps at 1/4 (first network) or 1/2 resolution (version 2); contacts at 1/4
         assert hm.shape[1] == 18 and hm.shape[2:] in ((NET_H // 4, NET_W // 4), (NET_H // 2, NET_W // 2))
         assert con.shape[1:] == (1, NET_H // 4, NET_W // 4)
-        d = np.hypot(*(decode_heatmaps(hm[0])[:, :2] - ref[:, :2]).T) * (NET_H // 4) / hm.shape[2]
-        assert np.median(d) < 1.0, (z, d)
+        q = (NET_H // 4) / hm.shape[2]                   # map cells -> quarter cells
+        diff = (decode_heatmaps(hm[0])[:, :2] - ref[:, :2]) * q
+        r = (ref[:, :2] - np.array([hm.shape[3], hm.shape[2]]) / 2) * q
+        radial = (diff * r).sum(1) / np.maximum(np.linalg.norm(r, axis=1), 1e-6)
+        assert abs(np.median(radial)) < 0.75, (z, radial)
+        assert np.median(np.hypot(*diff.T)) < 1.5, (z, diff)
 
 
 def test_framing_maps_back_to_original_pixels(nets):

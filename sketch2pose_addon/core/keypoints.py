@@ -26,7 +26,6 @@ STRIDE = 4                   # heatmaps are NET_H/4 x NET_W/4
 MODEL_NAME = "sketch_keypoints.onnx"
 FRAME_MARGIN = 0.08          # crop margin around the ink, fraction of the box's longer side
 FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
-CONTACT_THRESHOLD = 0.5      # the paper's conservative self-contact threshold
 # Test-time zooms of the crop (with the mirrored crop: 6 network passes, one batch), chosen on
 # held-out synthetic drawings (models/README.md), never on the real ones.
 TEST_ZOOMS = (0.85, 1.0, 1.15)
@@ -472,21 +471,6 @@ class SketchNetworks:
                          figure_box=tuple(float(v) for v in box), figure_confidence=figure_conf,
                          is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h),
                          facing=facing)
-
-
-def contact_regions(contact_heatmap: np.ndarray, threshold: float = CONTACT_THRESHOLD,
-                    min_area: int = 4):
-    """Threshold the self-contact map (paper: 0.5) and split it into connected regions; each
-    region is an (N, 2) array of x, y pixel points (for the pose fit)."""
-    cv2 = _cv2()
-    m = (contact_heatmap >= threshold).astype(np.uint8)
-    n, lab = cv2.connectedComponents(m, connectivity=8)
-    regions = []
-    for i in range(1, n):
-        ys, xs = np.nonzero(lab == i)
-        if len(xs) >= min_area:
-            regions.append(np.stack([xs, ys], axis=1).astype(np.float32))
-    return regions
 
 
 def require_figure(det: Detection, name: str = "image") -> Detection:

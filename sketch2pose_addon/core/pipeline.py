@@ -70,7 +70,7 @@ class FitOptions:
     extras: dict = field(default_factory=dict)
     # The artist's corrections (corrections.py). depth: keypoint a bone ends at -> "toward" |
     # "away" (in the fitted labelling); facing: None (the joints' labels as given), "toward",
-    # "away" or "auto" (the network's facing when confident, else the reading of lower
+    # "away" or "auto" (the network's facing when it has one, else the reading of lower
     # energy); facing_prob: the network's probability that the figure faces the viewer;
     # pins: SMPL-X body joint -> local axis-angle kept as is; warm_start: start from this
     # pose ({"global_orient", "body_pose", "camera": (metres per pixel, (tx, ty)), optional
