@@ -233,6 +233,16 @@ def test_a_hand_drawn_touching_gets_its_own_closing(body, knee_case):
                if SKETCH_BONES[s.bone][1] == "left_wrist") < 1.0
 
 
+def test_a_region_without_a_limb_end_is_dropped(body, knee_case):
+    """A drawn contact is made with a hand, a forearm's end, a shin or a foot (the training
+    labels' definition): a blob over the hip and thigh alone, whose far vertex pairs lie on
+    two bones (so it passes the one-part rule), is dropped, and closes no pelvis-thigh fold."""
+    rough, kp, _, _ = knee_case
+    t = build_contact_terms(blob(kp[KEYPOINT_INDEX["left_hip"], :2], 8.0), kp, body, rough)
+    assert t.regions == []
+    assert [d[1] for d in t.dropped] == ["no hand, forearm end, shin or foot in it"]
+
+
 def test_contact_3d_term_prefers_touching(body, knee_case):
     rough, kp, hm, terms = knee_case
     v_touch = torch.tensor(rough.vertices, dtype=torch.float32)[None]

@@ -24,6 +24,10 @@ Choices (documented, all keyword arguments of ``build_contact_terms``):
   (Müller et al.'s mimicked-contact loss, as in the paper's released code), which is undefined
   for such a region, and a limb cannot be in self-contact with itself. They are kept in
   ``ContactTerms.dropped`` for diagnostics.
+- A region's vertex pairs need one vertex on a limb's end (a hand, a forearm's distal half, a
+  shin or a foot, ``limb_ends``): the contacts the training labels mark
+  (``models/synth/mesh.py``). A region over the hip and thigh alone is dropped, so the fit
+  never folds a thigh onto the pelvis to close it.
 - A region that reaches a hand (its interval on the forearm runs to the wrist) also closes that
   hand: a gap term from the hand's vertices (skinned to the wrist or fingers) to the region's
   vertices off that arm, beside the region's own gap. A region over a hand and the waist is
@@ -114,6 +118,23 @@ ARM_BONES = {k: [j for j, (a2, b2) in enumerate(SKETCH_BONES)
 HAND_JOINTS = {k: [j for j, n in enumerate(SMPLX_JOINT_NAMES)
                    if n == b or (n.startswith(b.split("_")[0] + "_") and n[-1].isdigit())]
                for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
+
+# The limbs' ends a drawn contact is made with, as the training labels define them
+# (models/synth/mesh.py): the hands, the distal half of the forearms, the shins and the feet.
+_SHIN_FOOT = [SMPLX_JOINT_NAMES.index(f"{s}_{j}") for s in ("left", "right")
+              for j in ("knee", "ankle", "foot")]
+_ELBOWS = {k: SMPLX_JOINT_NAMES.index(b.replace("wrist", "elbow"))
+           for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
+
+
+def limb_ends(owner, bone_of, t_of) -> np.ndarray:
+    """Contact-mesh vertices on a limb's end (bool): skinned mostly to a hand, a shin or a
+    foot, or to an elbow and past the forearm's middle. A region's pairs need one of them."""
+    ends = np.isin(owner, _SHIN_FOOT + [j for v in HAND_JOINTS.values() for j in v])
+    for bone, elbow in _ELBOWS.items():
+        ends |= (owner == elbow) & (bone_of == bone) & (t_of > 0.5)
+    return ends
+
 
 TERMINAL_BONES = frozenset(
     k for k, (a, b) in enumerate(SKETCH_BONE_INDICES)
@@ -406,6 +427,7 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     weights = _np(body.lbs_weights)[cv_idx]
     bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
     owner = weights.argmax(1)                       # the joint carrying each vertex's skin
+    ends = limb_ends(owner, bone_of, t_of)
     px = rough.to_pixels(verts)                     # where the rough fit's surface is drawn
     kj = np.asarray(KEYPOINT_SMPLX_INDICES)
     bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
@@ -441,6 +463,10 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
             terms.dropped.append((region, "no geodesically far vertex pair on two bones "
                                           "(one body part)"))
             continue
+        pair_ok &= ends[idx][:, None] | ends[idx][None, :]
+        if not pair_ok.any():
+            terms.dropped.append((region, "no hand, forearm end, shin or foot in it"))
+            continue
         vi = torch.as_tensor(verts[idx], dtype=torch.float32)
         d = torch.cdist(vi, vi).masked_fill_(~torch.from_numpy(pair_ok), float("inf"))
         terms.rough_gaps.append(float(d.min()))
@@ -464,5 +490,5 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                                              refresh_every=refresh_every, inside=inside,
                                              general=general,
                                              region_labels=[bone_of] * len(terms.vertex_sets),
-                                             hand_sets=terms.hand_sets)
+                                             hand_sets=terms.hand_sets, ends=ends)
     return terms

@@ -223,7 +223,7 @@ class SelfContactLoss:
     def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
                  radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
                  max_region_vertices: int = 800, general: bool = True, region_labels=None,
-                 max_partners: int | None = MAX_PARTNERS, hand_sets=()):
+                 max_partners: int | None = MAX_PARTNERS, hand_sets=(), ends=None):
         self.faces_np = np.asarray(faces, np.int64)
         self.faces = torch.as_tensor(self.faces_np)
         nv = int(self.faces_np.max()) + 1 if self.faces_np.size else 0
@@ -247,6 +247,9 @@ class SelfContactLoss:
             if region_labels is not None:               # partners only on another label
                 lab = np.asarray(region_labels[ri])
                 sub = sub & (lab[idx][:, None] != lab[idx][None, :])
+            if ends is not None:                         # one of the two on a limb's end
+                e = np.asarray(ends, bool)[idx]
+                sub = sub & (e[:, None] | e[None, :])
             keep = sub.any(1)                            # vertices with a far partner in the set
             if keep.any():
                 self.regions.append((torch.as_tensor(idx[keep]),
