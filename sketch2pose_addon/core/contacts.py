@@ -450,13 +450,6 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
             sel |= (bone_of == s.bone) & (t_of >= lo) & (t_of <= hi)
         sel &= mask & _projects_into(hull, margin, px, hm.shape)
         idx = np.flatnonzero(sel)
-        hands = []                   # a hand drawn touching: its vertices, the rest off its arm
-        for s in segs:
-            if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand
-                hand = idx[np.isin(owner[idx], HAND_JOINTS[s.bone])]
-                others = idx[~np.isin(bone_of[idx], ARM_BONES[s.bone])]
-                if len(hand) and len(others):
-                    hands.append((hand, others))
         other = bone_of[idx][:, None] != bone_of[idx][None, :]
         pair_ok = far[np.ix_(idx, idx)] & other if len(idx) >= 2 else np.zeros((0, 0), bool)
         if not pair_ok.any():
@@ -467,10 +460,12 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
         if not pair_ok.any():
             terms.dropped.append((region, "no hand, forearm end, shin or foot in it"))
             continue
-        vi = torch.as_tensor(verts[idx], dtype=torch.float32)
-        d = torch.cdist(vi, vi).masked_fill_(~torch.from_numpy(pair_ok), float("inf"))
-        terms.rough_gaps.append(float(d.min()))
-        terms.hand_sets += hands
+        for s in segs:               # a hand drawn touching: its vertices, the rest off its arm
+            if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand
+                hand = idx[np.isin(owner[idx], HAND_JOINTS[s.bone])]
+                others = idx[~np.isin(bone_of[idx], ARM_BONES[s.bone])]
+                if len(hand) and len(others):
+                    terms.hand_sets.append((hand, others))
         terms.regions.append(region)
         terms.segments.append(segs)
         terms.vertex_sets.append(idx)
@@ -491,4 +486,6 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                                              general=general,
                                              region_labels=[bone_of] * len(terms.vertex_sets),
                                              hand_sets=terms.hand_sets, ends=ends)
+        terms.rough_gaps = [g for g, _, _ in terms.self_contact.region_gaps(
+            torch.as_tensor(verts, dtype=torch.float32))]
     return terms
