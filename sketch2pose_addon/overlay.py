@@ -3,8 +3,8 @@
 Each contact region the networks found in the sketch (``PoseResult.contacts``: its hull
 points in image pixels) is drawn on the sketch's image Empty as orange dots with a dark
 outline, joined by a thin orange outline, and labelled with the two body parts that touch and
-their final 3D gap (``right_wrist-pelvis 0.4 cm``). The sidebar's *Show Contacts* box
-(``scene.sketch2pose.show_contacts``) switches it off and on.
+their final 3D gap (``right_wrist-pelvis 0.4 cm``). The checkbox in the header of the sidebar's
+*Contacts* box (``scene.sketch2pose.show_contacts``) switches it off and on.
 
 Where a pixel lies. ``scene.ensure_reference`` shows the sketch as an image Empty: in its local
 XY plane the image spans ``empty_display_size`` along its larger side (the other side by the

@@ -49,29 +49,16 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
             row.operator("sketch2pose.cancel", text="", icon="CANCEL")
         else:
             row.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
-        if status.message and operators.current_job() is None:
-            box = layout.box()
+        # the message line is always there, so the panel keeps its height from press to result
+        # (a panel that grows or shrinks has the next sub-panel's header drawn over it until
+        # Blender has moved it)
+        box = layout.box()
+        if operators.current_job() is not None:
+            box.label(text="Posing in the background", icon="TIME")
+        elif status.message:
             box.label(text=status.message, icon="ERROR" if status.message_is_error else "INFO")
-        if operators._result_armature(context) is not None:
-            draw_contacts(layout, context, settings)
-
-
-def draw_contacts(layout, context, settings):
-    """The "Show Contacts" box and, when it is on, one line per self-contact of the result."""
-    from . import overlay
-    col = layout.column(align=True)
-    col.prop(settings, "show_contacts")
-    if not settings.show_contacts:
-        return
-    arm = overlay.result_armature(context)
-    result = overlay.stored_result(arm) if arm is not None else None
-    contacts = result.contacts if result is not None else []
-    sub = col.column(align=True)
-    sub.scale_y = 0.8
-    if not contacts:
-        sub.label(text="No self-contact found")
-    for c in contacts:
-        sub.label(text=overlay.contact_label(c), icon="DOT")
+        else:
+            box.label(text="Pick a sketch, then press Pose", icon="INFO")
 
 
 class _SubPanel:
@@ -87,6 +74,29 @@ class _ResultSubPanel(_SubPanel):
     @classmethod
     def poll(cls, context):
         return operators._result_armature(context) is not None
+
+
+class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
+    """The result's self-contacts, one line each; the header's box shows them over the sketch.
+
+    A sub-panel of its own: a list that grows and shrinks inside the main panel's draw made
+    Blender place the next sub-panel's header over it until the region was redrawn."""
+    bl_label = "Contacts"
+
+    def draw_header(self, context):
+        self.layout.prop(context.scene.sketch2pose, "show_contacts", text="")
+
+    def draw(self, context):
+        from . import overlay
+        arm = overlay.result_armature(context)
+        result = overlay.stored_result(arm) if arm is not None else None
+        contacts = result.contacts if result is not None else []
+        col = self.layout.column(align=True)
+        col.active = context.scene.sketch2pose.show_contacts
+        if not contacts:
+            col.label(text="No self-contact found")
+        for c in contacts:
+            col.label(text=overlay.contact_label(c), icon="DOT")
 
 
 class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
@@ -210,7 +220,7 @@ def draw_object_menu(self, context):
     self.layout.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
 
 
-CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_options, SKETCH2POSE_PT_correct,
+CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_contacts, SKETCH2POSE_PT_options, SKETCH2POSE_PT_correct,
            SKETCH2POSE_PT_adjust,
            SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
 
