@@ -1,7 +1,8 @@
 """Correcting the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
 
 Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
-``sketch2pose.flip_facing``, ``sketch2pose.refit``, ``sketch2pose.next_solution``, and the
+``sketch2pose.flip_facing``, ``sketch2pose.refit``, ``sketch2pose.next_solution``,
+``sketch2pose.release_contact(index=I)`` (fit again without one self-contact), and the
 helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
 ``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
 
@@ -26,7 +27,7 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
 
 from . import operators, preferences, scene
 from .core.errors import InputError
@@ -405,6 +406,24 @@ class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
         return {"keypoints": kp, "edited": sorted(edited)}
 
 
+class SKETCH2POSE_OT_release_contact(_CorrectionOperator, bpy.types.Operator):
+    """Let go of this self-contact (the drawing does not show it): the pose is fitted again
+    without it, keeping the facing, the depth choices, the pins and the other contacts"""
+    bl_idname = "sketch2pose.release_contact"
+    bl_label = "Release Contact"
+    bl_options = {"REGISTER", "UNDO"}
+    call = "release_contact"
+
+    index: IntProperty(name="Contact", min=0, description="The contact's place in the "
+                       "result's list (the Contacts box, top first)")
+
+    def job_kwargs(self, context, arm):
+        n = len(stored_result(arm).contacts)
+        if self.index >= n:
+            raise InputError(f"no contact {self.index} to release: the result has {n}")
+        return {"index": self.index}
+
+
 class SKETCH2POSE_OT_next_solution(_CorrectionOperator, bpy.types.Operator):
     """Show the next of the lowest-energy depth readings of the drawing (found on the first
     press, from flips of the most foreshortened limbs: a few seconds)"""
@@ -566,7 +585,8 @@ class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
 
 
 CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
-           SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_edit_joints,
+           SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_release_contact,
+           SKETCH2POSE_OT_edit_joints,
            SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)
 
 

@@ -76,6 +76,18 @@ def refit(text, keypoints, options, pins=None, edited=(), progress=None,
         n.replace("_", " ") for n in sorted(edited)) + ")" if edited else ""), t0)
 
 
+def release_contact(text, index, options, pins=None, progress=None, cancel=None) -> dict:
+    """Fit again without the result's contact ``index`` (``corrections.release_contact``)."""
+    t0 = time.perf_counter()
+    options = worker.fit_options(options or {})
+    result = result_from_text(text)
+    out = corrections.release_contact(result, int(index), options, pins=pins,
+                                      progress=progress, cancel=cancel)
+    gone = out.extras["released_contacts"][-1]
+    what = "-".join(gone["regions"] or gone["bones"][:2])
+    return _payload(out, options, f"Released the contact {what}", t0)
+
+
 def next_solution(text, texts, options, pins=None, progress=None, cancel=None) -> dict:
     """The reading after ``text`` in the cycle ``texts`` (result-JSON texts); an empty or
     stale cycle is computed afresh (``corrections.alternatives``), ``text`` first."""

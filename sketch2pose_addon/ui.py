@@ -95,8 +95,11 @@ class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
         col.active = context.scene.sketch2pose.show_contacts
         if not contacts:
             col.label(text="No self-contact found")
-        for c in contacts:
-            col.label(text=overlay.contact_label(c), icon="DOT")
+        for i, c in enumerate(contacts):
+            row = col.row(align=True)
+            row.label(text=overlay.contact_label(c), icon="DOT")
+            # one click lets a contact go that the drawing does not show (refits without it)
+            row.operator("sketch2pose.release_contact", text="", icon="X").index = i
 
 
 class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
@@ -220,9 +223,9 @@ def draw_object_menu(self, context):
     self.layout.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
 
 
-CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_contacts, SKETCH2POSE_PT_options, SKETCH2POSE_PT_correct,
-           SKETCH2POSE_PT_adjust,
-           SKETCH2POSE_PT_export, SKETCH2POSE_PT_retarget)
+CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_contacts, SKETCH2POSE_PT_options,
+           SKETCH2POSE_PT_correct, SKETCH2POSE_PT_adjust, SKETCH2POSE_PT_export,
+           SKETCH2POSE_PT_retarget)
 
 
 def register():

@@ -6,6 +6,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from sketch2pose_addon.core.body_model import load_body
+from sketch2pose_addon.core.errors import InputError
 from sketch2pose_addon.core.contacts import (SKETCH_BONES, assign_vertices, bone_joint_owners,
                                              build_contact_terms, contact_regions)
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
@@ -23,6 +24,8 @@ HAND_ON_KNEE = {"left_shoulder": [0.0, -0.461, -0.655], "left_elbow": [0.0, -0.2
 # left hand pushed through the belly
 HAND_IN_TORSO = {"left_shoulder": [0.5, -0.684, -1.262], "left_elbow": [0.531, -1.894, -0.495],
                  "right_hip": [-1.2, 0.0, 0.0], "right_knee": [1.6, 0.0, 0.0]}
+# left arm bent forward, the hand 17 cm in front of the chest (over it in the drawing)
+HAND_BEFORE_CHEST = {"left_shoulder": [-0.003, -0.904, 1.289], "left_elbow": [0.0, -1.601, 0.0]}
 W = H = 512
 
 
@@ -452,3 +455,34 @@ def test_fit_with_a_contact_heatmap_keeps_the_hand_on_the_knee(body, knee_case):
     assert len(kept) == 1 and kept[0]["bones"] == list(c.bones)
     assert kept[0]["rough_gap_m"] >= c.gap_m - 1e-3
     assert [d["reason"] for d in det if not d["kept"]] == ["touches no drawn bone"]
+
+
+def test_releasing_a_contact_fits_as_if_it_had_not_been_found(body):
+    """A contact the drawing does not show (the left hand held 17 cm in front of the chest, a
+    heatmap blob over it) pulls the hand onto the body; releasing it (the sidebar's X, one
+    click) fits again without it: the hand ends where the fit without contacts puts it, the
+    facing stays, and the result says what was let go."""
+    from sketch2pose_addon.core import corrections, pipeline
+    from sketch2pose_addon.core.preview import closest_between_parts, posed_vertices
+    rough = make_rough(body, HAND_BEFORE_CHEST)
+    kp = keypoints_of(rough)
+    hm = blob(kp[KEYPOINT_INDEX["left_wrist"], :2] + [0.0, 4.0], 8.0)
+    pulled = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(), contacts_heatmap=hm)
+    free = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(use_contacts=False))
+    assert len(pulled.contacts) == 1
+    parts = pulled.contacts[0].regions
+    assert "left_wrist" in parts
+
+    def gap(result):
+        v, _, labels = posed_vertices(result, body)
+        return closest_between_parts(v, labels, *parts)[0]
+
+    assert gap(pulled) < 0.02 and gap(free) > 0.10, (gap(pulled), gap(free))
+    released = corrections.release_contact(pulled, 0, pipeline.FitOptions())
+    assert released.contacts == [] and "contacts" not in released.extras["energies"]
+    assert released.extras["released_contacts"] == [
+        {"bones": list(pulled.contacts[0].bones), "regions": parts}]
+    assert released.extras["facing"]["value"] == pulled.extras["facing"]["value"]
+    assert abs(gap(released) - gap(free)) < 0.02, (gap(released), gap(free))
+    with pytest.raises(InputError, match="no contact 1 to release: the result has 1"):
+        corrections.release_contact(pulled, 1)

@@ -297,7 +297,7 @@ def _undo_restores(before):
 
 
 def test_operators_are_registered(posed):
-    for op in ("flip_depth", "flip_facing", "refit", "next_solution"):
+    for op in ("flip_depth", "flip_facing", "refit", "next_solution", "release_contact"):
         assert getattr(bpy.ops.sketch2pose, op).poll()
     assert bpy.ops.sketch2pose.flip_depth.get_rna_type().bl_rna.properties[
         "joint"].enum_items.get("left_wrist") is not None
@@ -503,3 +503,39 @@ def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose
     assert job.outcome == "cancelled" and operators.current_job() is None
     assert _same_state(_state(_arm()), before)
     assert bpy.ops.sketch2pose.flip_depth.poll()
+
+
+def test_release_contact_operator_drops_one_contact_and_undoes(posed):
+    """The Contacts box's X on the second of two contacts: the stored result keeps the first,
+    lists the second as released, and one undo step brings both back. An index past the
+    list is refused with the reason and changes nothing."""
+    from sketch2pose_addon import scene
+    from sketch2pose_addon.core.result import ContactRegion, result_from_text, result_to_text
+    arm = _arm()
+    result = scene.result_from_prop(arm)
+    kp = result.keypoints
+
+    def region(a, b, parts):
+        pa, pb = kp[KEYPOINT_INDEX[a], :2], kp[KEYPOINT_INDEX[b], :2]
+        return ContactRegion([a, b], np.stack([pa, pb, (pa + pb) / 2 + [4.0, -3.0]]), parts,
+                             0.01)
+
+    result.contacts = [region("right_wrist", "right_hip", ["right_wrist", "pelvis"]),
+                       region("left_wrist", "left_knee", ["left_wrist", "left_knee"])]
+    arm[scene.PROP_RESULT] = result_to_text(result)
+    bpy.ops.ed.undo_push(message="two contacts")
+    before = _state(_arm())
+    _run(bpy.ops.sketch2pose.release_contact, index=1)
+    after = result_from_text(_arm()[scene.PROP_RESULT])
+    # the kept one is fitted again from its points (the bones it touches found afresh)
+    assert len(after.contacts) == 1 and {"right_wrist", "right_hip"} <= set(after.contacts[0].bones)
+    assert after.extras["released_contacts"] == [{"bones": ["left_wrist", "left_knee"],
+                                                  "regions": ["left_wrist", "left_knee"]}]
+    assert "released the contact left_wrist-left_knee" in \
+        bpy.context.window_manager.sketch2pose_job.message.lower()
+    _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
+    with pytest.raises(RuntimeError, match="no contact 5 to release: the result has 2"):
+        bpy.ops.sketch2pose.release_contact(index=5)
+    assert _same_state(_state(_arm()), before)

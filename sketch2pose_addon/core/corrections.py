@@ -18,6 +18,8 @@ pointing away project to the same strokes. These are the tools to choose:
   are (``PinnedPose``); the sketch bones they rotate leave the 2D terms (``pinned_bone_mask``).
 * **alternatives**: the K lowest-energy distinct depth readings, re-solved from flipped starts
   of the most ambiguous (most foreshortened) limbs (``alternatives``).
+* **released contacts**: a self-contact the network found that the drawing does not show, let
+  go: the result fitted again without it (``release_contact``).
 
 Everything here is pure numpy/torch; the pipeline (``pipeline.pose_from_keypoints``) applies
 the options, ``resolve`` re-solves a result warm-started from its pose.
@@ -469,6 +471,40 @@ def flip_facing(result, options=None, pins=None, **kw):
     out.extras["facing"] = {"value": value, "confidence": 1.0, "source": "user"}
     if "edited_joints" in ex:
         out.extras["edited_joints"] = sorted(mirror_name(n) for n in ex["edited_joints"])
+    return out
+
+
+def release_contact(result, index: int, options=None, pins=None, progress=None, cancel=None):
+    """``result`` fitted again without its contact ``index`` (a touch the network found that
+    the drawing does not show). The drawn joints, the facing, the depth choices, the pins and
+    the other contacts stay; ``extras.released_contacts`` lists what was let go, and later
+    re-solves keep it out (they take the result's contacts).
+
+    A fresh fit, not a warm re-solve: started from the closed pose the hand stays near the body
+    (the case of tests/test_contacts.py, a hand pulled onto the chest from 17.5 cm, ends 4.4 cm
+    from it after a warm re-solve and 17.5 cm after this fit: 1-2 s against 0.3 s)."""
+    from .pipeline import pose_from_keypoints
+    contacts = list(result.contacts)
+    if not 0 <= int(index) < len(contacts):
+        raise InputError(f"no contact {index} to release: the result has {len(contacts)}")
+    options = _result_options(result, options)
+    ex = result.extras or {}
+    gone = contacts.pop(int(index))
+    kept = type(result)(**{**result.__dict__, "contacts": contacts})
+    opts = dataclasses.replace(options, depth=check_depth(ex.get("depth")), pins=check_pins(pins),
+                               facing=facing_of(result.joints_3d)[0], warm_start=None,
+                               keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise))
+    heatmap = contact_heatmap(kept) if options.use_contacts else None
+    out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
+                              progress=progress, cancel=cancel, image_path=result.image_path)
+    facing = dict(ex.get("facing") or {})
+    facing["value"] = facing_of(out.joints_3d)[0]
+    out.extras["facing"] = facing
+    for key in ("figure_confidence", "edited_joints"):
+        if key in ex:
+            out.extras[key] = ex[key]
+    out.extras["released_contacts"] = list(ex.get("released_contacts") or []) + [
+        {"bones": list(gone.bones), "regions": list(gone.regions)}]
     return out
 
 

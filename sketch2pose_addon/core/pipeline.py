@@ -323,6 +323,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     timings["total"] = timings.get("total", 0.0) + time.perf_counter() - t_start
     smplx = {k: v.detach().numpy().reshape(-1).astype(np.float32) for k, v in params.items()}
     extras = {"mode": options.mode, "quality": options.quality,
+              "keypoint_noise": options.keypoint_noise,
               "foreshortening": (options.foreshortening_source() if lifter is not None else "paper")
               if not reproj else None,
               "camera": {"metres_per_pixel": float(scale),
