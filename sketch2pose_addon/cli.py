@@ -10,6 +10,7 @@ image produced a result, 1 when any failed (each failure: one line on stderr), 2
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
@@ -97,7 +98,6 @@ def with_file_choices(options, kp_file, args=None):
     recorded (``extras.depth``, ``extras.facing``), so it fits again the way it was fitted;
     ``--depth`` / ``--facing`` on the command line win."""
     import dataclasses
-    import json
     from .core.corrections import choices_from_json
     if not kp_file:
         return options
@@ -174,6 +174,9 @@ def main(argv=None) -> int:
             path = run_one(image, joints_file_of(args, i), out_dir, options, args.preview,
                            stem, args)
             print(f"{image}: wrote {path}")
+            note = facing_note(path)
+            if note:
+                print(f"{image}: {note}")
         except InputError as exc:
             failures += 1
             msg = _one_line(exc)
@@ -184,6 +187,17 @@ def main(argv=None) -> int:
             print(f"{PROG}: {image}: failed ({type(exc).__name__}: {_one_line(exc)})",
                   file=sys.stderr)
     return 0 if failures == 0 else 1
+
+
+def facing_note(json_path) -> str:
+    """A line for a result whose facing the network was unsure of (``extras.facing.unsure``)."""
+    facing = (json.loads(Path(json_path).read_text()).get("extras") or {}).get("facing") or {}
+    if not facing.get("unsure"):
+        return ""
+    other = "away" if facing.get("value") == "toward" else "toward"
+    return (f"facing unsure ({100 * float(facing.get('confidence') or 0.5):.0f} %, read as "
+            f"{facing.get('value')}): if the figure faces {other}, run again with "
+            f"--facing {other}")
 
 
 def _one_line(exc) -> str:

@@ -123,6 +123,16 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
         layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
 
 
+def _result_facing(arm) -> dict:
+    """``extras.facing`` of the result stored on the armature ({} when there is none)."""
+    import json
+    from . import scene
+    try:
+        return dict(json.loads(arm[scene.PROP_RESULT]).get("extras", {}).get("facing") or {})
+    except (KeyError, TypeError, ValueError):
+        return {}
+
+
 class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
     """Depth flips, facing, alternatives, edited joints and pins (``correct.py``)."""
     bl_label = "Correct the Pose"
@@ -160,7 +170,15 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
         row.operator("sketch2pose.flip_depth", text="Torso").joint = "neck"
         row.operator("sketch2pose.flip_depth", text="Head").joint = "head"
         col = layout.column(align=True)
+        facing = _result_facing(arm)
+        if facing.get("unsure"):
+            # the network's facing is a guess here: the likeliest one-click fix, lit
+            col.label(text=f"Facing unsure ({100 * facing.get('confidence', 0.5):.0f} %): "
+                      f"seen from the {'back' if facing.get('value') == 'toward' else 'front'}?",
+                      icon="QUESTION")
+            col.alert = True
         col.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
+        col.alert = False
         col.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
         correct_settings = context.scene.sketch2pose_correct
         joints = correct.joints_object(context)

@@ -263,3 +263,15 @@ def _write_gif(path, frames_grey):
         out += b"\x00"
     out += b"\x3b"
     path.write_bytes(bytes(out))
+
+
+def test_an_unsure_facing_gets_a_line_naming_the_other_reading(tmp_path):
+    from sketch2pose_addon.cli import facing_note
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"extras": {"facing": {"value": "toward", "confidence": 0.62,
+                                                      "source": "network", "unsure": True}}}))
+    assert facing_note(path) == ("facing unsure (62 %, read as toward): if the figure faces "
+                                 "away, run again with --facing away")
+    path.write_text(json.dumps({"extras": {"facing": {"value": "away", "confidence": 0.9,
+                                                      "source": "network", "unsure": False}}}))
+    assert facing_note(path) == ""

@@ -146,7 +146,11 @@ def test_facing_choices(fitted):
     net = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto",
                                                                      facing_prob=0.1))
     assert net.extras["facing"] == {"value": "away", "confidence": pytest.approx(0.9),
-                                    "source": "network"}
+                                    "source": "network", "unsure": False}
+    # an unsure one decides too, and says so (the panel lights Flip Facing)
+    unsure = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto",
+                                                                        facing_prob=0.65))
+    assert unsure.extras["facing"]["value"] == "toward" and unsure.extras["facing"]["unsure"]
     # without it, both readings and the lower energy: char1 is drawn facing the viewer
     auto = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto"))
     assert auto.extras["facing"]["value"] == "toward"

@@ -45,6 +45,11 @@ DEPTH_WEIGHT = 100.0                         # hinge weight: well above Eq. 4's 
 FACING_ENERGY_SCALE = 0.02                   # Eq. 4 energy: 0.02 lower -> confidence 0.73
 FACING_MARGIN = 0.02      # the mirrored reading wins only this much lower (char1, paper
 #                           quality: 0.014 lower, yet drawn facing the viewer)
+# the network's facing below this confidence is flagged unsure (extras.facing.unsure: the panel
+# lights Flip Facing, the command line says so). Chosen on the validation clips' drawings seen
+# from the front or the back: below 0.75 the network was wrong on 9 of 22, above on 0 of 44
+# (tests/bench/bench_end_to_end.py)
+FACING_UNSURE = 0.75
 AMBIGUOUS_MIN = math.sin(math.radians(15.0))  # limbs at least this far out of the screen
 LIMB_JOINTS = ("left_elbow", "left_wrist", "right_elbow", "right_wrist",
                "left_knee", "left_ankle", "right_knee", "right_ankle")

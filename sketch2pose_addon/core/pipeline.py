@@ -372,6 +372,8 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
     kp_m = corrections.mirror_keypoints(kp)
     if wanted in corrections.DEPTH_VALUES:
         extras = {"value": wanted, "confidence": confidence, "source": source}
+        if source == "network":
+            extras["unsure"] = bool(confidence < corrections.FACING_UNSURE)
         if value == wanted:
             return rough, kp, extras, False
         # the swapped labels fitted as any joints are (a result file of this reading fits
