@@ -137,9 +137,11 @@ def make_request(context) -> PoseRequest:
     body_path = preferences.body_path(context)
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
+    # facing "auto" as on the command line: the keypoint network's facing (for a joints file,
+    # the reading of lower energy, or the facing a result file recorded: worker.run_pose)
     options = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
                    use_contacts=settings.use_contacts, quality=settings.quality.lower(),
-                   body_path=body_path)
+                   body_path=body_path, facing="auto")
     keypoints_path = bpy.path.abspath(settings.keypoints_path) if settings.keypoints_path \
         else None
     return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,

@@ -173,8 +173,7 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
         facing = _result_facing(arm)
         if facing.get("unsure"):
             # the network's facing is a guess here: the likeliest one-click fix, lit
-            col.label(text=f"Facing unsure ({100 * facing.get('confidence', 0.5):.0f} %): "
-                      f"seen from the {'back' if facing.get('value') == 'toward' else 'front'}?",
+            col.label(text=f"Facing unsure ({100 * facing.get('confidence', 0.5):.0f} %)",
                       icon="QUESTION")
             col.alert = True
         col.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")

@@ -177,7 +177,16 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
     if request.keypoints_path:
         from .core.joints_file import joints_for_image     # the CLI's and batch's reader
         request.keypoints = joints_for_image(request.keypoints_path, request.image_size)
-    options = fit_options(request.options)
+    if request.keypoints_path and isinstance(request.options, dict):
+        # the panel's request: a result file as the joints file fits again with the depth and
+        # facing choices it recorded, as on the command line (batch applies them itself)
+        from types import SimpleNamespace
+
+        from .cli import with_file_choices
+        options = with_file_choices(fit_options(request.options), request.keypoints_path,
+                                    SimpleNamespace(facing=None))
+    else:
+        options = fit_options(request.options)
     if request.threads > 0:
         import torch
         torch.set_num_threads(request.threads)

@@ -436,6 +436,10 @@ def test_sketch_image_through_the_networks(posed, joints_file):
     expected = result.joints_3d[:, [0, 2, 1]] * [1, -1, 1]
     assert np.abs(scene.joints_world(posed.armature) - expected).max() < 1e-3
     assert bpy.context.window_manager.sketch2pose_job.message.startswith("Posed")
+    # the facing is the network's, as on the command line (before: the labels' own reading,
+    # the facing head unused in Blender)
+    facing = result.extras["facing"]
+    assert facing["source"] == "network" and facing["value"] == "toward", facing
 
 
 def test_joints_file_of_another_image_size_fits_as_in_the_cli(posed, tmp_path):

@@ -1,0 +1,189 @@
+"""GUI check of the Contacts box in a real Blender window: a drawing with a self-contact posed
+through the sketch networks, the contact's X pressed as the button does, one Ctrl+Z.
+
+Run by hand (Debian's Blender 3.4 as a legacy add-on, under Xvfb; imagemagick crops the
+sidebar):
+
+    mkdir -p /tmp/s2p_scripts/addons && ln -sfn $PWD/sketch2pose_addon /tmp/s2p_scripts/addons/
+    BLENDER_USER_SCRIPTS=/tmp/s2p_scripts S2P_OUT=/tmp/s2p_gui_contacts \\
+        S2P_SKETCH=sketch2pose_addon/examples/hand_on_hip.png xvfb-run -a \\
+        -s "-screen 0 1600x900x24" blender --factory-startup --enable-event-simulate \\
+        --python tests/bench/gui_contacts.py
+
+It enables the add-on, opens the Sketch2Pose tab, poses ``S2P_SKETCH`` (default: the bundled
+hand-on-hip drawing) with the networks and waits for the result, takes the window
+(``gui_contacts_before.png``: the Contacts box lists each contact with its X, the viewport draws
+its points over the sketch), then presses the first contact's X
+(``sketch2pose.release_contact(index=0)``, ``INVOKE_DEFAULT`` in the 3D View, with undo) and
+measures ``release_press_s`` (how long the press held the main thread), ``release_s`` (press to
+the new pose in the scene) and the longest gap of a 20 ms ``bpy.app.timers`` probe in between.
+Then it takes ``gui_contacts_after.png``, checks that the result lost that contact and lists it
+in ``extras.released_contacts``, that one undo brings the contact back and redo lets it go
+again, and writes ``gui_contacts.json``.
+"""
+import json
+import os
+import subprocess
+import sys
+import time
+import traceback
+from pathlib import Path
+
+import addon_utils
+import bpy
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from gui_common import ROOT, view3d  # noqa: E402
+
+OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui_contacts"))
+OUT.mkdir(parents=True, exist_ok=True)
+SKETCH = Path(os.environ.get("S2P_SKETCH", ROOT / "sketch2pose_addon" / "examples"
+                             / "hand_on_hip.png")).resolve()
+PROBE_S = 0.02
+report = {"blender": bpy.app.version_string, "sketch": str(SKETCH)}
+
+
+def stored():
+    from sketch2pose_addon import scene
+    arm = bpy.context.scene.sketch2pose.armature
+    return json.loads(arm[scene.PROP_RESULT]) if arm is not None else None
+
+
+def finish(ok):
+    report["ok"] = bool(ok)
+    (OUT / "gui_contacts.json").write_text(json.dumps(report, indent=1))
+    print("GUI CONTACTS", json.dumps(report))
+    bpy.ops.wm.quit_blender()
+
+
+def shot(win, area, name):
+    """The window, and the sidebar with the figure beside it (imagemagick crop)."""
+    with bpy.context.temp_override(window=win, area=area):
+        bpy.ops.screen.screenshot(filepath=str(OUT / f"{name}.png"))
+    ui = next(r for r in area.regions if r.type == "UI")
+    x0 = max(area.x + area.width // 2 - 420, area.x)
+    crop = f"{ui.x + ui.width - x0}x{area.height}+{x0}+{win.height - (area.y + area.height)}"
+    try:
+        subprocess.run(["convert", str(OUT / f"{name}.png"), "-crop", crop, "+repage",
+                        str(OUT / f"{name}_panel.png")], check=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        report["crop_error"] = str(e)
+
+
+class Check:
+    def __init__(self):
+        self.state, self.t0, self.ticks = "settle", time.perf_counter(), []
+
+    def probe(self):
+        self.ticks.append(time.perf_counter())
+        return PROBE_S
+
+    def step(self):
+        try:
+            return self._step()
+        except Exception:
+            report["error"] = traceback.format_exc()
+            finish(False)
+            return None
+
+    def _step(self):
+        from sketch2pose_addon import operators
+        win, area, region = view3d()
+        if self.state == "settle":
+            if time.perf_counter() - self.t0 < 12:
+                return 0.5
+            x, y = area.x + area.width // 3, area.y + area.height // 3
+            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
+                         ("LEFTMOUSE", "RELEASE")):
+                win.event_simulate(type=t, value=v, x=x, y=y)
+            area.spaces[0].show_region_ui = True
+            for ob in list(bpy.data.objects):
+                bpy.data.objects.remove(ob)
+            self.state = "tab"
+            return 3.0
+        if self.state == "tab":
+            ui = next(r for r in area.regions if r.type == "UI")
+            x = ui.x + ui.width - 10
+            y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
+            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
+                         ("LEFTMOUSE", "RELEASE")):
+                win.event_simulate(type=t, value=v, x=x, y=y)
+            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200,
+                               y=area.y + 200)
+            s = bpy.context.scene.sketch2pose
+            s.image_source, s.image_path, s.keypoints_path = "FILE", str(SKETCH), ""
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                report["posed"] = sorted(bpy.ops.sketch2pose.pose_from_sketch(
+                    "INVOKE_DEFAULT", True))
+            self.state = "posing"
+            return 0.5
+        if self.state == "posing":
+            if operators.current_job() is not None:
+                return 0.2
+            report["pose_message"] = bpy.context.window_manager.sketch2pose_job.message
+            res = stored()
+            report["contacts_before"] = [c.get("regions") or c["bones"] for c in
+                                         res.get("contacts", [])]
+            report["facing"] = res.get("extras", {}).get("facing")
+            if not res.get("contacts"):
+                report["error"] = "no self-contact found in the drawing: nothing to release"
+                finish(False)
+                return None
+            space = area.spaces[0]
+            r3d = space.region_3d
+            r3d.view_perspective = "ORTHO"
+            import mathutils
+            r3d.view_rotation = mathutils.Euler((1.5708, 0, 0)).to_quaternion()
+            r3d.view_location = (0, 0, 0.15)
+            r3d.view_distance = 2.6
+            self.state = "before"
+            return 3.0
+        if self.state == "before":
+            shot(win, area, "gui_contacts_before")
+            bpy.ops.ed.undo_push(message="before release")
+            self.before = stored()
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                self.t_press = time.perf_counter()
+                r = bpy.ops.sketch2pose.release_contact("INVOKE_DEFAULT", True, index=0)
+                report["release_press_s"] = round(time.perf_counter() - self.t_press, 3)
+            report["release"] = sorted(r)
+            self.state = "releasing"
+            return 0.05
+        if self.state == "releasing":
+            if operators.current_job() is not None:
+                return 0.05
+            t_end = time.perf_counter()
+            report["release_s"] = round(t_end - self.t_press, 2)
+            gaps = [y - x for x, y in zip(self.ticks, self.ticks[1:])
+                    if y >= self.t_press and x <= t_end]
+            report["max_gap_ms"] = round(max(gaps) * 1000, 1) if gaps else None
+            report["message"] = bpy.context.window_manager.sketch2pose_job.message
+            self.after = stored()
+            report["contacts_after"] = [c.get("regions") or c["bones"] for c in
+                                        self.after.get("contacts", [])]
+            report["released"] = self.after.get("extras", {}).get("released_contacts")
+            self.state = "after"
+            return 3.0
+        if self.state == "after":
+            shot(win, area, "gui_contacts_after")
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                bpy.ops.ed.undo()
+                undone = stored()
+                bpy.ops.ed.redo()
+                redone = stored()
+            report["undo_restores"] = undone == self.before
+            report["redo_releases"] = redone == self.after
+            finish(len(self.after.get("contacts", [])) == len(self.before["contacts"]) - 1
+                   and report["released"] and report["undo_restores"]
+                   and report["redo_releases"])
+            return None
+
+
+def main():
+    addon_utils.enable("sketch2pose_addon", default_set=True)
+    check = Check()
+    bpy.app.timers.register(check.step, first_interval=1.0)
+    bpy.app.timers.register(check.probe, first_interval=PROBE_S)
+
+
+main()
