@@ -403,6 +403,17 @@ def held_depths(result, except_joints=()) -> dict:
     return out
 
 
+def _carry_extras(out, ex: dict) -> None:
+    """A re-solved result keeps what the one it came from (extras ``ex``) recorded: its facing
+    (with the new value), the figure confidence, the edited joints, the released contacts."""
+    facing = dict(ex.get("facing") or {})
+    facing["value"] = facing_of(out.joints_3d)[0]
+    out.extras["facing"] = facing
+    for key in ("figure_confidence", "edited_joints", "released_contacts"):
+        if key in ex:
+            out.extras[key] = ex[key]
+
+
 def resolve(result, options=None, *, keypoints=None, smplx=None, depth=None, pins=None,
             keep=None, rough_iterations: int = 0, final_iterations: int = RESOLVE_ITERATIONS,
             progress=None, cancel=None):
@@ -426,12 +437,7 @@ def resolve(result, options=None, *, keypoints=None, smplx=None, depth=None, pin
     heatmap = contact_heatmap(result) if options.use_contacts else None
     out = pose_from_keypoints(kp, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)
-    facing = dict(ex.get("facing") or {})
-    facing["value"] = facing_of(out.joints_3d)[0]
-    out.extras["facing"] = facing
-    for key in ("figure_confidence", "edited_joints"):
-        if key in ex:
-            out.extras[key] = ex[key]
+    _carry_extras(out, ex)
     return out
 
 
@@ -502,12 +508,7 @@ def release_contact(result, index: int, options=None, pins=None, progress=None, 
     heatmap = contact_heatmap(kept) if options.use_contacts else None
     out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)
-    facing = dict(ex.get("facing") or {})
-    facing["value"] = facing_of(out.joints_3d)[0]
-    out.extras["facing"] = facing
-    for key in ("figure_confidence", "edited_joints"):
-        if key in ex:
-            out.extras[key] = ex[key]
+    _carry_extras(out, ex)
     out.extras["released_contacts"] = list(ex.get("released_contacts") or []) + [
         {"bones": list(gone.bones), "regions": list(gone.regions)}]
     return out

@@ -48,7 +48,8 @@ import addon_utils
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gui_common import char1_joints_file, char1_sketch, view3d, watch_draws  # noqa: E402
+from gui_common import (char1_joints_file, char1_sketch, click_sidebar_tab,  # noqa: E402
+                        close_splash, view3d, watch_draws)
 
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui"))
 OUT.mkdir(parents=True, exist_ok=True)
@@ -151,14 +152,7 @@ class Check:
         s = bpy.context.scene.sketch2pose
         status = bpy.context.window_manager.sketch2pose_job
         if self.state == "start":
-            # close the splash screen with a click in the viewport, open the sidebar
-            x, y = area.x + area.width // 3, area.y + area.height // 3
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-            win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
-            win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
-            area.spaces[0].show_region_ui = True
-            for ob in list(bpy.data.objects):       # an empty scene, the factory cube gone
-                bpy.data.objects.remove(ob)
+            close_splash(win, area)
             s.image_source = "FILE"
             s.image_path = str(sketch_path())
             s.keypoints_path = str(char1_joints_file(OUT)) if USE_JOINTS else ""
@@ -166,7 +160,9 @@ class Check:
             self.state = "tab"
             return 0.5
         if self.state == "tab":
-            self.click_tab(win, area)
+            ui = next(r for r in area.regions if r.type == "UI")
+            report["sidebar"] = [ui.x, ui.y, ui.width, ui.height]
+            click_sidebar_tab(win, area, os.environ.get("S2P_TAB_Y"))
             bpy.app.timers.register(self.heartbeat, first_interval=0.01)
             self.t_settle = time.perf_counter()
             self.state = "settle"
@@ -318,18 +314,6 @@ class Check:
             self.render()
             finish(True)
             return None
-
-    def click_tab(self, win, area):
-        """Click the sidebar's "Sketch2Pose" tab (Blender 3.4 has no API to pick a tab; its
-        tabs run down the sidebar's right edge: Item, Tool, View, Sketch2Pose)."""
-        ui = next(r for r in area.regions if r.type == "UI")
-        report["sidebar"] = [ui.x, ui.y, ui.width, ui.height]
-        x = ui.x + ui.width - 10
-        y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
-        win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
-        win.event_simulate(type="LEFTMOUSE", value="PRESS", x=x, y=y)
-        win.event_simulate(type="LEFTMOUSE", value="RELEASE", x=x, y=y)
-        win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200, y=area.y + 200)
 
     def render(self):
         sc = bpy.context.scene

@@ -58,3 +58,30 @@ def watch_draws(draws: list):
     sv.draw_handler_add(pre, ("view",), "WINDOW", "PRE_VIEW")
     sv.draw_handler_add(post, ("view",), "WINDOW", "POST_PIXEL")
     sv.draw_handler_add(pre, ("sidebar",), "UI", "POST_PIXEL")
+
+
+def click(win, x, y):
+    """A left click at window pixel (x, y), as the user's mouse gives it."""
+    for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"), ("LEFTMOUSE", "RELEASE")):
+        win.event_simulate(type=t, value=v, x=x, y=y)
+
+
+def close_splash(win, area):
+    """Close the splash screen with a click in the viewport, open the sidebar, and empty the
+    scene (the factory cube gone)."""
+    click(win, area.x + area.width // 3, area.y + area.height // 3)
+    area.spaces[0].show_region_ui = True
+    for ob in list(bpy.data.objects):
+        bpy.data.objects.remove(ob)
+
+
+def click_sidebar_tab(win, area, y=None) -> list:
+    """Click the sidebar's "Sketch2Pose" tab (Blender 3.4 has no API to pick a tab; Object
+    Mode's tabs run down the sidebar's right edge: Item, Tool, View, Sketch2Pose), then move
+    the mouse off the sidebar. Returns the click's [x, y]."""
+    ui = next(r for r in area.regions if r.type == "UI")
+    x = ui.x + ui.width - 10
+    y = int(y if y is not None else ui.y + ui.height - 180)
+    click(win, x, y)
+    win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200, y=area.y + 200)
+    return [x, y]

@@ -33,7 +33,7 @@ import addon_utils
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gui_common import ROOT, view3d  # noqa: E402
+from gui_common import ROOT, click_sidebar_tab, close_splash, view3d  # noqa: E402
 
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui_contacts"))
 OUT.mkdir(parents=True, exist_ok=True)
@@ -92,24 +92,11 @@ class Check:
         if self.state == "settle":
             if time.perf_counter() - self.t0 < 12:
                 return 0.5
-            x, y = area.x + area.width // 3, area.y + area.height // 3
-            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
-                         ("LEFTMOUSE", "RELEASE")):
-                win.event_simulate(type=t, value=v, x=x, y=y)
-            area.spaces[0].show_region_ui = True
-            for ob in list(bpy.data.objects):
-                bpy.data.objects.remove(ob)
+            close_splash(win, area)
             self.state = "tab"
             return 3.0
         if self.state == "tab":
-            ui = next(r for r in area.regions if r.type == "UI")
-            x = ui.x + ui.width - 10
-            y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
-            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
-                         ("LEFTMOUSE", "RELEASE")):
-                win.event_simulate(type=t, value=v, x=x, y=y)
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200,
-                               y=area.y + 200)
+            click_sidebar_tab(win, area, os.environ.get("S2P_TAB_Y"))
             s = bpy.context.scene.sketch2pose
             s.image_source, s.image_path, s.keypoints_path = "FILE", str(SKETCH), ""
             with bpy.context.temp_override(window=win, area=area, region=region):

@@ -39,7 +39,8 @@ import bpy
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gui_common import char1_joints_file, char1_sketch, view3d, watch_draws  # noqa: E402
+from gui_common import (char1_joints_file, char1_sketch, click_sidebar_tab,  # noqa: E402
+                        close_splash, view3d, watch_draws)
 
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_gui_correct"))
 OUT.mkdir(parents=True, exist_ok=True)
@@ -123,29 +124,11 @@ class Check:
         if self.state == "settle":
             if time.perf_counter() - self.t0 < 12:
                 return 0.5
-            # close the splash screen with a click in the viewport, open the sidebar, and an
-            # empty scene (the factory cube gone)
-            x, y = area.x + area.width // 3, area.y + area.height // 3
-            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
-                         ("LEFTMOUSE", "RELEASE")):
-                win.event_simulate(type=t, value=v, x=x, y=y)
-            area.spaces[0].show_region_ui = True
-            for ob in list(bpy.data.objects):
-                bpy.data.objects.remove(ob)
+            close_splash(win, area)
             self.state = "tab"
             return 3.0
         if self.state == "tab":
-            ui = next(r for r in area.regions if r.type == "UI")
-            x = ui.x + ui.width - 10
-            # Object Mode's sidebar tabs run down its right edge: Item, Tool, View,
-            # Sketch2Pose (Blender 3.4 has no API to pick one)
-            y = int(os.environ.get("S2P_TAB_Y", ui.y + ui.height - 180))
-            report["tab_click"] = [x, y]
-            for t, v in (("MOUSEMOVE", "NOTHING"), ("LEFTMOUSE", "PRESS"),
-                         ("LEFTMOUSE", "RELEASE")):
-                win.event_simulate(type=t, value=v, x=x, y=y)
-            win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=area.x + 200,
-                               y=area.y + 200)
+            report["tab_click"] = click_sidebar_tab(win, area, os.environ.get("S2P_TAB_Y"))
             self.state = "pose"
             return 1.5
         if self.state == "pose":
