@@ -2,7 +2,9 @@
 
 Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 ``sketch2pose.flip_facing``, ``sketch2pose.refit``, ``sketch2pose.next_solution``,
-``sketch2pose.release_contact(index=I)`` (fit again without one self-contact), and the
+``sketch2pose.release_contact(index=I)`` (fit again without one self-contact),
+``sketch2pose.add_contact(hand="left", part="pelvis")`` (fit again with a hand put on a body
+part), and the
 helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
 ``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
 
@@ -32,7 +34,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 from . import operators, preferences, scene
 from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
-                               SKETCH_BONES, SMPLX_JOINT_NAMES)
+                               SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS)
 
 JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
@@ -55,7 +57,8 @@ def stored_result(arm):
     if res is None:
         return None
     d = json.loads(arm[scene.PROP_RESULT])
-    res.contacts = [ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2))
+    res.contacts = [ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
+                                  list(c.get("regions", [])), c.get("gap_m"), c.get("touch"))
                     for c in d.get("contacts", [])]
     return res
 
@@ -424,6 +427,30 @@ class SKETCH2POSE_OT_release_contact(_CorrectionOperator, bpy.types.Operator):
         return {"index": self.index}
 
 
+HAND_ITEMS = [("left", "Left Hand", "The character's left hand"),
+              ("right", "Right Hand", "The character's right hand")]
+PART_ITEMS = [(k, v, f"Put the hand on the {v.lower()}") for k, v in TOUCH_PARTS.items()]
+
+
+class SKETCH2POSE_OT_add_contact(_CorrectionOperator, bpy.types.Operator):
+    """Put the hand on this body part (a touch the drawing shows that was not found): the pose
+    is fitted again with the hand closed onto it, keeping the facing, the depth choices, the
+    pins and the other contacts"""
+    bl_idname = "sketch2pose.add_contact"
+    bl_label = "Touch"
+    bl_options = {"REGISTER", "UNDO"}
+    call = "add_contact"
+
+    hand: EnumProperty(name="Hand", items=HAND_ITEMS)
+    part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis")
+
+    def job_kwargs(self, context, arm):
+        if self.part in (f"{self.hand}_wrist", f"{self.hand}_elbow", f"{self.hand}_shoulder"):
+            raise InputError(f"the {self.hand} hand cannot touch its own arm "
+                             f"({TOUCH_PARTS[self.part].lower()})")
+        return {"hand": self.hand, "part": self.part}
+
+
 class SKETCH2POSE_OT_next_solution(_CorrectionOperator, bpy.types.Operator):
     """Show the next of the lowest-energy depth readings of the drawing (found on the first
     press, from flips of the most foreshortened limbs: a few seconds)"""
@@ -580,13 +607,17 @@ class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
     auto_refit: BoolProperty(name="Refit After Edit", default=True,
                              description="Refit when leaving the joints' Edit Mode, while a "
                                          "re-solve takes under a second")
+    touch_hand: EnumProperty(name="Hand", items=HAND_ITEMS,
+                             description="The hand the Contacts box's Touch puts on the body")
+    touch_part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis",
+                             description="Where the Contacts box's Touch puts the hand")
     last_solve_s: FloatProperty(name="Last Re-solve", default=0.0, unit="TIME_ABSOLUTE",
                                 description="Seconds the last correction took")
 
 
 CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
            SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_release_contact,
-           SKETCH2POSE_OT_edit_joints,
+           SKETCH2POSE_OT_add_contact, SKETCH2POSE_OT_edit_joints,
            SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)
 
 

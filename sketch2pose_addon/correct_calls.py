@@ -14,7 +14,7 @@ import numpy as np
 
 from . import worker
 from .core import corrections
-from .core.joint_names import SKETCH_BONES, mirror_name
+from .core.joint_names import SKETCH_BONES, TOUCH_PARTS, mirror_name
 from .core.result import result_from_text, result_to_text
 
 TOWARD = {"toward": "toward the viewer", "away": "away from the viewer"}
@@ -86,6 +86,18 @@ def release_contact(text, index, options, pins=None, progress=None, cancel=None)
     gone = out.extras["released_contacts"][-1]
     what = "-".join(gone["regions"] or gone["bones"][:2])
     return _payload(out, options, f"Released the contact {what}", t0)
+
+
+def add_contact(text, hand, part, options, pins=None, progress=None, cancel=None) -> dict:
+    """Fit again with ``hand`` on the body part ``part`` (``corrections.add_contact``)."""
+    t0 = time.perf_counter()
+    options = worker.fit_options(options or {})
+    out = corrections.add_contact(result_from_text(text), hand, part, options, pins=pins,
+                                  progress=progress, cancel=cancel)
+    c = next(c for c in out.contacts if c.touch == [hand, part])
+    gap = f"{100 * c.gap_m:.1f} cm apart" if c.gap_m is not None else "joined"
+    return _payload(out, options, f"Put the {hand} hand on the {TOUCH_PARTS[part].lower()}: "
+                    f"{gap}", t0)
 
 
 def next_solution(text, texts, options, pins=None, progress=None, cancel=None) -> dict:

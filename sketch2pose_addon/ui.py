@@ -97,9 +97,17 @@ class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
             col.label(text="No self-contact found")
         for i, c in enumerate(contacts):
             row = col.row(align=True)
-            row.label(text=overlay.contact_label(c), icon="DOT")
+            row.label(text=overlay.contact_label(c), icon="HAND" if c.touch else "DOT")
             # one click lets a contact go that the drawing does not show (refits without it)
             row.operator("sketch2pose.release_contact", text="", icon="X").index = i
+        # and one puts a hand where the drawing shows it touching (refits with it)
+        touch = context.scene.sketch2pose_correct
+        row = self.layout.row(align=True)
+        row.operator_context = "INVOKE_DEFAULT"
+        row.prop(touch, "touch_hand", text="")
+        row.prop(touch, "touch_part", text="")
+        op = row.operator("sketch2pose.add_contact", text="Touch")
+        op.hand, op.part = touch.touch_hand, touch.touch_part
 
 
 class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):

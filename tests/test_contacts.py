@@ -486,3 +486,37 @@ def test_releasing_a_contact_fits_as_if_it_had_not_been_found(body):
     assert abs(gap(released) - gap(free)) < 0.02, (gap(released), gap(free))
     with pytest.raises(InputError, match="no contact 1 to release: the result has 1"):
         corrections.release_contact(pulled, 1)
+
+
+def test_a_hand_put_on_a_part_is_closed_kept_through_a_flip_and_released(body):
+    """The artist's own contact (the Contacts box's Touch): with no heatmap at all, the left
+    hand 42 cm from the hips is closed onto them; the result lists it (``touch``), a result
+    file keeps it, a depth flip keeps it, releasing it lets the hand go back; a hand on its own
+    arm, an unknown part and the same touch twice are refused."""
+    from sketch2pose_addon.core import corrections, pipeline
+    from sketch2pose_addon.core.preview import closest_between_parts, posed_vertices
+    from sketch2pose_addon.core.result import result_from_text, result_to_text
+    kp = keypoints_of(make_rough(body, HAND_BEFORE_CHEST))
+    free = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions())
+
+    def gap(result):
+        v, _, labels = posed_vertices(result, body)
+        return closest_between_parts(v, labels, "left_wrist", "pelvis")[0]
+
+    assert free.contacts == [] and gap(free) > 0.3
+    touched = corrections.add_contact(free, "left", "pelvis", pipeline.FitOptions())
+    (c,) = touched.contacts
+    assert c.touch == ["left", "pelvis"] and set(c.regions) == {"left_wrist", "pelvis"}
+    assert gap(touched) < 0.02 and abs(c.gap_m - gap(touched)) < 0.01, (gap(touched), c.gap_m)
+    assert len(c.points) >= 3                         # drawn where the two spots are
+    again = result_from_text(result_to_text(touched))
+    assert again.contacts[0].touch == ["left", "pelvis"]
+    flipped = corrections.flip_depth(again, "right_knee", pipeline.FitOptions())
+    assert [k.touch for k in flipped.contacts] == [["left", "pelvis"]] and gap(flipped) < 0.03
+    released = corrections.release_contact(again, 0, pipeline.FitOptions())
+    assert released.contacts == [] and gap(released) > 0.3
+    for hand, part, why in (("left", "left_elbow", "cannot touch its own arm"),
+                            ("left", "tail", "unknown body part 'tail'"),
+                            ("left", "pelvis", "already on the hips")):
+        with pytest.raises(InputError, match=why):
+            corrections.add_contact(touched, hand, part)

@@ -301,7 +301,8 @@ def _undo_restores(before):
 
 
 def test_operators_are_registered(posed):
-    for op in ("flip_depth", "flip_facing", "refit", "next_solution", "release_contact"):
+    for op in ("flip_depth", "flip_facing", "refit", "next_solution", "release_contact",
+               "add_contact"):
         assert getattr(bpy.ops.sketch2pose, op).poll()
     assert bpy.ops.sketch2pose.flip_depth.get_rna_type().bl_rna.properties[
         "joint"].enum_items.get("left_wrist") is not None
@@ -516,6 +517,7 @@ def test_release_contact_operator_drops_one_contact_and_undoes(posed):
     from sketch2pose_addon import scene
     from sketch2pose_addon.core.result import ContactRegion, result_from_text, result_to_text
     arm = _arm()
+    original = arm[scene.PROP_RESULT]
     result = scene.result_from_prop(arm)
     kp = result.keypoints
 
@@ -542,4 +544,35 @@ def test_release_contact_operator_drops_one_contact_and_undoes(posed):
     assert _same_state(_state(_arm()), before)
     with pytest.raises(RuntimeError, match="no contact 5 to release: the result has 2"):
         bpy.ops.sketch2pose.release_contact(index=5)
+    assert _same_state(_state(_arm()), before)
+    _arm()[scene.PROP_RESULT] = original           # the made-up contacts gone again
+    bpy.ops.ed.undo_push(message="contacts as fitted")
+
+
+def test_touch_operator_puts_a_hand_on_a_part_and_undoes(posed):
+    """The Contacts box's Touch: the left hand onto the head; the stored result lists the
+    artist's contact, its hand nearer the head than before; one undo step takes it away. A
+    hand on its own arm is refused with the reason and changes nothing."""
+    from sketch2pose_addon import scene
+    from sketch2pose_addon.core.preview import closest_between_parts, posed_vertices
+    from sketch2pose_addon.core.result import result_from_text
+    body = pipeline.get_body()
+
+    def gap(result):
+        v, _, labels = posed_vertices(result, body)
+        return closest_between_parts(v, labels, "left_wrist", "head")[0]
+
+    bpy.ops.ed.undo_push(message="before touch")
+    before = _state(_arm())
+    _run(bpy.ops.sketch2pose.add_contact, hand="left", part="head")
+    after = result_from_text(_arm()[scene.PROP_RESULT])
+    assert [c.touch for c in after.contacts if c.touch] == [["left", "head"]]
+    assert gap(after) < gap(result_from_text(before[1])) - 0.05
+    assert "put the left hand on the head" in \
+        bpy.context.window_manager.sketch2pose_job.message.lower()
+    _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
+    with pytest.raises(RuntimeError, match="cannot touch its own arm"):
+        bpy.ops.sketch2pose.add_contact(hand="left", part="left_elbow")
     assert _same_state(_state(_arm()), before)

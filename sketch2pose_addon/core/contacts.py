@@ -386,10 +386,43 @@ def _np(x):
     return np.asarray(x)
 
 
+WRIST_BONE = {b.split("_")[0]: k for k, (a, b) in enumerate(SKETCH_BONES) if b.endswith("_wrist")}
+TOUCH_DISC_M = 0.04            # a touch's drawn region: this far round each of its two spots
+
+
+def _add_touch(terms: ContactTerms, hand: str, part: str, owner, mask, verts, rough) -> None:
+    """One of the artist's contacts as a region: the hand's vertices and the part's, the hand
+    closing onto the part (``hand_sets``); its points are discs round the two closest spots of
+    the rough fit, as they are drawn."""
+    if hand not in WRIST_BONE:
+        raise ValueError(f"unknown hand {hand!r} (use 'left' or 'right')")
+    hand_v = np.flatnonzero(np.isin(owner, HAND_JOINTS[WRIST_BONE[hand]]) & mask)
+    if part.endswith("_wrist"):
+        target = np.isin(owner, HAND_JOINTS[WRIST_BONE[part.split("_")[0]]])
+    else:
+        target = owner == SMPLX_JOINT_NAMES.index(part)
+    target = np.setdiff1d(np.flatnonzero(target & mask), hand_v)
+    region = ContactRegion(bones=[f"{hand}_wrist"], points=np.zeros((0, 2)), touch=[hand, part])
+    if not len(hand_v) or not len(target):
+        terms.dropped.append((region, f"the body has no vertices of the {hand} hand or {part}"))
+        return
+    d = np.linalg.norm(verts[hand_v][:, None] - verts[target][None], axis=-1)
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    ang = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+    ring = TOUCH_DISC_M * np.stack([np.cos(ang), np.sin(ang), np.zeros(8)], 1)
+    spots = rough.to_pixels(np.concatenate([verts[hand_v[i]] + ring, verts[target[j]] + ring]))
+    region.points = cv2.convexHull(spots.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    terms.hand_sets.append((hand_v, target))
+    terms.regions.append(region)
+    terms.segments.append([])
+    terms.vertex_sets.append(np.union1d(hand_v, target))
+
+
 def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                         threshold: float = THRESHOLD, margin_frac: float = 0.05,
                         end_pad_m: float = 0.02, refresh_every: int = 10,
-                        inside: str = "auto", general: bool = True) -> ContactTerms:
+                        inside: str = "auto", general: bool = True, touches=(),
+                        image_size=None) -> ContactTerms:
     """Contact regions of a sketch mapped onto the rough fit's body (paper Fig. 8).
 
     contact_heatmap: (H, W) float in original image pixels, or None (no contacts).
@@ -400,19 +433,28 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     goes to ``rough_gaps``. It is no evidence against a contact: on the validation clips'
     drawings true contacts (hands clasped) start up to 72 cm apart, as far as false ones
     (``tests/bench/bench_end_to_end.py``, ``contacts_detected``), so no region is dropped by it.
+
+    touches: the artist's own contacts, (hand "left" | "right", body part) pairs
+    (``corrections.add_contact``): that hand's vertices closed onto the part's (SMPL-X joint
+    carrying its skin; the other hand's wrist: its hand), after the heatmap's regions, each one
+    a region of its own (drawn where the rough fit has the two closest). ``image_size`` (W, H)
+    when there is no heatmap.
     """
     kp = np.asarray(keypoints_px, float).reshape(len(KEYPOINT_NAMES), 3)
-    if contact_heatmap is None:
+    touches = list(touches or ())
+    if contact_heatmap is None and not touches:
         return ContactTerms()
-    hm = np.asarray(contact_heatmap, np.float32)
-    if hm.ndim != 2:
+    hm = None if contact_heatmap is None else np.asarray(contact_heatmap, np.float32)
+    if hm is not None and hm.ndim != 2:
         raise ValueError(f"contact heatmap must be (H, W), got shape {hm.shape}")
-    terms = ContactTerms(image_size=(hm.shape[1], hm.shape[0]))
+    terms = ContactTerms(image_size=(hm.shape[1], hm.shape[0]) if hm is not None
+                         else tuple(image_size or (0, 0)))
     drawn = kp[:, 2] > 0
-    if drawn.sum() < 2 or not np.isfinite(hm).any() or np.nanmax(hm) <= threshold:
-        return terms
-    hulls = contact_regions(hm, threshold)
-    if not hulls:
+    hulls = []
+    if hm is not None and drawn.sum() >= 2 and np.isfinite(hm).any() and \
+            np.nanmax(hm) > threshold:
+        hulls = contact_regions(hm, threshold)
+    if not hulls and not touches:
         return terms
     extent = kp[drawn, :2].max(0) - kp[drawn, :2].min(0)
     margin = margin_frac * float(max(extent.max(), 1.0))
@@ -477,6 +519,8 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                 p.append(kp[a, :2] + s.t_peak * (kp[b, :2] - kp[a, :2]))
             terms.pairs_2d.append((s1.bone, s1.t_peak, s2.bone, s2.t_peak,
                                    torch.tensor((p[1] - p[0]) * fs, dtype=torch.float32)))
+    for hand, part in touches:
+        _add_touch(terms, hand, part, owner, mask, verts, rough)
     if terms.regions:
         terms.contact_vertices = torch.as_tensor(cv_idx)
         terms.part_of = body_parts(weights)

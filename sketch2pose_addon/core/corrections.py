@@ -18,8 +18,9 @@ pointing away project to the same strokes. These are the tools to choose:
   are (``PinnedPose``); the sketch bones they rotate leave the 2D terms (``pinned_bone_mask``).
 * **alternatives**: the K lowest-energy distinct depth readings, re-solved from flipped starts
   of the most ambiguous (most foreshortened) limbs (``alternatives``).
-* **released contacts**: a self-contact the network found that the drawing does not show, let
-  go: the result fitted again without it (``release_contact``).
+* **contacts**: a self-contact the network found that the drawing does not show, let go
+  (``release_contact``), or a hand put on a body part where the network missed the touch
+  (``add_contact``): the result fitted afresh with the changed contacts.
 
 Everything here is pure numpy/torch; the pipeline (``pipeline.pose_from_keypoints``) applies
 the options, ``resolve`` re-solves a result warm-started from its pose.
@@ -36,7 +37,7 @@ import torch
 from .errors import InputError
 from .joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
                           KEYPOINT_SMPLX_INDICES, SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES,
-                          SMPLX_PARENTS, mirror_name)
+                          SMPLX_PARENTS, TOUCH_PARTS, mirror_name)
 
 DEPTH_VALUES = ("toward", "away")
 FACING_VALUES = ("toward", "away", "auto")
@@ -364,14 +365,42 @@ def warm_start_of(result, smplx: dict | None = None) -> dict:
             "camera": (float(s), np.asarray(smplx["transl"], float).reshape(3)[:2])}
 
 
+def touches_of(result) -> tuple:
+    """The artist's contacts of ``result`` as ``FitOptions.touches`` (re-solving keeps them)."""
+    return tuple((c.touch[0], c.touch[1]) for c in result.contacts if c.touch)
+
+
+def check_touches(touches) -> tuple:
+    """``FitOptions.touches`` checked: (hand, body part) pairs, no hand on its own arm."""
+    out = []
+    for t in touches or ():
+        try:
+            hand, part = t
+        except (TypeError, ValueError):
+            raise InputError(f"a touch is (hand, body part), not {t!r}") from None
+        if hand not in ("left", "right"):
+            raise InputError(f"unknown hand {hand!r} (use 'left' or 'right')")
+        if part not in TOUCH_PARTS:
+            raise InputError(f"unknown body part {part!r} (one of {', '.join(TOUCH_PARTS)})")
+        if part in (f"{hand}_wrist", f"{hand}_elbow", f"{hand}_shoulder"):
+            raise InputError(f"the {hand} hand cannot touch its own arm "
+                             f"({TOUCH_PARTS[part].lower()})")
+        if (hand, part) not in out:
+            out.append((hand, part))
+    return tuple(out)
+
+
 def contact_heatmap(result) -> np.ndarray | None:
-    """A heatmap with the result's contact regions filled (re-solving keeps the contacts)."""
-    if not result.contacts:
+    """A heatmap with the result's contact regions found in the drawing filled (re-solving
+    keeps the contacts; the artist's own go as ``touches_of``)."""
+    if not any(not c.touch for c in result.contacts):
         return None
     import cv2
     w, h = result.image_size
     hm = np.zeros((int(h), int(w)), np.float32)
     for c in result.contacts:
+        if c.touch:
+            continue
         pts = np.round(np.asarray(c.points, float)).astype(np.int32).reshape(-1, 1, 2)
         if len(pts) >= 3:
             cv2.fillPoly(hm, [pts], 1.0)
@@ -431,7 +460,7 @@ def resolve(result, options=None, *, keypoints=None, smplx=None, depth=None, pin
     warm = warm_start_of(result, smplx)
     warm["keep_depth"] = {j: v for j, v in (keep or {}).items() if j not in depth}
     opts = dataclasses.replace(options, depth=depth, pins=check_pins(pins), facing=None,
-                               warm_start=warm,
+                               warm_start=warm, touches=touches_of(result),
                                rough_iterations=rough_iterations,
                                final_iterations=final_iterations)
     heatmap = contact_heatmap(result) if options.use_contacts else None
@@ -485,6 +514,25 @@ def flip_facing(result, options=None, pins=None, **kw):
     return out
 
 
+def _fit_with_contacts(result, contacts, options, pins, progress, cancel, use_contacts=None):
+    """A fresh fit of ``result``'s drawn joints with ``contacts`` (its own, one let go or one
+    added), keeping its facing, depth choices and keypoint noise, and ``pins``."""
+    from .pipeline import pose_from_keypoints
+    ex = result.extras or {}
+    opts = dataclasses.replace(
+        options, depth=check_depth(ex.get("depth")), pins=check_pins(pins),
+        facing=facing_of(result.joints_3d)[0], warm_start=None,
+        keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise),
+        use_contacts=options.use_contacts if use_contacts is None else use_contacts)
+    chosen = type(result)(**{**result.__dict__, "contacts": list(contacts)})
+    opts = dataclasses.replace(opts, touches=touches_of(chosen))
+    heatmap = contact_heatmap(chosen) if opts.use_contacts else None
+    out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
+                              progress=progress, cancel=cancel, image_path=result.image_path)
+    _carry_extras(out, ex)
+    return out
+
+
 def release_contact(result, index: int, options=None, pins=None, progress=None, cancel=None):
     """``result`` fitted again without its contact ``index`` (a touch the network found that
     the drawing does not show). The drawn joints, the facing, the depth choices, the pins and
@@ -494,24 +542,34 @@ def release_contact(result, index: int, options=None, pins=None, progress=None, 
     A fresh fit, not a warm re-solve: started from the closed pose the hand stays near the body
     (the case of tests/test_contacts.py, a hand pulled onto the chest from 17.5 cm, ends 4.4 cm
     from it after a warm re-solve and 17.5 cm after this fit: 1-2 s against 0.3 s)."""
-    from .pipeline import pose_from_keypoints
     contacts = list(result.contacts)
     if not 0 <= int(index) < len(contacts):
         raise InputError(f"no contact {index} to release: the result has {len(contacts)}")
     options = _result_options(result, options)
-    ex = result.extras or {}
     gone = contacts.pop(int(index))
-    kept = type(result)(**{**result.__dict__, "contacts": contacts})
-    opts = dataclasses.replace(options, depth=check_depth(ex.get("depth")), pins=check_pins(pins),
-                               facing=facing_of(result.joints_3d)[0], warm_start=None,
-                               keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise))
-    heatmap = contact_heatmap(kept) if options.use_contacts else None
-    out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
-                              progress=progress, cancel=cancel, image_path=result.image_path)
-    _carry_extras(out, ex)
-    out.extras["released_contacts"] = list(ex.get("released_contacts") or []) + [
-        {"bones": list(gone.bones), "regions": list(gone.regions)}]
+    out = _fit_with_contacts(result, contacts, options, pins, progress, cancel)
+    out.extras["released_contacts"] = list((result.extras or {}).get("released_contacts")
+                                           or []) + [{"bones": list(gone.bones),
+                                                      "regions": list(gone.regions)}]
     return out
+
+
+def add_contact(result, hand: str, part: str, options=None, pins=None, progress=None,
+                cancel=None):
+    """``result`` fitted again with its ``hand`` ("left" | "right") on the body part ``part``
+    (a key of ``TOUCH_PARTS``; the other hand's wrist: hands together): a touch the drawing
+    shows that the network missed. The fit closes that hand's vertices onto the part's
+    (``FitOptions.touches``, applied even with the panel's contacts off); the drawn joints, the
+    facing, the depth choices, the pins and the other contacts stay. The result lists it among
+    its contacts with ``touch`` = [hand, part]; releasing it takes it away again."""
+    from .result import ContactRegion
+    (hand, part), = check_touches([(hand, part)])
+    if any(c.touch and tuple(c.touch) == (hand, part) for c in result.contacts):
+        raise InputError(f"the {hand} hand is already on the {TOUCH_PARTS[part].lower()}")
+    options = _result_options(result, options)
+    touch = ContactRegion([f"{hand}_wrist"], np.zeros((0, 2)), touch=[hand, part])
+    return _fit_with_contacts(result, list(result.contacts) + [touch], options, pins, progress,
+                              cancel)
 
 
 def _apply_pins(smplx: dict, pins: dict) -> None:

@@ -95,3 +95,13 @@ def mirror_name(name: str) -> str:
     if name.startswith("right_"):
         return "left_" + name[6:]
     return name
+
+
+# the body parts a hand can be put on (SMPL-X joints carrying their skin, as the contact terms
+# label them) and their names in the panel
+TOUCH_PARTS = {"head": "Head", "neck": "Neck", "spine3": "Chest", "spine2": "Belly",
+               "spine1": "Waist", "pelvis": "Hips", "left_hip": "Left Thigh",
+               "right_hip": "Right Thigh", "left_knee": "Left Shin", "right_knee": "Right Shin",
+               "left_shoulder": "Left Upper Arm", "right_shoulder": "Right Upper Arm",
+               "left_elbow": "Left Forearm", "right_elbow": "Right Forearm",
+               "left_wrist": "Left Hand", "right_wrist": "Right Hand"}

@@ -81,6 +81,9 @@ class FitOptions:
     facing_prob: float | None = None
     pins: dict = field(default_factory=dict)
     warm_start: dict | None = None
+    # the artist's own contacts: (hand "left" | "right", body part) pairs, the hand closed onto
+    # the part (corrections.add_contact; corrections.TOUCH_PARTS names the parts)
+    touches: tuple = ()
 
     def check(self) -> "FitOptions":
         if self.mode not in ("sketch2pose", "reprojection"):
@@ -96,6 +99,7 @@ class FitOptions:
             raise InputError(f"unknown facing {self.facing!r} (use 'toward', 'away' or 'auto')")
         self.depth = corrections.check_depth(self.depth)
         self.pins = corrections.check_pins(self.pins)
+        self.touches = corrections.check_touches(self.touches)
         return self
 
     def foreshortening_source(self) -> str:
@@ -167,13 +171,17 @@ def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
     return kp
 
 
-def _contact_terms(heatmap, kp, body, rough, options: FitOptions):
-    """The contact terms for the final fit, or None (switched off, no heatmap, or no regions)."""
-    if not options.use_contacts or options.mode != "sketch2pose" or heatmap is None:
+def _contact_terms(heatmap, kp, body, rough, options: FitOptions, image_size=None):
+    """The contact terms for the final fit, or None (switched off, or neither a heatmap nor
+    the artist's touches)."""
+    if options.mode != "sketch2pose" or not (options.touches or (
+            options.use_contacts and heatmap is not None)):
         return None
     from .contacts import build_contact_terms
-    terms = build_contact_terms(np.asarray(heatmap, np.float32), kp, body, rough)
-    return terms
+    hm = np.asarray(heatmap, np.float32) if options.use_contacts and heatmap is not None \
+        else None
+    return build_contact_terms(hm, kp, body, rough, touches=options.touches,
+                               image_size=image_size)
 
 
 def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None,
@@ -265,13 +273,14 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     contact_terms, regions = None, []
     t0 = time.perf_counter()
     if not reproj:
-        if contacts_heatmap is not None and options.use_contacts:
+        if (contacts_heatmap is not None and options.use_contacts) or options.touches:
             report("contacts", 0.6)
             with torch.no_grad():
                 v, _ = body.forward(rough.params["global_orient"], rough.params["body_pose"],
                                     transl=rough.params["transl"])
             rough.vertices = v[0].numpy()
-        contact_terms = _contact_terms(contacts_heatmap, kp, body, rough, options)
+        contact_terms = _contact_terms(contacts_heatmap, kp, body, rough, options,
+                                       image_size=image_size)
         if contact_terms is not None:
             regions = list(contact_terms.regions)
     t_contacts = time.perf_counter() - t0
@@ -283,7 +292,8 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
                            foreshortening=options.use_foreshortening,
                            regularity=options.use_regularity,
                            naturalness=options.use_naturalness,
-                           contacts=options.use_contacts, lambda_f=options.lambda_f,
+                           contacts=options.use_contacts or bool(options.touches),
+                           lambda_f=options.lambda_f,
                            **noise_terms(options.keypoint_noise))
         if warm is not None:
             # a re-solve: keep the current foreshortening (a flip keeps it), start from here

@@ -25,6 +25,8 @@ class ContactRegion:
     regions: list = field(default_factory=list)   # the two body parts (SMPL-X joint names
     #                        that carry their skin), e.g. ["right_wrist", "left_knee"]
     gap_m: float | None = None     # final 3D gap between them (metres; < 0.02: touching)
+    touch: list | None = None      # the artist's contact ["left" | "right", body part]
+    #                                (corrections.add_contact); None: found in the drawing
 
 
 @dataclass
@@ -75,6 +77,8 @@ def contact_json(c: ContactRegion) -> dict:
         out["regions"] = list(c.regions)
     if c.gap_m is not None:
         out["gap_m"] = round(float(c.gap_m), 4)
+    if c.touch:
+        out["touch"] = list(c.touch)
     return out
 
 
@@ -107,7 +111,7 @@ def result_from_json_dict(d: dict) -> PoseResult:
         image_path=d["image"]["path"], image_size=(d["image"]["width"], d["image"]["height"]),
         keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
         contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
-                                list(c.get("regions", [])), c.get("gap_m"))
+                                list(c.get("regions", [])), c.get("gap_m"), c.get("touch"))
                   for c in d.get("contacts", [])],
         timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
 

@@ -19,7 +19,9 @@ measures ``release_press_s`` (how long the press held the main thread), ``releas
 the new pose in the scene) and the longest gap of a 20 ms ``bpy.app.timers`` probe in between.
 Then it takes ``gui_contacts_after.png``, checks that the result lost that contact and lists it
 in ``extras.released_contacts``, that one undo brings the contact back and redo lets it go
-again, and writes ``gui_contacts.json``.
+again. Last it presses Touch for each of ``S2P_TOUCH`` (default ``left:pelvis,right:pelvis``:
+both hands on the hips, as the default drawing shows them), records each press, press to pose
+and the touch's final gap, takes ``gui_contacts_touched.png`` and writes ``gui_contacts.json``.
 """
 import json
 import os
@@ -40,6 +42,9 @@ OUT.mkdir(parents=True, exist_ok=True)
 SKETCH = Path(os.environ.get("S2P_SKETCH", ROOT / "sketch2pose_addon" / "examples"
                              / "hand_on_hip.png")).resolve()
 PROBE_S = 0.02
+# after the release, the Touch presses: S2P_TOUCH="left:pelvis,right:pelvis" (hand:part, ...)
+TOUCHES = [tuple(t.split(":")) for t in os.environ.get(
+    "S2P_TOUCH", "left:pelvis,right:pelvis").split(",") if t]
 report = {"blender": bpy.app.version_string, "sketch": str(SKETCH)}
 
 
@@ -160,9 +165,38 @@ class Check:
                 redone = stored()
             report["undo_restores"] = undone == self.before
             report["redo_releases"] = redone == self.after
+            self.touches = list(TOUCHES)
+            report["touches"] = []
+            self.state = "touch"
+            return 0.5
+        if self.state == "touch":
+            hand, part = self.touches.pop(0)
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                self.t_press = time.perf_counter()
+                r = bpy.ops.sketch2pose.add_contact("INVOKE_DEFAULT", True, hand=hand,
+                                                    part=part)
+                press = round(time.perf_counter() - self.t_press, 3)
+            report["touches"].append({"hand": hand, "part": part, "press_s": press,
+                                      "operator": sorted(r)})
+            self.state = "touching"
+            return 0.05
+        if self.state == "touching":
+            if operators.current_job() is not None:
+                return 0.05
+            t = report["touches"][-1]
+            t["press_to_posed_s"] = round(time.perf_counter() - self.t_press, 2)
+            t["message"] = bpy.context.window_manager.sketch2pose_job.message
+            res = stored()
+            t["gap_m"] = next((c.get("gap_m") for c in res.get("contacts", [])
+                               if c.get("touch") == [t["hand"], t["part"]]), None)
+            self.state = "touch" if self.touches else "touched"
+            return 1.0
+        if self.state == "touched":
+            shot(win, area, "gui_contacts_touched")
             finish(len(self.after.get("contacts", [])) == len(self.before["contacts"]) - 1
                    and report["released"] and report["undo_restores"]
-                   and report["redo_releases"])
+                   and report["redo_releases"]
+                   and all(t["gap_m"] is not None for t in report["touches"]))
             return None
 
 
