@@ -47,8 +47,24 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--facing", choices=("toward", "away", "auto"), default=None,
                     help="whether the figure faces the viewer (default auto: the network's "
                          "facing; for a joints file, the reading of lower energy)")
+    ap.add_argument("--touch", action="append", default=[], metavar="HAND:PART",
+                    help="close that hand onto that body part (e.g. left:pelvis, right:head, "
+                         "left:right_wrist for hands together; the parts: "
+                         "sketch2pose_addon.core.joint_names.TOUCH_PARTS); repeatable")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     return ap
+
+
+def parse_touches(items) -> tuple:
+    """``--touch left:pelvis`` items -> ``FitOptions.touches`` (InputError when wrong)."""
+    from .core.corrections import check_touches
+    pairs = []
+    for item in items or ():
+        hand, sep, part = str(item).partition(":")
+        if not sep:
+            raise InputError(f"--touch {item!r}: give HAND:PART, e.g. left:pelvis")
+        pairs.append((hand.strip(), part.strip()))
+    return check_touches(pairs)
 
 
 def check_fit_arguments(ap: argparse.ArgumentParser, args) -> None:
@@ -63,6 +79,7 @@ def check_fit_arguments(ap: argparse.ArgumentParser, args) -> None:
     from .core.corrections import parse_depth
     try:
         parse_depth(args.depth)
+        parse_touches(getattr(args, "touch", None))
     except InputError as exc:
         ap.error(str(exc))
 
@@ -90,24 +107,31 @@ def fit_options(args, body_path=None):
     return FitOptions(mode=args.mode, lambda_f=args.lambda_f, use_contacts=not args.no_contacts,
                       quality=args.quality, foreshortening=args.foreshortening,
                       body_path=body_path, depth=parse_depth(getattr(args, "depth", None)),
-                      facing=getattr(args, "facing", None) or "auto")
+                      facing=getattr(args, "facing", None) or "auto",
+                      touches=parse_touches(getattr(args, "touch", None)))
 
 
 def with_file_choices(options, kp_file, args=None):
     """``options`` with the depth and facing choices a result JSON used as the joints file
-    recorded (``extras.depth``, ``extras.facing``), so it fits again the way it was fitted;
-    ``--depth`` / ``--facing`` on the command line win."""
+    recorded (``extras.depth``, ``extras.facing``) and its touches (contacts with ``touch``),
+    so it fits again the way it was fitted; ``--depth`` / ``--facing`` on the command line win,
+    ``--touch`` adds to the file's."""
     import dataclasses
     from .core.corrections import choices_from_json
     if not kp_file:
         return options
+    from .core.corrections import check_touches
     try:
-        depth, facing = choices_from_json(json.loads(Path(kp_file).read_text()))
-    except (OSError, ValueError, InputError):
+        d = json.loads(Path(kp_file).read_text())
+        depth, facing = choices_from_json(d)
+        touches = check_touches([tuple(c["touch"]) for c in d.get("contacts") or ()
+                                 if isinstance(c, dict) and c.get("touch")])
+    except (OSError, ValueError, TypeError, AttributeError, InputError):
         return options          # the joints reader reports what is wrong with the file
     given = args is None or getattr(args, "facing", None) is not None
     return dataclasses.replace(options, depth={**depth, **options.depth},
-                               facing=options.facing if given or facing is None else facing)
+                               facing=options.facing if given or facing is None else facing,
+                               touches=check_touches(list(touches) + list(options.touches)))
 
 
 def joints_file_of(args, i: int) -> str | None:

@@ -275,3 +275,28 @@ def test_an_unsure_facing_gets_a_line_naming_the_other_reading(tmp_path):
     path.write_text(json.dumps({"extras": {"facing": {"value": "away", "confidence": 0.9,
                                                       "source": "network", "unsure": False}}}))
     assert facing_note(path) == ""
+
+
+def test_touch_closes_a_hand_and_a_result_file_keeps_it(good_run, tmp_path, capsys):
+    """``--touch left:head``: the result lists the artist's contact with its gap, and the result
+    fed back as ``--keypoints`` fits it again; a malformed or own-arm touch is a usage error."""
+    _, out, _ = good_run
+    good = str(out.parent / "good.json")
+    args = [str(EXAMPLE), "--keypoints", good, "--facing", "toward", *FAST]
+    assert cli.main([*args, "--out", str(tmp_path / "t"), "--touch", "left:head"]) == 0
+    d = json.loads((tmp_path / "t" / "char1.json").read_text())
+    (c,) = [c for c in d["contacts"] if c.get("touch")]
+    assert c["touch"] == ["left", "head"] and c["gap_m"] >= 0.0
+    assert cli.main([str(EXAMPLE), "--keypoints", str(tmp_path / "t" / "char1.json"), *FAST,
+                     "--out", str(tmp_path / "again")]) == 0
+    d2 = json.loads((tmp_path / "again" / "char1.json").read_text())
+    assert [c["touch"] for c in d2["contacts"] if c.get("touch")] == [["left", "head"]]
+    free = json.loads((out / "char1.json").read_text())
+    w, h = (np.array(r["joints_3d"]["left_wrist"]) for r in (d, free))
+    head = np.array(free["joints_3d"]["head"])
+    assert np.linalg.norm(w - np.array(d["joints_3d"]["head"])) < np.linalg.norm(h - head)
+    capsys.readouterr()
+    for bad, why in (("left-head", "give HAND:PART"), ("left:left_elbow", "own arm")):
+        with pytest.raises(SystemExit) as e:
+            cli.main([*args, "--out", str(tmp_path / "bad"), "--touch", bad])
+        assert e.value.code == 2 and why in capsys.readouterr().err
