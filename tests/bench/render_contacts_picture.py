@@ -4,16 +4,15 @@ the fitted body leaves between the two body parts of the detected contact.
 
 Run by hand (a few minutes on a busy 2-core machine):
 
-    .venv/bin/python tests/bench/render_contacts_picture.py [--draw --seed 329] [--work DIR] [--reuse]
+    .venv/bin/python tests/bench/render_contacts_picture.py [--draw --seed 450] [--work DIR] [--reuse]
 
 ``--draw`` first makes the drawing, ``sketch2pose_addon/examples/hand_on_hip.png``, with the
 project's own generator (``models/synth``: a held-out mesh figure forced into the "hips" hand
 contact, the whole drawing kept; needs ``models/work/cmu_smplx.npz``), saved in grey levels
 (a third of the bytes). Without it the committed drawing is used.
 
-Then the command line poses the drawing twice into ``--work`` (``--preview --facing toward``:
-``auto`` keeps the reading from the back on this drawing; the second time with
-``--no-contacts``). The gap is measured the same way on both fitted
+Then the command line poses the drawing twice into ``--work`` with its defaults (``--preview``;
+the second time with ``--no-contacts``). The gap is measured the same way on both fitted
 bodies: the closest distance between the vertices of the two body parts the first run's
 contact names (``core.preview.closest_between_parts``, the parts as the contact terms label
 them); the first run's own ``gap_m`` (its contact region only) is printed beside it. The
@@ -65,7 +64,7 @@ def run_cli(drawing: Path, out: Path, *extra) -> dict:
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     cmd = [sys.executable, "-m", "sketch2pose_addon.cli", str(drawing), "--out", str(out),
-           "--preview", "--facing", "toward", "--threads", "2", *extra]
+           "--preview", "--threads", "2", *extra]
     subprocess.run(cmd, cwd=ROOT, check=True)
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     return {"wall_s": round(time.perf_counter() - t0, 1),
@@ -101,7 +100,7 @@ def label_bar(width: int, text: str, height: int = 30) -> np.ndarray:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--draw", action="store_true", help="make the drawing first")
-    ap.add_argument("--seed", type=int, default=329)
+    ap.add_argument("--seed", type=int, default=450)
     ap.add_argument("--work", default=str(ROOT / "out" / "contacts_picture"))
     ap.add_argument("--out", default=str(PICTURE))
     ap.add_argument("--reuse", action="store_true",
