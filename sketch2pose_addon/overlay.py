@@ -229,13 +229,19 @@ def draw_labels():
     blf.enable(font, blf.SHADOW)
     blf.shadow(font, 3, 1.0, 1.0, 1.0, 0.9)
     blf.shadow_offset(font, 1, -1)
+    line = (LABEL_PX + 4) * scale
+    placed = []                 # labels already drawn: (x, y); a label near one goes below it
     try:
         for c in data:
             p = location_3d_to_region_2d(region, rv3d, c["label_at"])
             if p is None:
                 continue
+            x, y = p.x + 8 * scale, p.y - 4 * scale
+            while any(abs(x - px) < 120 * scale and abs(y - py) < line for px, py in placed):
+                y -= line
+            placed.append((x, y))
             blf.color(font, *EDGE)
-            blf.position(font, p.x + 8 * scale, p.y - 4 * scale, 0)
+            blf.position(font, x, y, 0)
             blf.draw(font, c["label"])
     finally:
         blf.disable(font, blf.SHADOW)
