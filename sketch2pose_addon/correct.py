@@ -34,7 +34,8 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 from . import operators, preferences, scene
 from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
-                               SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS)
+                               SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS,
+                               own_arm)
 
 JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
@@ -445,7 +446,7 @@ class SKETCH2POSE_OT_add_contact(_CorrectionOperator, bpy.types.Operator):
     part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis")
 
     def job_kwargs(self, context, arm):
-        if self.part in (f"{self.hand}_wrist", f"{self.hand}_elbow", f"{self.hand}_shoulder"):
+        if own_arm(self.hand, self.part):             # said at once, before any job
             raise InputError(f"the {self.hand} hand cannot touch its own arm "
                              f"({TOUCH_PARTS[self.part].lower()})")
         return {"hand": self.hand, "part": self.part}

@@ -132,13 +132,11 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
 
 
 def _result_facing(arm) -> dict:
-    """``extras.facing`` of the result stored on the armature ({} when there is none)."""
-    import json
-    from . import scene
-    try:
-        return dict(json.loads(arm[scene.PROP_RESULT]).get("extras", {}).get("facing") or {})
-    except (KeyError, TypeError, ValueError):
-        return {}
+    """``extras.facing`` of the result stored on the armature ({} when there is none); the
+    result as the overlay parsed it, once per change (panels draw often)."""
+    from . import overlay
+    result = overlay.stored_result(arm)
+    return dict((result.extras or {}).get("facing") or {}) if result is not None else {}
 
 
 class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):

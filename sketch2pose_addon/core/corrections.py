@@ -37,7 +37,7 @@ import torch
 from .errors import InputError
 from .joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
                           KEYPOINT_SMPLX_INDICES, SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES,
-                          SMPLX_PARENTS, TOUCH_PARTS, mirror_name)
+                          SMPLX_PARENTS, TOUCH_PARTS, mirror_name, own_arm)
 
 DEPTH_VALUES = ("toward", "away")
 FACING_VALUES = ("toward", "away", "auto")
@@ -382,7 +382,7 @@ def check_touches(touches) -> tuple:
             raise InputError(f"unknown hand {hand!r} (use 'left' or 'right')")
         if part not in TOUCH_PARTS:
             raise InputError(f"unknown body part {part!r} (one of {', '.join(TOUCH_PARTS)})")
-        if part in (f"{hand}_wrist", f"{hand}_elbow", f"{hand}_shoulder"):
+        if own_arm(hand, part):
             raise InputError(f"the {hand} hand cannot touch its own arm "
                              f"({TOUCH_PARTS[part].lower()})")
         if (hand, part) not in out:
@@ -514,18 +514,16 @@ def flip_facing(result, options=None, pins=None, **kw):
     return out
 
 
-def _fit_with_contacts(result, contacts, options, pins, progress, cancel, use_contacts=None):
+def _fit_with_contacts(result, contacts, options, pins, progress, cancel):
     """A fresh fit of ``result``'s drawn joints with ``contacts`` (its own, one let go or one
     added), keeping its facing, depth choices and keypoint noise, and ``pins``."""
     from .pipeline import pose_from_keypoints
     ex = result.extras or {}
+    chosen = type(result)(**{**result.__dict__, "contacts": list(contacts)})
     opts = dataclasses.replace(
         options, depth=check_depth(ex.get("depth")), pins=check_pins(pins),
-        facing=facing_of(result.joints_3d)[0], warm_start=None,
-        keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise),
-        use_contacts=options.use_contacts if use_contacts is None else use_contacts)
-    chosen = type(result)(**{**result.__dict__, "contacts": list(contacts)})
-    opts = dataclasses.replace(opts, touches=touches_of(chosen))
+        facing=facing_of(result.joints_3d)[0], warm_start=None, touches=touches_of(chosen),
+        keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise))
     heatmap = contact_heatmap(chosen) if opts.use_contacts else None
     out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)

@@ -105,3 +105,8 @@ TOUCH_PARTS = {"head": "Head", "neck": "Neck", "spine3": "Chest", "spine2": "Bel
                "left_shoulder": "Left Upper Arm", "right_shoulder": "Right Upper Arm",
                "left_elbow": "Left Forearm", "right_elbow": "Right Forearm",
                "left_wrist": "Left Hand", "right_wrist": "Right Hand"}
+
+
+def own_arm(hand: str, part: str) -> bool:
+    """Whether the body part ``part`` is on the ``hand``'s own arm (a hand cannot touch it)."""
+    return part in (f"{hand}_wrist", f"{hand}_elbow", f"{hand}_shoulder")
