@@ -88,9 +88,18 @@ def draw_overlay(img, kp, gt=None, title=""):
     return im
 
 
-def eval_real(nets, flip, out_dir: Path):
+def _pck_hits(kp, gt, ref):
+    return sum(bool(np.hypot(kp[KI[k], 0] - x, kp[KI[k], 1] - y) <= 0.1 * ref)
+               for k, (x, y) in gt.items())
+
+
+def eval_real(nets, flip, out_dir: Path, fit: bool = False):
+    """PCK@0.1 of the network's joints on the real drawings; with ``fit``, also of the joints
+    as the product names them (``pipeline.pose_from_image``: the facing output picks the
+    reading, so a figure whose labels came out mirrored is named again the network's way)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     ok, tot = np.zeros(18), np.zeros(18)
+    fit_hits = []
     per_fig = []
     swaps = []
     tiles = []
@@ -113,6 +122,11 @@ def eval_real(nets, flip, out_dir: Path):
         sw = det.keypoints[[KI[mirror_name(n)] for n in KEYPOINT_NAMES]]
         good_sw = sum(np.hypot(sw[KI[k], 0] - x, sw[KI[k], 1] - y) <= 0.1 * ref for k, (x, y) in gt.items())
         swaps.append(good_sw > good)
+        if fit:
+            from sketch2pose_addon.core.pipeline import FitOptions, pose_from_image
+            res = pose_from_image(path, FitOptions(facing="auto"), networks=nets)
+            fit_hits.append((name, _pck_hits(res.keypoints, gt, ref), len(gt),
+                             res.extras["facing"]["value"]))
         per_fig.append((name, good / len(gt), det.figure_confidence, det.facing))
         ov = draw_overlay(img, det.keypoints, gt, f"{name} pck {good / len(gt):.2f} fig {det.figure_confidence:.2f}")
         cv2.imwrite(str(out_dir / f"{name}.png"), ov)
@@ -128,7 +142,15 @@ def eval_real(nets, flip, out_dir: Path):
     grid = make_grid(tiles, 260)
     cv2.imwrite(str(out_dir / "all.png"), grid)
     print(f"left/right-swapped figures (swapping sides would score better): {int(np.sum(swaps))} of {len(swaps)}")
-    return ok, tot, per_fig
+    if fit:
+        hits, n = sum(h for _, h, _, _ in fit_hits), sum(m for _, _, m, _ in fit_hits)
+        print(f"Real drawings, the joints as the product names them (pose_from_image, facing "
+              f"from the network): PCK@0.1 {hits / n:.3f}")
+        for name, h, m, fac in fit_hits:
+            print(f"  {name:12s} {h / m:.2f}  read as facing {fac}")
+        return ok, tot, per_fig, dict(pck10=hits / n, per_figure=[(nm, h / m, fac) for nm, h, m, fac
+                                                                   in fit_hits])
+    return ok, tot, per_fig, None
 
 
 def make_grid(tiles, h, cols=6):
@@ -278,6 +300,8 @@ def main(argv=None):
     ap.add_argument("--subcell", choices=["parabola", "dark"], help="sub-cell refinement "
                     "(default: the product's keypoints.SUBCELL)")
     ap.add_argument("--views-only", action="store_true", help="only the --views evaluation")
+    ap.add_argument("--fit", action="store_true", help="also the real drawings' joints as the "
+                    "product names them (the whole pipeline on each: about 2 s a drawing)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     nets = SketchNetworks(model_path=a.model, threads=a.threads)
@@ -299,7 +323,7 @@ def main(argv=None):
             if a.json:
                 a.json.write_text(json.dumps(dict(views=vr), indent=1))
             return
-    ok, tot, per_fig = eval_real(nets, not a.no_flip, a.out)
+    ok, tot, per_fig, as_read = eval_real(nets, not a.no_flip, a.out, fit=a.fit)
     used = tot > 0
     print(f"Real drawings ({sum(1 for f in per_fig if f[1] is not None)} figures), PCK@0.1 "
           f"overall {ok.sum() / tot.sum():.3f}")
@@ -317,6 +341,8 @@ def main(argv=None):
     res = dict(real_pck10=float(ok.sum() / tot.sum()),
                real_per_joint={KEYPOINT_NAMES[j]: float(ok[j] / tot[j]) for j in np.flatnonzero(used)},
                per_figure=per_fig)
+    if as_read is not None:
+        res["real_as_read"] = as_read
     sets = [("keypoints", a.val)] + ([("contacts", a.contact_val)] if a.contact_val.exists() else [])
     if a.synth or a.val.exists():
         for what, folder in sets:

@@ -29,15 +29,19 @@ MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
 # within PCK@0.1, against 92 % above 0.5 (models/README.md). Results keep the detected value.
 MIN_CONFIDENCE = 0.15
 WARM_ROUGH_ITERATIONS = 40   # re-fitting edited joints from the current pose
+REPROJECTION_ITERATIONS = 210
 
 # Per quality level. "paper": the paper's way — EFT (the lifter's weights optimised, 150 rough
 # + 60 final iterations), the full mesh skinned for the contact terms. "fast": the lifter's
-# prediction starts a direct pose optimisation under the learned prior (same iteration
-# counts), contact terms on the decimated contact mesh, foreshortening targets from the lifter.
+# prediction starts a direct pose optimisation under the learned prior (90 rough + 60 final
+# iterations: on 60 validation drawings 90 rough iterations end within 0.02 deg of 150 from
+# the exact joints and 0.1 deg end to end, 0.55 s sooner; 60 moved 3 of them by over 5 deg),
+# contact terms on the decimated contact mesh, foreshortening targets from the lifter.
 # "paper" also takes its foreshortening targets through the paper's cubic f (Sec. 4.4).
+# --mode reprojection (Eq. 1 alone) runs the rough fit for REPROJECTION_ITERATIONS.
 # Costs and accuracy of both: tests/bench/README.md.
 QUALITY = {
-    "fast": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": True, "eft": False,
+    "fast": {"rough_iterations": 90, "final_iterations": 60, "fast_mesh": True, "eft": False,
              "foreshortening": "lifter"},
     "paper": {"rough_iterations": 150, "final_iterations": 60, "fast_mesh": False, "eft": True,
               "foreshortening": "paper"},
@@ -227,6 +231,9 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     lifter = get_lifter() if options.use_lifter else None
     prior = get_prior() if options.use_naturalness else None
     n_rough, n_final = options.iterations()
+    if options.mode == "reprojection":          # Eq. 1 alone: the rough fit is the whole fit
+        n_rough = (REPROJECTION_ITERATIONS if options.rough_iterations is None
+                   and options.warm_start is None else n_rough + n_final)
     fast_mesh = QUALITY[options.quality]["fast_mesh"]
     eft = QUALITY[options.quality]["eft"] if options.eft is None else options.eft
     report = progress or (lambda stage, fraction: None)
@@ -250,8 +257,7 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
             kp_in = kp_in.copy()
             kp_in[[KEYPOINT_NAMES.index(n) for n in corrections.pinned_keypoints(pins)], 2] = 0
         return rough_fit(kp_in, body, image_size, lifter=None if start is not None else lifter,
-                         prior=prior, iterations=(n_rough + (n_final if reproj else 0)
-                                                  if iterations is None else iterations),
+                         prior=prior, iterations=n_rough if iterations is None else iterations,
                          progress=stage("rough fit", *fraction), cancel=cancel,
                          compute_vertices=False,
                          eft=eft and lifter is not None and start is None,
@@ -403,8 +409,9 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
 
 
 def pose_from_image(image_path, options: FitOptions | None = None, progress=None,
-                    cancel=None) -> PoseResult:
-    """Detect the joints and self-contacts of the drawn figure, then fit the pose."""
+                    cancel=None, networks=None) -> PoseResult:
+    """Detect the joints and self-contacts of the drawn figure, then fit the pose.
+    ``networks``: a ``keypoints.SketchNetworks`` other than the installed model's."""
     from .image_io import load_image
     from .keypoints import SketchNetworks, require_figure
     options = (options or FitOptions()).check()
@@ -417,7 +424,8 @@ def pose_from_image(image_path, options: FitOptions | None = None, progress=None
         raise Cancelled()
     report("keypoints", 0.02)
     t0 = time.perf_counter()
-    det = require_figure(SketchNetworks.shared().detect(image), Path(image_path).name)
+    det = require_figure((networks or SketchNetworks.shared()).detect(image),
+                         Path(image_path).name)
     t_kp = time.perf_counter() - t0
     h, w = image.shape[:2]
     heatmap = det.contact_heatmap if options.use_contacts else None
