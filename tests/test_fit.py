@@ -387,3 +387,27 @@ def test_cartoon_example_stands_upright():
     lean = math.degrees(math.atan2(t[2], t[1]))          # side view: + toward the viewer
     pitch = math.degrees(math.atan2(h[2], h[1]))
     assert abs(lean) < 5.0 and abs(pitch) < 10.0, (lean, pitch)
+
+
+def test_rough_fit_runs_the_iterations_the_mode_asks_for(known_pose, monkeypatch):
+    """quality fast: its own rough count; --mode reprojection (Eq. 1 alone): the longer
+    REPROJECTION_ITERATIONS; an explicit count in reprojection: rough + final, as asked."""
+    _, kp = known_pose
+    counts = []
+    real = pipeline.rough_fit
+
+    def counting(*a, iterations, **kw):
+        counts.append(iterations)
+        return real(*a, iterations=iterations, **kw)
+
+    monkeypatch.setattr(pipeline, "rough_fit", counting)
+    no_contacts = dict(use_contacts=False)
+    pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(final_iterations=5, **no_contacts))
+    assert counts == [pipeline.QUALITY["fast"]["rough_iterations"]]
+    counts.clear()
+    pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(mode="reprojection", **no_contacts))
+    assert counts == [pipeline.REPROJECTION_ITERATIONS]
+    counts.clear()
+    pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(
+        mode="reprojection", rough_iterations=20, final_iterations=10, **no_contacts))
+    assert counts == [30]
