@@ -120,7 +120,7 @@ def eval_real(nets, flip, out_dir: Path, fit: bool = False):
             good += hit
         # diagnostic: would the figure score better with its left and right swapped?
         sw = det.keypoints[[KI[mirror_name(n)] for n in KEYPOINT_NAMES]]
-        good_sw = sum(np.hypot(sw[KI[k], 0] - x, sw[KI[k], 1] - y) <= 0.1 * ref for k, (x, y) in gt.items())
+        good_sw = _pck_hits(sw, gt, ref)
         swaps.append(good_sw > good)
         if fit:
             from sketch2pose_addon.core.pipeline import FitOptions, pose_from_image

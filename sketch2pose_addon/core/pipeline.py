@@ -112,11 +112,15 @@ class FitOptions:
         return QUALITY[self.quality]["foreshortening"]
 
     def iterations(self) -> tuple[int, int]:
+        """(rough, final) iteration counts: the quality's, a warm start's, or as given."""
         q = QUALITY[self.quality]
         r = q["rough_iterations"] if self.rough_iterations is None else self.rough_iterations
         if self.warm_start is not None and self.rough_iterations is None:
             r = WARM_ROUGH_ITERATIONS
         f = q["final_iterations"] if self.final_iterations is None else self.final_iterations
+        if self.mode == "reprojection":     # Eq. 1 alone: the rough fit is the whole fit
+            r = (REPROJECTION_ITERATIONS if self.rough_iterations is None
+                 and self.warm_start is None else r + f)
         return int(r), int(f)
 
 
@@ -231,9 +235,6 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     lifter = get_lifter() if options.use_lifter else None
     prior = get_prior() if options.use_naturalness else None
     n_rough, n_final = options.iterations()
-    if options.mode == "reprojection":          # Eq. 1 alone: the rough fit is the whole fit
-        n_rough = (REPROJECTION_ITERATIONS if options.rough_iterations is None
-                   and options.warm_start is None else n_rough + n_final)
     fast_mesh = QUALITY[options.quality]["fast_mesh"]
     eft = QUALITY[options.quality]["eft"] if options.eft is None else options.eft
     report = progress or (lambda stage, fraction: None)
