@@ -2,7 +2,8 @@
 
     python -m sketch2pose_addon.cli IMAGE [IMAGE ...] --out DIR [--keypoints FILE.json]
         [--mode reprojection] [--preview] [--no-contacts] [--lambda-f X] [--quality fast|paper]
-        [--depth JOINT=toward|away ...] [--facing toward|away|auto]
+        [--depth JOINT=toward|away ...] [--facing toward|away|auto] [--swap arms|legs ...]
+        [--touch HAND:PART ...]
 
 Writes DIR/<stem>.json and DIR/<stem>.npz per image (``interfaces.md``); exits 0 when every
 image produced a result, 1 when any failed (each failure: one line on stderr), 2 on bad usage.
@@ -51,6 +52,10 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="close that hand onto that body part (e.g. left:pelvis, right:head, "
                          "left:right_wrist for hands together; the parts: "
                          "sketch2pose_addon.core.joint_names.TOUCH_PARTS); repeatable")
+    ap.add_argument("--swap", action="append", default=[], choices=("arms", "legs"),
+                    help="read the drawn arms (elbows, wrists) or legs (knees, ankles, toes) "
+                         "with left and right exchanged, the torso as read: for a side view "
+                         "whose near and far limbs came out the wrong way round; repeatable")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     return ap
 
@@ -108,7 +113,8 @@ def fit_options(args, body_path=None):
                       quality=args.quality, foreshortening=args.foreshortening,
                       body_path=body_path, depth=parse_depth(getattr(args, "depth", None)),
                       facing=getattr(args, "facing", None) or "auto",
-                      touches=parse_touches(getattr(args, "touch", None)))
+                      touches=parse_touches(getattr(args, "touch", None)),
+                      swap=tuple(getattr(args, "swap", None) or ()))
 
 
 def with_file_choices(options, kp_file, args=None):

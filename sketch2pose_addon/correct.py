@@ -1,7 +1,8 @@
 """Correcting the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
 
 Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
-``sketch2pose.flip_facing``, ``sketch2pose.refit``, ``sketch2pose.next_solution``,
+``sketch2pose.flip_facing``, ``sketch2pose.swap_sides(limbs="arms" | "legs")`` (the drawn arms
+or legs read with left and right exchanged), ``sketch2pose.refit``, ``sketch2pose.next_solution``,
 ``sketch2pose.release_contact(index=I)`` (fit again without one self-contact),
 ``sketch2pose.add_contact(hand="left", part="pelvis")`` (fit again with a hand put on a body
 part), and the
@@ -388,6 +389,27 @@ class SKETCH2POSE_OT_flip_facing(_CorrectionOperator, bpy.types.Operator):
     call = "flip_facing"
 
 
+SWAP_ITEMS = [("arms", "Arms", "The drawn elbows and wrists: the left arm's labelled right "
+                "and the right's left"),
+              ("legs", "Legs", "The drawn knees, ankles and toes: the left leg's labelled right "
+               "and the right's left")]
+
+
+class SKETCH2POSE_OT_swap_sides(_CorrectionOperator, bpy.types.Operator):
+    """Read the drawn arms (or legs) the other way round: the limb drawn as the left one is
+    the right one and the other way round, the torso as it is (near and far limbs mixed up
+    in a side view); the pose is fitted again, keeping the depth choices, touches and pins"""
+    bl_idname = "sketch2pose.swap_sides"
+    bl_label = "Swap Sides"
+    bl_options = {"REGISTER", "UNDO"}
+    call = "swap_sides"
+
+    limbs: EnumProperty(name="Limbs", items=SWAP_ITEMS)
+
+    def job_kwargs(self, context, arm):
+        return {"limbs": self.limbs}
+
+
 class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
     """Re-solve the pose from the edited joints and the pinned bones, starting from the
     shown pose"""
@@ -617,6 +639,7 @@ class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
 
 
 CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
+           SKETCH2POSE_OT_swap_sides,
            SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_release_contact,
            SKETCH2POSE_OT_add_contact, SKETCH2POSE_OT_edit_joints,
            SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)

@@ -56,6 +56,17 @@ def flip_facing(text, options, pins=None, progress=None, cancel=None) -> dict:
                     pinned=pinned)
 
 
+def swap_sides(text, limbs, options, pins=None, progress=None, cancel=None) -> dict:
+    """Fit again with the drawn ``limbs`` ("arms" | "legs") read with left and right
+    exchanged (``corrections.swap_sides``); pressed again, they go back."""
+    t0 = time.perf_counter()
+    options = worker.fit_options(options or {})
+    out = corrections.swap_sides(result_from_text(text), limbs, options, pins=pins,
+                                 progress=progress, cancel=cancel)
+    state = "swapped" if limbs in out.extras["swapped"] else "as first read"
+    return _payload(out, options, f"{limbs.title()}: left and right {state}", t0)
+
+
 def refit(text, keypoints, options, pins=None, edited=(), progress=None,
           cancel=None) -> dict:
     """Re-solve from the artist's joints (``keypoints`` (18, 3)), warm-started: the 2D joints

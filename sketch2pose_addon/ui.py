@@ -139,8 +139,16 @@ def _result_facing(arm) -> dict:
     return dict((result.extras or {}).get("facing") or {}) if result is not None else {}
 
 
+def _result_swapped(arm) -> list:
+    """``extras.swapped`` of the stored result: the limb pairs read swapped ([] for none)."""
+    from . import overlay
+    result = overlay.stored_result(arm)
+    return list((result.extras or {}).get("swapped") or ()) if result is not None else []
+
+
 class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
-    """Depth flips, facing, alternatives, edited joints and pins (``correct.py``)."""
+    """Depth flips, facing, swapped limbs, alternatives, edited joints and pins
+    (``correct.py``)."""
     bl_label = "Correct the Pose"
 
     def draw(self, context):
@@ -184,6 +192,12 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
             col.alert = True
         col.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
         col.alert = False
+        row = col.row(align=True)
+        swapped = set(_result_swapped(arm))
+        for limbs in ("arms", "legs"):
+            # depressed while that pair is read swapped against the first reading
+            row.operator("sketch2pose.swap_sides", text=f"Swap {limbs.title()}",
+                         icon="UV_SYNC_SELECT", depress=limbs in swapped).limbs = limbs
         col.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
         correct_settings = context.scene.sketch2pose_correct
         joints = correct.joints_object(context)

@@ -194,6 +194,119 @@ def test_alternatives_are_distinct_readings_lowest_energy_first(fitted):
     assert energies == sorted(energies)
 
 
+def _walking_side_view():
+    """A hand-written stride seen from the character's left: the left arm swung forward and the
+    right one back, the right leg forward. Its exact joints (pixels) and 3D joints (viewer
+    frame, pelvis at the origin), in the keypoint order."""
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
+    from sketch2pose_addon.core.rough_fit import body_joints
+    bp = torch.zeros(1, 63)
+
+    def put(name, aa):
+        i = (SMPLX_INDEX[name] - 1) * 3
+        bp[0, i:i + 3] = torch.tensor(aa)
+    put("left_shoulder", [-0.9, 0.0, -1.2])     # down from the T-pose, swung forward
+    put("right_shoulder", [0.7, 0.0, 1.2])      # down, swung back
+    put("left_elbow", [0.0, -0.9, 0.0])
+    put("right_hip", [-0.6, 0.0, 0.0])
+    put("left_hip", [0.35, 0.0, 0.0])
+    put("left_knee", [0.7, 0.0, 0.0])
+    go = torch.tensor([[0.0, -1.45, 0.0]])        # turned about 83 degrees: a side view
+    body = pipeline.get_body()
+    with torch.no_grad():
+        j = body_joints(body, go, bp)[0, list(KEYPOINT_SMPLX_INDICES)].numpy().astype(float)
+    j -= j[KEYPOINT_INDEX["pelvis"]]
+    kp = np.ones((18, 3))
+    kp[:, 0], kp[:, 1] = 256 + 300 * j[:, 0], 300 - 300 * j[:, 1]
+    return kp, j
+
+
+def _limb_error_deg(result, truth, joints):
+    """Mean 3D direction error (degrees) of the sketch bones ending at ``joints``."""
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
+    pred = result.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
+    out = []
+    for a, b in SKETCH_BONES:
+        if b in joints:
+            u = pred[KEYPOINT_INDEX[b]] - pred[KEYPOINT_INDEX[a]]
+            v = truth[KEYPOINT_INDEX[b]] - truth[KEYPOINT_INDEX[a]]
+            c = u @ v / np.linalg.norm(u) / np.linalg.norm(v)
+            out.append(np.degrees(np.arccos(np.clip(c, -1, 1))))
+    return float(np.mean(out))
+
+
+def test_swap_keypoints_relabels_only_the_limbs():
+    kp = np.arange(54, dtype=float).reshape(18, 3)
+    arms = C.swap_keypoints(kp, "arms")
+    for n in KEYPOINT_NAMES:
+        want = mirror_name(n) if n.split("_", 1)[-1] in ("elbow", "wrist") else n
+        assert np.array_equal(arms[KEYPOINT_INDEX[n]], kp[KEYPOINT_INDEX[want]]), n
+    legs = C.swap_keypoints(kp, ["legs"])
+    assert np.array_equal(legs[KEYPOINT_INDEX["left_toe"]], kp[KEYPOINT_INDEX["right_toe"]])
+    assert np.array_equal(legs[KEYPOINT_INDEX["left_hip"]], kp[KEYPOINT_INDEX["left_hip"]])
+    assert np.array_equal(C.swap_keypoints(C.swap_keypoints(kp, ("arms", "legs")),
+                                           ("legs", "arms")), kp)
+    # both pairs and the torso's mirror make the whole mirrored labelling
+    both = C.swap_keypoints(kp, ("arms", "legs"))
+    torso = [KEYPOINT_INDEX[n] for n in KEYPOINT_NAMES if n.split("_", 1)[-1] in
+             ("shoulder", "hip")]
+    both[torso] = C.mirror_keypoints(kp)[torso]
+    assert np.array_equal(both, C.mirror_keypoints(kp))
+    # a touch's body part follows its limb; the shoulder joint is a torso keypoint
+    assert C.swapped_name("left_shoulder", "arms") == "left_shoulder"
+    assert C.swapped_name("left_shoulder", "arms", part=True) == "right_shoulder"
+    assert C.swapped_name("left_hip", "legs", part=True) == "right_hip"
+    assert C.swapped_name("left_wrist", "legs") == "left_wrist"
+    with pytest.raises(InputError, match="arms"):
+        C.check_swap(["hands"])
+    with pytest.raises(InputError, match="arms"):
+        pipeline.FitOptions(swap=("feet",)).check()
+
+
+def test_swap_sides_fixes_arms_read_the_wrong_way_round():
+    """A side view whose arms were read swapped (the left label on the right arm): the fit
+    follows the labels, and one swap brings the arms to where the body really has them."""
+    kp, truth = _walking_side_view()
+    arm_bones = ("left_elbow", "left_wrist", "right_elbow", "right_wrist")
+    read = pipeline.pose_from_keypoints(C.swap_keypoints(kp, "arms"), (512, 600),
+                                        pipeline.FitOptions(facing="toward"))
+    wrong = _limb_error_deg(read, truth, arm_bones)
+    fixed = C.swap_sides(read, "arms")
+    right = _limb_error_deg(fixed, truth, arm_bones)
+    # as good as a fit that had the labels right from the start, far better than the one read
+    truly = pipeline.pose_from_keypoints(kp, (512, 600), pipeline.FitOptions(facing="toward"))
+    direct = _limb_error_deg(truly, truth, arm_bones)
+    assert right < direct + FEW_DEG and wrong > right + 20.0, (wrong, right, direct)
+    assert np.array_equal(fixed.keypoints, C.swap_keypoints(read.keypoints, "arms"))
+    assert fixed.extras["swapped"] == ["arms"]
+    assert C.facing_of(fixed.joints_3d)[0] == C.facing_of(read.joints_3d)[0]
+    # the legs as they were read: within a few degrees
+    legs = ("left_knee", "left_ankle", "right_knee", "right_ankle")
+    assert abs(_limb_error_deg(fixed, truth, legs) - _limb_error_deg(read, truth, legs)) < FEW_DEG
+    # pressed again it is the first labelling, and says so
+    back = C.swap_sides(fixed, "arms")
+    assert np.array_equal(back.keypoints, read.keypoints) and back.extras["swapped"] == []
+    # the option does the same as the button
+    opt = pipeline.pose_from_keypoints(C.swap_keypoints(kp, "arms"), (512, 600),
+                                       pipeline.FitOptions(facing="toward", swap=("arms",)))
+    assert opt.extras["swapped"] == ["arms"]
+    assert np.array_equal(opt.keypoints, fixed.keypoints)
+    assert _limb_error_deg(opt, truth, arm_bones) < direct + FEW_DEG
+
+
+def test_swap_sides_moves_depth_choices_and_touches_with_their_limbs(fitted):
+    res = C.flip_depth(fitted, "left_wrist")
+    res = C.add_contact(res, "left", "right_elbow")
+    out = C.swap_sides(res, "arms")
+    assert out.extras["depth"] == {"right_wrist": res.extras["depth"]["left_wrist"]}
+    assert [c.touch for c in out.contacts if c.touch] == [["right", "left_elbow"]]
+    legs = C.swap_sides(res, "legs")
+    assert legs.extras["depth"] == res.extras["depth"]
+    assert [c.touch for c in legs.contacts if c.touch] == [["left", "right_elbow"]]
+    with pytest.raises(InputError, match="arms"):
+        C.swap_sides(res, ())
+
+
 # ------------------------------------------------------------------------------ command line
 def _cli(*args):
     return subprocess.run([sys.executable, "-m", "sketch2pose_addon.cli", *map(str, args),
@@ -229,6 +342,26 @@ def test_cli_depth_and_facing_are_recorded_and_reproduced(tmp_path):
     c = json.loads((tmp_path / "c" / "char1.json").read_text())
     assert c["extras"]["facing"]["value"] == "away"
     assert C.facing_of(np.array([c["joints_3d"][n] for n in SMPLX_JOINT_NAMES]))[0] == "away"
+
+
+def test_cli_swap_reads_the_limbs_the_other_way_round(tmp_path):
+    joints = tmp_path / "char1_joints.json"
+    kp = char1_keypoints()
+    joints.write_text(json.dumps({"keypoints": {n: kp[i].tolist() for i, n in
+                                                enumerate(KEYPOINT_NAMES) if kp[i, 2] > 0}}))
+    out = _cli(SKETCH, "--keypoints", joints, "--out", tmp_path / "a", "--swap", "legs",
+               "--facing", "toward")
+    assert out.returncode == 0, out.stderr
+    a = json.loads((tmp_path / "a" / "char1.json").read_text())
+    assert a["extras"]["swapped"] == ["legs"]
+    got = np.array([a["keypoints"][n][:2] if n in a["keypoints"] else [0, 0]
+                    for n in KEYPOINT_NAMES])
+    want = C.swap_keypoints(kp, "legs")
+    drawn = kp[:, 2] > 0
+    assert np.allclose(got[drawn], want[drawn, :2], atol=1e-3)
+    bad = _cli(SKETCH, "--keypoints", joints, "--out", tmp_path / "b", "--swap", "hands")
+    assert bad.returncode == 2 and "--swap" in bad.stderr
+    assert not (tmp_path / "b").exists()
 
 
 def test_cli_refuses_a_bad_depth(tmp_path):
@@ -301,8 +434,8 @@ def _undo_restores(before):
 
 
 def test_operators_are_registered(posed):
-    for op in ("flip_depth", "flip_facing", "refit", "next_solution", "release_contact",
-               "add_contact"):
+    for op in ("flip_depth", "flip_facing", "swap_sides", "refit", "next_solution",
+               "release_contact", "add_contact"):
         assert getattr(bpy.ops.sketch2pose, op).poll()
     assert bpy.ops.sketch2pose.flip_depth.get_rna_type().bl_rna.properties[
         "joint"].enum_items.get("left_wrist") is not None
@@ -364,6 +497,28 @@ def test_flip_facing_operator(posed):
     kp = char1_keypoints()
     assert np.median(angle_change(d0, d1)[drawn_bones(kp)]) < FEW_DEG
     _undo_restores(before)
+
+
+def test_swap_sides_operator_relabels_the_arms_and_undoes(posed):
+    from sketch2pose_addon import scene
+    arm = _arm()
+    kp0 = scene.result_from_prop(arm).keypoints
+    bpy.ops.ed.undo_push(message="before swap")
+    before = _state(arm)
+    j0 = _scene_joints(arm)
+    _run(bpy.ops.sketch2pose.swap_sides, limbs="arms")
+    res = scene.result_from_prop(_arm())
+    assert res.extras["swapped"] == ["arms"]
+    assert np.allclose(res.keypoints, C.swap_keypoints(kp0, "arms"))
+    # each hand reaches across to the side the other one was drawn on (char1 is drawn from
+    # the front with its arms out, so the swapped reading crosses them over the chest)
+    j1 = _scene_joints(_arm())
+    lw, rw = SMPLX_INDEX["left_wrist"], SMPLX_INDEX["right_wrist"]
+    apart0, apart1 = j0[lw, 0] - j0[rw, 0], j1[lw, 0] - j1[rw, 0]
+    assert abs(apart0) > 0.6 and apart0 * apart1 < 0, (apart0, apart1)
+    _undo_restores(before)
+    bpy.ops.ed.undo()                  # the later tests start from the arms as first read
+    assert _same_state(_state(_arm()), before)
 
 
 def test_dragged_joint_refits_and_is_recorded(posed):

@@ -21,6 +21,10 @@ pointing away project to the same strokes. These are the tools to choose:
 * **contacts**: a self-contact the network found that the drawing does not show, let go
   (``release_contact``), or a hand put on a body part where the network missed the touch
   (``add_contact``): the result fitted afresh with the changed contacts.
+* **swap** ``"arms" | "legs"``: the drawn arms (elbows, wrists) or legs (knees, ankles, toes)
+  read with the character's left and right exchanged, the torso kept (``swap_sides``): where
+  two limbs cross or overlap, as in a side view, the network can put the left label on the
+  right limb. The result fitted afresh from the relabelled joints.
 
 Everything here is pure numpy/torch; the pipeline (``pipeline.pose_from_keypoints``) applies
 the options, ``resolve`` re-solves a result warm-started from its pose.
@@ -55,6 +59,8 @@ AMBIGUOUS_MIN = math.sin(math.radians(15.0))  # limbs at least this far out of t
 LIMB_JOINTS = ("left_elbow", "left_wrist", "right_elbow", "right_wrist",
                "left_knee", "left_ankle", "right_knee", "right_ankle")
 N_BODY = 22
+# the drawn joints a swap relabels (left <-> right), per limb pair; the shoulders and hips stay
+SWAP_JOINTS = {"arms": ("elbow", "wrist"), "legs": ("knee", "ankle", "toe")}
 RESOLVE_ITERATIONS = 40     # final-fit iterations of a warm-started re-solve (within 1 s)
 
 # keypoint a bone ends at -> its index in SKETCH_BONES
@@ -241,6 +247,42 @@ def mirror_keypoints(keypoints) -> np.ndarray:
     """The same drawn joints with the character's left and right labels swapped."""
     kp = np.asarray(keypoints, float)
     return kp[[KEYPOINT_INDEX[mirror_name(n)] for n in KEYPOINT_NAMES]].copy()
+
+
+def check_swap(limbs) -> tuple:
+    """Limb pairs to swap: a subset of ``SWAP_JOINTS`` ("arms", "legs"), sorted, no repeats."""
+    if isinstance(limbs, str):
+        limbs = (limbs,)
+    out = set()
+    for limb in limbs or ():
+        if limb not in SWAP_JOINTS:
+            raise InputError(f"unknown limbs {limb!r} to swap (use 'arms' or 'legs')")
+        out.add(limb)
+    return tuple(sorted(out))
+
+
+def swapped_name(name: str, limbs, part: bool = False) -> str:
+    """The keypoint ``name`` after the swap of ``limbs`` (a swapped limb's joint on the other
+    side); ``part=True``: ``name`` is a body part as ``TOUCH_PARTS`` names it (the SMPL-X joint
+    carrying its skin: ``left_shoulder`` = the upper arm, ``left_hip`` = the thigh)."""
+    for limb in check_swap(limbs):
+        joints = SWAP_JOINTS[limb]
+        if part:
+            joints = ("shoulder", "elbow", "wrist") if limb == "arms" else ("hip", "knee")
+        if mirror_name(name) != name and name.split("_", 1)[1] in joints:
+            return mirror_name(name)
+    return name
+
+
+def swap_keypoints(keypoints, limbs) -> np.ndarray:
+    """The drawn joints with the left and right labels of ``limbs`` ("arms": elbows and
+    wrists, "legs": knees, ankles and toes) exchanged; the torso's joints keep theirs."""
+    kp = np.asarray(keypoints, float).copy()
+    for limb in check_swap(limbs):
+        for j in SWAP_JOINTS[limb]:
+            a, b = KEYPOINT_INDEX["left_" + j], KEYPOINT_INDEX["right_" + j]
+            kp[[a, b]] = kp[[b, a]]
+    return kp
 
 
 def mirror_depth(depth: dict) -> dict:
@@ -438,7 +480,7 @@ def _carry_extras(out, ex: dict) -> None:
     facing = dict(ex.get("facing") or {})
     facing["value"] = facing_of(out.joints_3d)[0]
     out.extras["facing"] = facing
-    for key in ("figure_confidence", "edited_joints", "released_contacts"):
+    for key in ("figure_confidence", "edited_joints", "released_contacts", "swapped"):
         if key in ex:
             out.extras[key] = ex[key]
 
@@ -460,7 +502,7 @@ def resolve(result, options=None, *, keypoints=None, smplx=None, depth=None, pin
     warm = warm_start_of(result, smplx)
     warm["keep_depth"] = {j: v for j, v in (keep or {}).items() if j not in depth}
     opts = dataclasses.replace(options, depth=depth, pins=check_pins(pins), facing=None,
-                               warm_start=warm, touches=touches_of(result),
+                               warm_start=warm, touches=touches_of(result), swap=(),
                                rough_iterations=rough_iterations,
                                final_iterations=final_iterations)
     heatmap = contact_heatmap(result) if options.use_contacts else None
@@ -514,20 +556,58 @@ def flip_facing(result, options=None, pins=None, **kw):
     return out
 
 
-def _fit_with_contacts(result, contacts, options, pins, progress, cancel):
-    """A fresh fit of ``result``'s drawn joints with ``contacts`` (its own, one let go or one
-    added), keeping its facing, depth choices and keypoint noise, and ``pins``."""
+def _fit_with_contacts(result, contacts, options, pins, progress, cancel, keypoints=None,
+                       depth=None, facing="kept"):
+    """A fresh fit of ``result``'s drawn joints (or ``keypoints``) with ``contacts`` (its own,
+    one let go or one added), keeping its facing (``facing=None``: the joints' labels as
+    given), depth choices (or ``depth``) and keypoint noise, and ``pins``."""
     from .pipeline import pose_from_keypoints
     ex = result.extras or {}
     chosen = type(result)(**{**result.__dict__, "contacts": list(contacts)})
     opts = dataclasses.replace(
-        options, depth=check_depth(ex.get("depth")), pins=check_pins(pins),
-        facing=facing_of(result.joints_3d)[0], warm_start=None, touches=touches_of(chosen),
+        options, depth=check_depth(ex.get("depth") if depth is None else depth),
+        pins=check_pins(pins),
+        facing=facing_of(result.joints_3d)[0] if facing == "kept" else facing,
+        warm_start=None, touches=touches_of(chosen), swap=(),
         keypoint_noise=ex.get("keypoint_noise", options.keypoint_noise))
     heatmap = contact_heatmap(chosen) if opts.use_contacts else None
-    out = pose_from_keypoints(result.keypoints, result.image_size, opts, contacts_heatmap=heatmap,
+    kp = result.keypoints if keypoints is None else keypoints
+    out = pose_from_keypoints(kp, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)
     _carry_extras(out, ex)
+    return out
+
+
+def swap_sides(result, limbs, options=None, pins=None, progress=None, cancel=None):
+    """``result`` fitted again with the drawn ``limbs`` ("arms" or "legs", or both) read the
+    other way round: the left limb's joints labelled right and the right's left
+    (``swap_keypoints``), the torso's joints as they were. What belongs to a drawn stroke moves
+    with it: the depth choices, the artist's touches and the edited joints. A fresh fit from
+    the relabelled joints with the labels as given (a wanted facing could mirror every label
+    and so swap the other limbs instead); pins stay on their bones. ``extras.swapped`` lists
+    the limbs read swapped against the first reading (swapping again takes them off)."""
+    from .result import ContactRegion
+    limbs = check_swap(limbs)
+    if not limbs:
+        raise InputError("say which limbs to swap: 'arms' or 'legs'")
+    options = _result_options(result, options)
+    ex = result.extras or {}
+    depth = {swapped_name(j, limbs): v for j, v in check_depth(ex.get("depth")).items()}
+    contacts = []
+    for c in result.contacts:
+        if c.touch:
+            hand, part = c.touch
+            if "arms" in limbs:
+                hand = mirror_name(hand + "_wrist").split("_", 1)[0]
+            part = swapped_name(part, limbs, part=True)
+            c = ContactRegion([f"{hand}_wrist"], np.zeros((0, 2)), touch=[hand, part])
+        contacts.append(c)
+    out = _fit_with_contacts(result, contacts, options, pins, progress, cancel,
+                             keypoints=swap_keypoints(result.keypoints, limbs), depth=depth,
+                             facing=None)
+    if "edited_joints" in ex:
+        out.extras["edited_joints"] = sorted(swapped_name(n, limbs) for n in ex["edited_joints"])
+    out.extras["swapped"] = sorted(set(ex.get("swapped") or ()) ^ set(limbs))
     return out
 
 

@@ -88,6 +88,10 @@ class FitOptions:
     # the artist's own contacts: (hand "left" | "right", body part) pairs, the hand closed onto
     # the part (corrections.add_contact; corrections.TOUCH_PARTS names the parts)
     touches: tuple = ()
+    # the drawn limbs to read with left and right exchanged ("arms", "legs"): the fit as
+    # usual, then ``corrections.swap_sides`` on it, as the panel's Swap Arms / Swap Legs do
+    # (re-solving a result never swaps again: the corrections clear it)
+    swap: tuple = ()
 
     def check(self) -> "FitOptions":
         if self.mode not in ("sketch2pose", "reprojection"):
@@ -104,6 +108,7 @@ class FitOptions:
         self.depth = corrections.check_depth(self.depth)
         self.pins = corrections.check_pins(self.pins)
         self.touches = corrections.check_touches(self.touches)
+        self.swap = corrections.check_swap(self.swap)
         return self
 
     def foreshortening_source(self) -> str:
@@ -200,6 +205,17 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     t_start = time.perf_counter()
     timings = dict(timings or {})
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
+    if options.swap:         # the fit as read, then the swap the artist's button makes
+        report = progress or (lambda stage, fraction: None)
+        plain = dataclasses.replace(options, swap=())
+        first = pose_from_keypoints(keypoints, image_size, plain, contacts_heatmap,
+                                    lambda s, f: report(s, 0.5 * f), cancel, image_path, timings)
+        out = corrections.swap_sides(first, options.swap, plain, pins=options.pins,
+                                     progress=lambda s, f: report(s, 0.5 + 0.5 * f),
+                                     cancel=cancel)
+        out.timings_s = {**first.timings_s, **{k: first.timings_s.get(k, 0.0) + v
+                                               for k, v in out.timings_s.items()}}
+        return out
     p = options.facing_prob
     if options.facing == "auto" and options.warm_start is None and p is None:
         # no facing from the network (given joints): fit both readings, keep the one of lower

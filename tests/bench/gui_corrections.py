@@ -22,7 +22,9 @@ selects the left elbow bone in Pose Mode, records 3 s of an idle 20 ms ``bpy.app
 - Esc during a second flip: the operator ends cancelled and the pose is unchanged.
 
 Then it checks that the forearm's depth flipped and that one Ctrl+Z (``ed.undo`` on the
-window's undo stack) brings the pose back and redo the flip, and writes $S2P_OUT/gui_correct.png
+window's undo stack) brings the pose back and redo the flip, presses Swap Arms the same way
+(``swap_press_s``, ``swap_s``, ``swap_addon_max_block_ms``; the result then says
+``extras.swapped == ["arms"]``), and writes $S2P_OUT/gui_correct.png
 (the window), gui_correct_panel.png (the sidebar and the figure) and gui_correct.json (times,
 checks).
 """
@@ -286,11 +288,39 @@ class Check:
             report["undo_restores"] = bool(undone[1] == self.before[1] and np.allclose(
                 undone[0], self.before[0], atol=1e-5))
             report["redo_reflips"] = bool(redone[1] == self.after[1])
+            self.state = "swap"
+            return 0.5
+        if self.state == "swap":
+            from sketch2pose_addon import operators
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                self.t_swap = time.perf_counter()
+                r = bpy.ops.sketch2pose.swap_sides("INVOKE_DEFAULT", True, limbs="arms")
+                report["swap_press_s"] = round(time.perf_counter() - self.t_swap, 3)
+                report["swap"] = sorted(r)
+            self.swap_job = operators.current_job()
+            self.state = "swapping"
+            return 0.05
+        if self.state == "swapping":
+            from sketch2pose_addon import operators, scene
+            if operators.current_job() is not None:
+                return 0.05
+            t_end = (self.t_swap + report["swap_press_s"] if self.swap_job is None else
+                     self.job_end(self.t_swap))
+            if t_end is None or self.ticks[-1] <= t_end:
+                return 0.02
+            report["swap_s"] = round(t_end - self.t_swap, 3)
+            if self.swap_job is not None:
+                report["swap_addon_max_block_ms"] = round(1000 * max(
+                    report["swap_press_s"], self.swap_job.max_block_s), 1)
+            res = scene.result_from_prop(bpy.context.scene.sketch2pose.armature)
+            report["swapped"] = (res.extras or {}).get("swapped")
+            report["swap_message"] = bpy.context.window_manager.sketch2pose_job.message
             esc = report.get("esc")
             finish(report.get("undo_restores", False) and report.get("redo_reflips", False)
                    and report["forearm_depth"][0] * report["forearm_depth"][1] < 0
                    and (not isinstance(esc, dict) or (esc["outcome"] == "cancelled"
-                                                      and esc["pose_unchanged"])))
+                                                      and esc["pose_unchanged"]))
+                   and report["swapped"] == ["arms"])
             return None
         if self.state == "shot":
             with bpy.context.temp_override(window=win, area=area):
