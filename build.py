@@ -573,7 +573,7 @@ INSTALL_TEST = textwrap.dedent(r'''
     t0 = time.time()
     sys.modules.setdefault("triton", None)
     import bpy
-    zip_path, sketch, mode = sys.argv[1:4]
+    zip_path, sketch, mode, panel_check = sys.argv[1:5]
     user = os.environ["BLENDER_USER_RESOURCES"]
     bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                              enable_on_install=True)
@@ -660,6 +660,15 @@ INSTALL_TEST = textwrap.dedent(r'''
         assert prefs.torch_install_command() in shown, shown
         assert prefs.CopyTorchCommand.bl_idname in shown, shown
         report.update(torch_advice=message)
+    # the sidebar (of the posed scene in "run"), every name it uses looked up in this Blender
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("panel_check", panel_check)
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    drawn = check.draw_panels(import_module(mod + ".ui"))
+    report["panels_drawn"] = sorted(drawn)
+    report["panel_buttons"] = sorted({d[1] for v in drawn.values() for d in v
+                                      if d[0] == "operator"})
     report["seconds"] = round(time.time() - t0, 1)
     print(json.dumps(report))
 ''')
@@ -690,7 +699,8 @@ def install_test(zip_path: Path, python: Path, mode: str) -> dict:
         script = Path(user) / "install_test.py"
         script.write_text(INSTALL_TEST)
         t0 = time.time()
-        proc = run(python, script, zip_path, EXAMPLE, mode, env=env, cwd=user,
+        proc = run(python, script, zip_path, EXAMPLE, mode, ROOT / "tests" / "panel_check.py",
+                   env=env, cwd=user,
                    capture_output=True, text=True, check=False)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
         if proc.returncode != 0 or not lines:

@@ -552,3 +552,17 @@ def test_one_undo_step_removes_the_whole_result_and_redo_brings_it_back(posed, j
     assert bpy.context.scene.sketch2pose.mode == "REPROJECTION"
     bpy.ops.ed.redo()
     assert _scene_snapshot() == after
+
+
+def test_every_panel_draws_with_names_this_blender_knows(posed):
+    """Each sidebar panel's draw on a posed scene, in the Blender version under test: every
+    icon, operator, operator property and scene property it names exists here."""
+    from panel_check import draw_panels
+
+    from sketch2pose_addon import ui
+    drawn = draw_panels(ui)
+    assert {"SKETCH2POSE_PT_main", "SKETCH2POSE_PT_correct", "SKETCH2POSE_PT_contacts",
+            "SKETCH2POSE_PT_adjust", "SKETCH2POSE_PT_export"} <= set(drawn)
+    buttons = {d[1] for items in drawn.values() for d in items if d[0] == "operator"}
+    assert {"sketch2pose.pose_from_sketch", "sketch2pose.flip_facing", "sketch2pose.swap_sides",
+            "sketch2pose.flip_depth", "sketch2pose.add_contact"} <= buttons

@@ -59,6 +59,10 @@ def test_zip_installs_enables_and_poses(linux_zip, bpy_version):
         assert name in report["imported_from_extension"], (name, report)
     assert report["embree"], report
     assert report["numpy"].startswith("1.26"), report      # Blender's own numpy stayed
+    # every sidebar panel of the posed scene drew, with names this Blender knows
+    assert {"SKETCH2POSE_PT_main", "SKETCH2POSE_PT_correct", "SKETCH2POSE_PT_contacts",
+            "SKETCH2POSE_PT_export"} <= set(report["panels_drawn"]), report["panels_drawn"]
+    assert {"sketch2pose.swap_sides", "sketch2pose.flip_facing"} <= set(report["panel_buttons"])
     print(f"\ninstall test, bpy {report['blender']}: {report['wall_seconds']} s")
 
 
