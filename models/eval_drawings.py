@@ -93,12 +93,28 @@ def _pck_hits(kp, gt, ref):
                for k, (x, y) in gt.items())
 
 
+def _bone_angle(a, b, gt) -> float:
+    """Mean angle (degrees) between the 3D directions (viewer frame) of two results' sketch
+    bones whose two joints are annotated in ``gt``."""
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
+    ja, jb = (r.joints_3d[list(KEYPOINT_SMPLX_INDICES)] for r in (a, b))
+    out = []
+    for i, k in SKETCH_BONE_INDICES:
+        if KEYPOINT_NAMES[i] in gt and KEYPOINT_NAMES[k] in gt:
+            u, v = ja[k] - ja[i], jb[k] - jb[i]
+            c = float(u @ v / (np.linalg.norm(u) * np.linalg.norm(v) + 1e-12))
+            out.append(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return float(np.mean(out))
+
+
 def eval_real(nets, flip, out_dir: Path, fit: bool = False):
     """PCK@0.1 of the network's joints on the real drawings; with ``fit``, also of the joints
     as the product names them (``pipeline.pose_from_image``: the facing output picks the
-    reading, so a figure whose labels came out mirrored is named again the network's way)."""
+    reading, so a figure whose labels came out mirrored is named again the network's way), and
+    the 3D bone-direction difference between that fit and the fit from the annotated joints."""
     out_dir.mkdir(parents=True, exist_ok=True)
     ok, tot = np.zeros(18), np.zeros(18)
+    ok05 = 0
     fit_hits = []
     per_fig = []
     swaps = []
@@ -115,6 +131,7 @@ def eval_real(nets, flip, out_dir: Path, fit: bool = False):
             j = KI[k]
             d = np.hypot(det.keypoints[j, 0] - x, det.keypoints[j, 1] - y)
             hit = d <= 0.1 * ref
+            ok05 += d <= 0.05 * ref
             ok[j] += hit
             tot[j] += 1
             good += hit
@@ -123,10 +140,18 @@ def eval_real(nets, flip, out_dir: Path, fit: bool = False):
         good_sw = _pck_hits(sw, gt, ref)
         swaps.append(good_sw > good)
         if fit:
-            from sketch2pose_addon.core.pipeline import FitOptions, pose_from_image
+            from sketch2pose_addon.core.pipeline import (FitOptions, pose_from_image,
+                                                         pose_from_keypoints)
             res = pose_from_image(path, FitOptions(facing="auto"), networks=nets)
+            # the same fit from the annotated joints, facing the viewer as every one of these
+            # drawings does (looked at: front and three-quarter front views), and how far
+            # apart the two 3D poses are
+            kp_ann = np.zeros((18, 3))
+            for k, (x, y) in gt.items():
+                kp_ann[KI[k]] = (x, y, 1.0)
+            exact = pose_from_keypoints(kp_ann, img.shape[1::-1], FitOptions(facing="toward"))
             fit_hits.append((name, _pck_hits(res.keypoints, gt, ref), len(gt),
-                             res.extras["facing"]["value"]))
+                             res.extras["facing"]["value"], _bone_angle(res, exact, gt)))
         per_fig.append((name, good / len(gt), det.figure_confidence, det.facing))
         ov = draw_overlay(img, det.keypoints, gt, f"{name} pck {good / len(gt):.2f} fig {det.figure_confidence:.2f}")
         cv2.imwrite(str(out_dir / f"{name}.png"), ov)
@@ -142,14 +167,20 @@ def eval_real(nets, flip, out_dir: Path, fit: bool = False):
     grid = make_grid(tiles, 260)
     cv2.imwrite(str(out_dir / "all.png"), grid)
     print(f"left/right-swapped figures (swapping sides would score better): {int(np.sum(swaps))} of {len(swaps)}")
+    print(f"real drawings PCK@0.05 {ok05 / tot.sum():.3f}")
     if fit:
-        hits, n = sum(h for _, h, _, _ in fit_hits), sum(m for _, _, m, _ in fit_hits)
+        hits, n = sum(h for _, h, _, _, _ in fit_hits), sum(m for _, _, m, _, _ in fit_hits)
+        angles = np.array([a for *_, a in fit_hits])
         print(f"Real drawings, the joints as the product names them (pose_from_image, facing "
-              f"from the network): PCK@0.1 {hits / n:.3f}")
-        for name, h, m, fac in fit_hits:
-            print(f"  {name:12s} {h / m:.2f}  read as facing {fac}")
-        return ok, tot, per_fig, dict(pck10=hits / n, per_figure=[(nm, h / m, fac) for nm, h, m, fac
-                                                                   in fit_hits])
+              f"from the network): PCK@0.1 {hits / n:.3f}; 3D bone directions against the fit "
+              f"from the annotated joints: mean {angles.mean():.1f} deg, median "
+              f"{np.median(angles):.1f} deg")
+        for name, h, m, fac, ang in fit_hits:
+            print(f"  {name:12s} {h / m:.2f}  read as facing {fac}  {ang:5.1f} deg from the "
+                  f"annotated joints' fit")
+        return ok, tot, per_fig, dict(pck10=hits / n, bone_angle_to_annotated_fit=dict(
+            mean=float(angles.mean()), median=float(np.median(angles))),
+            per_figure=[(nm, h / m, fac, ang) for nm, h, m, fac, ang in fit_hits])
     return ok, tot, per_fig, None
 
 
