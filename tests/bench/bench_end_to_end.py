@@ -96,14 +96,49 @@ class HandGaps:
             gaps.append(float(d[far].min() if far.any() else d.min()))
         return gaps
 
+    def depths(self, verts: np.ndarray, faces: np.ndarray) -> list:
+        """How deep (m) each hand reaches into the body outside its own arm: its vertices
+        inside the contact mesh (``self_contact.inside_mask``, ray parity, each offset 1 mm
+        outward), their largest distance to the surface of the rest of the body (the faces
+        of the vertices outside the arm, subdivided twice: within ~3 mm); 0 when none is
+        inside."""
+        import trimesh
+        from scipy.spatial import cKDTree
 
-def fitted_hand_gaps(body, gaps: HandGaps, smplx: dict) -> list:
+        from sketch2pose_addon.core.self_contact import INSIDE_OFFSET, inside_mask, vertex_normals
+        normals = vertex_normals(torch.tensor(verts, dtype=torch.float32)[None],
+                                 torch.tensor(faces))[0].numpy()
+        out = []
+        for hv, other in self.sides:
+            inside = inside_mask(verts, faces, verts[hv] + INSIDE_OFFSET * normals[hv], "rays")
+            if not inside.any():
+                out.append(0.0)
+                continue
+            keep = np.zeros(len(verts), bool)
+            keep[other] = True
+            f = faces[keep[faces].all(1)]
+            used = np.unique(f)
+            remap = np.full(len(verts), -1)
+            remap[used] = np.arange(len(used))
+            v, f = verts[used], remap[f]
+            for _ in range(2):
+                v, f = trimesh.remesh.subdivide(v, f)
+            out.append(float(cKDTree(v).query(verts[hv][inside])[0].max()))
+        return out
+
+
+def fitted_hand_gaps(body, gaps: HandGaps, smplx: dict, depths: bool = False):
+    """Each hand's gap to the rest of the body in the fitted pose; ``depths``: also how deep
+    each reaches into it (``HandGaps.depths``)."""
     p = {k: torch.as_tensor(np.asarray(v, np.float32)).reshape(1, -1) for k, v in smplx.items()}
     with torch.no_grad():
         v, _ = body.contact_forward(p["global_orient"], p["body_pose"], p["left_hand_pose"],
                                     p["right_hand_pose"], p["jaw_pose"], p["leye_pose"],
                                     p["reye_pose"], betas=p["betas"])
-    return gaps(v[0].numpy().astype(np.float64))
+    v = v[0].numpy().astype(np.float64)
+    if depths:
+        return gaps(v), gaps.depths(v, body.contact_faces.numpy())
+    return gaps(v)
 
 
 def pck(pred_xy: np.ndarray, true_kp: np.ndarray) -> dict:
@@ -156,7 +191,8 @@ def evaluate(result, wall, cpu, lab: dict, i: int, body, gaps: HandGaps) -> dict
            "fitted_labels_pck": pck(result.keypoints[:, :2], lab["keypoints"][i]),
            "contacts_detected": result.extras.get("contacts_detected", [])}
     if np.all(np.isfinite(lab["hand_gap"][i])):
-        row["hand_gap_fit"] = fitted_hand_gaps(body, gaps, result.smplx)
+        row["hand_gap_fit"], row["hand_depth_fit"] = fitted_hand_gaps(body, gaps, result.smplx,
+                                                                      depths=True)
     return row
 
 
@@ -312,7 +348,8 @@ def table(rows: list, args) -> str:
     lines += ["", "| view | true contacts (hand gap < 2 cm) kept e2e | mean final gap e2e (cm) | "
               "kept exact | mean gap exact (cm) | free hands (> 10 cm) ending in contact e2e | "
               "exact | result contacts e2e, mean (fits with any) | wall s/image e2e | CPU s e2e "
-              "| wall s exact | CPU s exact |", "|" + "---|" * 12]
+              "| wall s exact | CPU s exact | kept true contacts e2e: hand inside the body, "
+              "mean / p90 / max (cm), deeper than 2 cm |", "|" + "---|" * 13]
     for v, rs in groups:
         if not rs:
             continue
@@ -343,6 +380,13 @@ def table(rows: list, args) -> str:
             fr = [r[run] for r in rs if ok[run](r)]
             cells += [_mean([x["wall"] for x in fr], "{:.2f}"),
                       _mean([x["cpu"] for x in fr], "{:.2f}")]
+        depth = np.array([d for r in rs if ok["e2e"](r) and "hand_depth_fit" in r["e2e"]
+                          for g, f, d in zip(r["hand_gap"], r["e2e"]["hand_gap_fit"],
+                                             r["e2e"]["hand_depth_fit"])
+                          if g < CONTACT_M and f < CONTACT_M])
+        cells.append(f"{100 * depth.mean():.1f} / {100 * np.percentile(depth, 90):.1f} / "
+                     f"{100 * depth.max():.1f}, {int((depth > 0.02).sum())}/{len(depth)}"
+                     if len(depth) else "–")
         lines.append("| " + " | ".join(cells) + " |")
     errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS
               if run in r and not ok[run](r)]
