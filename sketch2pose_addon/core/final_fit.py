@@ -23,10 +23,17 @@ from .lbs import batch_rodrigues, forward_kinematics
 from .rough_fit import N_BODY, RoughFit, body_joints, smplx_params
 
 
-# The network's joints (tests/bench/README.md, "noisy"): E_parallel bone weights for a joint
-# error of 6 % of the figure's size (bounding-box diagonal) over a 0.2 rad tolerance, and a
-# Geman-McClure angle loss at sin = 0.2. Off for joints given by hand (exact: they cost 1 deg).
-DETECTION_NOISE = 0.06
+# The expected placement error of the keypoint network's joints (x the figure's size,
+# bounding-box diagonal) that pose_from_image fits them with: E_parallel bone weights for that
+# error over a 0.2 rad tolerance, and a Geman-McClure angle loss at sin = DETECTION_ROBUST
+# (``noise_terms``). 0: fitted as given joints are (each bone still weighted by its joints'
+# confidence). The weights were made for the first network's joints (6 %, synthetic noise of
+# 3 % of the figure with 5 % outliers: tests/bench/README.md, "noisy"); the version-2 network
+# places its joints closer (median 1.9 % on held-out mesh drawings), and end to end the
+# weights now cost accuracy: validation drawings 31.7 deg with 0.06, 31.1 with 0.015, 30.9
+# with the robust loss alone, 30.4 with neither; held out 24.3 -> 23.4 deg (paired -0.92 +-
+# 0.20; tests/bench/bench_end_to_end.py, models/README.md).
+DETECTION_NOISE = 0.0
 DETECTION_ROBUST = 0.2
 
 
