@@ -25,9 +25,13 @@ from .rough_fit import rough_fit
 
 MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
 # Joints the keypoint network is this unsure of are fitted as not drawn (the lifter and the
-# prior place them): on held-out synthetic drawings only 13-26 % of the joints below it are
-# within PCK@0.1, against 92 % above 0.5 (models/README.md). Results keep the detected value.
-MIN_CONFIDENCE = 0.15
+# prior place them; above it each bone is weighted by its joints' confidence): on held-out
+# synthetic drawings only 13-26 % of the joints below 0.15 are within PCK@0.1, against 92 %
+# above 0.5 (models/README.md). 0.1 rather than 0.15: a hand the network half sees still
+# closes its contact (validation drawings: true contacts kept 67 -> 75 of 118, invented
+# 19 -> 21 of 135, bone error 30.4 -> 29.9 deg; held out 101 -> 109 of 176, 51 -> 54 of 329,
+# 23.4 -> 23.4 deg). Results keep the detected value.
+MIN_CONFIDENCE = 0.1
 WARM_ROUGH_ITERATIONS = 40   # re-fitting edited joints from the current pose
 REPROJECTION_ITERATIONS = 210
 
