@@ -57,8 +57,8 @@ class FitOptions:
     mode: str = "sketch2pose"             # "sketch2pose" (Eq. 4) | "reprojection" (Eq. 1 only)
     lambda_f: float = 10.0
     # expected joint-placement error, x the figure's size: E_parallel trusts short bones less
-    # (final_fit.DETECTION_NOISE for the network's joints); None: 0 for given joints, the
-    # detection level in pose_from_image
+    # and turns robust (final_fit.noise_terms); None: 0 for given joints, and
+    # final_fit.DETECTION_NOISE (now 0 too) for the network's in pose_from_image
     keypoint_noise: float | None = None
     use_contacts: bool = True
     quality: str = "fast"                 # "fast" | "paper"
