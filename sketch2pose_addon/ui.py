@@ -131,19 +131,12 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
         layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
 
 
-def _result_facing(arm) -> dict:
-    """``extras.facing`` of the result stored on the armature ({} when there is none); the
-    result as the overlay parsed it, once per change (panels draw often)."""
+def _result_extras(arm) -> dict:
+    """``extras`` of the result stored on the armature ({} when there is none); the result as
+    the overlay parsed it, once per change (panels draw often)."""
     from . import overlay
     result = overlay.stored_result(arm)
-    return dict((result.extras or {}).get("facing") or {}) if result is not None else {}
-
-
-def _result_swapped(arm) -> list:
-    """``extras.swapped`` of the stored result: the limb pairs read swapped ([] for none)."""
-    from . import overlay
-    result = overlay.stored_result(arm)
-    return list((result.extras or {}).get("swapped") or ()) if result is not None else []
+    return (result.extras or {}) if result is not None else {}
 
 
 class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
@@ -184,7 +177,8 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
         row.operator("sketch2pose.flip_depth", text="Torso").joint = "neck"
         row.operator("sketch2pose.flip_depth", text="Head").joint = "head"
         col = layout.column(align=True)
-        facing = _result_facing(arm)
+        extras = _result_extras(arm)
+        facing = extras.get("facing") or {}
         if facing.get("unsure"):
             # the network's facing is a guess here: the likeliest one-click fix, lit
             col.label(text=f"Facing unsure ({100 * facing.get('confidence', 0.5):.0f} %)",
@@ -193,9 +187,9 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
         col.operator("sketch2pose.flip_facing", icon="MOD_MIRROR")
         col.alert = False
         row = col.row(align=True)
-        swapped = set(_result_swapped(arm))
+        # a pair's button stays pressed while it is read swapped against the first reading
+        swapped = set(extras.get("swapped") or ())
         for limbs in ("arms", "legs"):
-            # depressed while that pair is read swapped against the first reading
             row.operator("sketch2pose.swap_sides", text=f"Swap {limbs.title()}",
                          icon="UV_SYNC_SELECT", depress=limbs in swapped).limbs = limbs
         col.operator("sketch2pose.next_solution", icon="FILE_REFRESH")

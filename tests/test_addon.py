@@ -34,14 +34,6 @@ def joints_file(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
-def registered():
-    bpy.ops.wm.read_homefile(use_empty=True)
-    addon.register()
-    yield
-    addon.unregister()
-
-
 def _use_sketch(joints_file, path=SKETCH):
     """The bundled sketch with its hand-made joints: the add-on's behaviour, independent of
     how well the sketch networks of the day read this drawing (see the networks test)."""

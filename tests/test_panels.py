@@ -4,20 +4,9 @@ Blender builds a ``UILayout`` only while a window draws, so a panel's draw is ru
 checking layout (``panel_check.CheckingLayout``) that looks up every name the draw code uses in
 this Blender's RNA. ``test_addon.py`` draws every panel of a posed scene the same way, and the
 install test of ``build.py`` in the installed extension (bpy 4.2, 5.0.1, 5.2.3).
+``registered``: tests/conftest.py.
 """
-import bpy
-import pytest
-
-import sketch2pose_addon as addon
 from panel_check import draw_panels
-
-
-@pytest.fixture(scope="module")
-def registered():
-    bpy.ops.wm.read_homefile(use_empty=True)
-    addon.register()
-    yield
-    addon.unregister()
 
 
 def test_the_panel_draws_with_names_this_blender_knows(registered):

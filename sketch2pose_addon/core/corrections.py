@@ -598,7 +598,7 @@ def swap_sides(result, limbs, options=None, pins=None, progress=None, cancel=Non
         if c.touch:
             hand, part = c.touch
             if "arms" in limbs:
-                hand = mirror_name(hand + "_wrist").split("_", 1)[0]
+                hand = "right" if hand == "left" else "left"
             part = swapped_name(part, limbs, part=True)
             c = ContactRegion([f"{hand}_wrist"], np.zeros((0, 2)), touch=[hand, part])
         contacts.append(c)
