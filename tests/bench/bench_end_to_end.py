@@ -54,7 +54,7 @@ from sketch2pose_addon import cli  # noqa: E402
 from sketch2pose_addon.core import pipeline  # noqa: E402
 from sketch2pose_addon.core.errors import InputError  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,  # noqa: E402
-                                                SMPLX_JOINT_NAMES)
+                                                SKETCH_BONES, SMPLX_JOINT_NAMES, mirror_name)
 from sketch2pose_addon.core.result import read_result  # noqa: E402
 
 RUNS = ("e2e", "exact")
@@ -62,6 +62,9 @@ VIEWS = ("front", "side", "back")
 FACING_MIN = 0.35         # |facing_z| below this: a profile, facing not scored
 CONTACT_M = 0.02          # a hand this close to the body touches it
 FREE_M = 0.10             # a hand this far from the body is free
+MATE = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
+BONE_JOINTS = [(KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)) for a, b in SKETCH_BONES]
+GROSS = 0.10              # a joint this far off (PCK@0.1 missed) is a gross error
 
 
 def view_of(yaw_deg: float) -> str:
@@ -180,11 +183,33 @@ class Runner:
         return read_result(path), wall, cpu
 
 
+def joint_errors(kp: np.ndarray, true_kp: np.ndarray) -> list:
+    """Per joint drawn in the truth: [error, error against the other side's true joint (the
+    same joint for the middle ones), confidence], errors normalised as in ``pck``; None for
+    a joint not drawn."""
+    drawn = true_kp[:, 2] > 0
+    t = true_kp[drawn, :2]
+    size = max(float((t.max(0) - t.min(0)).max()), 1e-6)
+    out = []
+    for j in range(len(KEYPOINT_NAMES)):
+        if not drawn[j]:
+            out.append(None)
+            continue
+        m = MATE[j] if drawn[MATE[j]] else j
+        out.append([round(float(np.linalg.norm(kp[j, :2] - true_kp[j, :2]) / size), 4),
+                    round(float(np.linalg.norm(kp[j, :2] - true_kp[m, :2]) / size), 4),
+                    round(float(kp[j, 2]), 3)])
+    return out
+
+
 def evaluate(result, wall, cpu, lab: dict, i: int, body, gaps: HandGaps) -> dict:
     gt = lab["joints3d"][i].astype(float)
     pred = result.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
     fac = result.extras.get("facing", {})
-    row = {"angle": bf.bone_angle_error(pred, gt), "pampjpe_mm": 1000 * bf.pa_mpjpe(pred, gt),
+    bones = bf.bone_angles(pred, gt)
+    row = {"angle": float(bones.mean()), "bones": [round(float(b), 2) for b in bones],
+           "joints": joint_errors(np.asarray(result.keypoints, float), lab["keypoints"][i]),
+           "pampjpe_mm": 1000 * bf.pa_mpjpe(pred, gt),
            "facing": fac.get("value"), "facing_source": fac.get("source"),
            "facing_confidence": fac.get("confidence"), "contacts": len(result.contacts),
            "wall": wall, "cpu": cpu, "timings": result.timings_s,
@@ -388,12 +413,81 @@ def table(rows: list, args) -> str:
                      f"{100 * depth.max():.1f}, {int((depth > 0.02).sum())}/{len(depth)}"
                      if len(depth) else "–")
         lines.append("| " + " | ".join(cells) + " |")
+    lines += gap_table(rows)
     errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS
               if run in r and not ok[run](r)]
     if errors:
         lines += ["", f"{len(errors)} runs without a result:"]
         lines += [f"- {n} {run}: {e}" for n, run, e in errors[:20]]
     return "\n".join(lines)
+
+
+def _gross_kind(joints: list, j: int) -> str:
+    err, err_mate, conf = joints[j]
+    m = MATE[j]
+    if m != j and err_mate < GROSS and joints[m] is not None:
+        mate_err = joints[m][0]
+        return "both" if mate_err < GROSS else ("swapped" if joints[m][1] < GROSS else "elsewhere")
+    return "elsewhere, sure" if conf >= 0.3 else "elsewhere, unsure"
+
+
+GAP_KINDS = [("both", "a left/right label on the other side's limb, both labels on one limb"),
+             ("swapped", "a left/right pair swapped"),
+             ("elsewhere", "on the other side's limb, its mate elsewhere"),
+             ("elsewhere, unsure", "elsewhere, confidence < 0.3"),
+             ("elsewhere, sure", "elsewhere, confidence >= 0.3")]
+
+
+def gap_table(rows: list) -> list:
+    """Where the e2e bone error exceeds the exact one: per bone (e2e - exact), summed over
+    the drawings both runs fitted and divided by their bones, split by the facing and by the
+    larger error of each bone's two joints as the fit used them; gross bones (a joint off by
+    PCK@0.1 or more) split by what their worse joint's error is."""
+    both = [r for r in rows if all(run in r and "bones" in r[run] for run in RUNS)]
+    if not both:
+        return []
+    n_all = 17 * len(both)
+    gap = {k: [0.0, 0, 0.0, 0.0] for k in ("facing", "< 0.05", "0.05-0.1", ">= 0.1")}
+    kinds = {k: [0.0, 0] for k, _ in GAP_KINDS}
+    for r in both:
+        e, x = np.array(r["e2e"]["bones"]), np.array(r["exact"]["bones"])
+        wrong = (abs(r["facing_z"]) >= FACING_MIN
+                 and (r["e2e"]["facing"] == "toward") != (r["facing_z"] > 0))
+        joints = r["e2e"]["joints"]
+        for b, (ia, ib) in enumerate(BONE_JOINTS):
+            if wrong:
+                key = "facing"
+            else:
+                errs = [(joints[j][0], j) for j in (ia, ib) if joints[j] is not None]
+                worst, wj = max(errs) if errs else (0.0, ia)
+                key = "< 0.05" if worst < 0.05 else "0.05-0.1" if worst < GROSS else ">= 0.1"
+                if key == ">= 0.1":
+                    k = kinds[_gross_kind(joints, wj)]
+                    k[0] += e[b] - x[b]
+                    k[1] += 1
+            g = gap[key]
+            g[0] += e[b] - x[b]
+            g[1] += 1
+            g[2] += e[b]
+            g[3] += x[b]
+    total = sum(g[0] for g in gap.values()) / n_all
+    lines = ["", f"Where the gap comes from ({len(both)} drawings fitted both ways: e2e "
+             f"{np.mean([r['e2e']['angle'] for r in both]):.1f} deg, exact "
+             f"{np.mean([r['exact']['angle'] for r in both]):.1f} deg, gap {total:.1f} deg; each "
+             f"bone's e2e - exact summed and divided by all {n_all} bones):", "",
+             "| bones | n | e2e | exact | share of the gap (deg) |", "|---|---|---|---|---|"]
+    names = {"facing": "on drawings whose facing is read wrong",
+             "< 0.05": "facing right, both joints within PCK@0.05",
+             "0.05-0.1": "facing right, a joint within PCK@0.1 only",
+             ">= 0.1": "facing right, a joint off by PCK@0.1 or more"}
+    for key, (s, n, se, sx) in gap.items():
+        if n:
+            lines.append(f"| {names[key]} | {n} | {se / n:.1f} | {sx / n:.1f} | {s / n_all:.2f} |")
+    for key, label in GAP_KINDS:
+        s, n = kinds[key]
+        if n:
+            lines.append(f"| &nbsp;&nbsp;its worse joint: {label} | {n} | | | {s / n_all:.2f} |")
+    return lines
 
 
 def main(argv=None):

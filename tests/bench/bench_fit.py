@@ -96,12 +96,17 @@ def project(joints_viewer: np.ndarray) -> np.ndarray:
     return kp
 
 
-def bone_angle_error(pred18: np.ndarray, gt18: np.ndarray) -> float:
+def bone_angles(pred18: np.ndarray, gt18: np.ndarray) -> np.ndarray:
+    """3D angle (degrees) between each of the 17 sketch bones and its truth."""
     pa = [KEYPOINT_INDEX[a] for a, _ in SKETCH_BONES]
     ch = [KEYPOINT_INDEX[b] for _, b in SKETCH_BONES]
     a, b = pred18[ch] - pred18[pa], gt18[ch] - gt18[pa]
     c = (a * b).sum(-1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1) + 1e-12)
-    return float(np.degrees(np.arccos(np.clip(c, -1, 1))).mean())
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def bone_angle_error(pred18: np.ndarray, gt18: np.ndarray) -> float:
+    return float(bone_angles(pred18, gt18).mean())
 
 
 def pa_mpjpe(pred: np.ndarray, gt: np.ndarray) -> float:
