@@ -25,8 +25,11 @@ network's joints (normalised by the longer side of the true keypoints' bounding 
 drawn in the truth); each hand's final 3D gap to the body outside its own arm (the contact
 mesh posed by the result's SMPL-X parameters, geodesically near vertices left out, as the
 generator measures the truth's ``hand_gap``); the result's ``contacts`` count; wall and CPU
-seconds of each run. The table is reported per view (front: |yaw| <= 50 deg, back: >= 130,
-side: the rest) and overall, printed and written to ``DIR/table.md``.
+seconds of each run; each bone's error (``bones``) and each joint's error, its distance to the
+other side's true joint and its confidence (``joints``). The table is reported per view (front:
+|yaw| <= 50 deg, back: >= 130, side: the rest) and overall, and ends with where the gap between
+e2e and exact comes from (``gap_table``: the facing, each bone's joint error, and what a gross
+joint error is); printed and written to ``DIR/table.md``.
 
 ``--pictures K``: ``DIR/pic_NNNNN.png`` for the first K drawings: the e2e fit (network joints
 red, true joints green, fitted skeleton blue over the drawing; the fitted body from the front
