@@ -147,12 +147,21 @@ def fitted_hand_gaps(body, gaps: HandGaps, smplx: dict, depths: bool = False):
     return gaps(v)
 
 
+def figure_size(true_kp: np.ndarray) -> float:
+    """The longer side of the box of the joints drawn in the truth (flag > 0), pixels."""
+    t = true_kp[true_kp[:, 2] > 0, :2]
+    return max(float((t.max(0) - t.min(0)).max()), 1e-6)
+
+
+def facing_right(row: dict, run: str) -> bool:
+    """The run's ``extras.facing`` agrees with the truth's facing_z."""
+    return (row[run]["facing"] == "toward") == (row["facing_z"] > 0)
+
+
 def pck(pred_xy: np.ndarray, true_kp: np.ndarray) -> dict:
     """Per drawn joint (truth flag > 0): distance / longer side of the true joints' box."""
     drawn = true_kp[:, 2] > 0
-    t = true_kp[drawn, :2]
-    size = float((t.max(0) - t.min(0)).max())
-    d = np.linalg.norm(pred_xy[drawn] - t, axis=1) / max(size, 1e-6)
+    d = np.linalg.norm(pred_xy[drawn] - true_kp[drawn, :2], axis=1) / figure_size(true_kp)
     return {"n": int(drawn.sum()), "pck10": int((d < 0.1).sum()), "pck05": int((d < 0.05).sum()),
             "mean_norm_err": float(d.mean())}
 
@@ -191,8 +200,7 @@ def joint_errors(kp: np.ndarray, true_kp: np.ndarray) -> list:
     same joint for the middle ones), confidence], errors normalised as in ``pck``; None for
     a joint not drawn."""
     drawn = true_kp[:, 2] > 0
-    t = true_kp[drawn, :2]
-    size = max(float((t.max(0) - t.min(0)).max()), 1e-6)
+    size = figure_size(true_kp)
     out = []
     for j in range(len(KEYPOINT_NAMES)):
         if not drawn[j]:
@@ -363,7 +371,7 @@ def table(rows: list, args) -> str:
             cells.append(_mean([x["pampjpe_mm"] for x in fitted[run]], "{:.0f}"))
         for run in RUNS:
             sc = [r for r in rs if ok[run](r) and abs(r["facing_z"]) >= FACING_MIN]
-            good = sum((r[run]["facing"] == "toward") == (r["facing_z"] > 0) for r in sc)
+            good = sum(facing_right(r, run) for r in sc)
             cells.append(_frac(good, len(sc)))
         for run in RUNS:
             back = [r for r in rs if r["view"] == "back" and ok[run](r)]
@@ -426,7 +434,7 @@ def table(rows: list, args) -> str:
 
 
 def _gross_kind(joints: list, j: int) -> str:
-    err, err_mate, conf = joints[j]
+    _, err_mate, conf = joints[j]
     m = MATE[j]
     if m != j and err_mate < GROSS and joints[m] is not None:
         mate_err = joints[m][0]
@@ -454,8 +462,7 @@ def gap_table(rows: list) -> list:
     kinds = {k: [0.0, 0] for k, _ in GAP_KINDS}
     for r in both:
         e, x = np.array(r["e2e"]["bones"]), np.array(r["exact"]["bones"])
-        wrong = (abs(r["facing_z"]) >= FACING_MIN
-                 and (r["e2e"]["facing"] == "toward") != (r["facing_z"] > 0))
+        wrong = abs(r["facing_z"]) >= FACING_MIN and not facing_right(r, "e2e")
         joints = r["e2e"]["joints"]
         for b, (ia, ib) in enumerate(BONE_JOINTS):
             if wrong:
