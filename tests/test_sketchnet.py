@@ -88,6 +88,49 @@ def test_generator_labels_lie_on_the_drawn_figure():
     assert np.mean(near) > 0.95
 
 
+def test_shaded_style_is_lit_from_the_light_side():
+    """A value sketch's tone (``drawing.shade``) on a sphere: nothing off the figure, darker on
+    the side turned away from the light than on the side facing it."""
+    from models.synth import drawing as D
+    H = W = 121
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    r2 = 50.0 ** 2 - (xx - 60) ** 2 - (yy - 60) ** 2
+    inside = r2 > 0
+    depth = np.where(inside, np.sqrt(np.maximum(r2, 0)), -np.inf).astype(np.float32)
+    label = np.where(inside, 0, -1).astype(np.int16)
+    lit_more = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        probe = np.random.default_rng(seed)      # the same draws: the light shade() will use
+        probe.uniform(1.0, 2.5)
+        light = np.array([probe.uniform(-1, 1), probe.uniform(-1.0, 0.3), probe.uniform(0.2, 1.0)])
+        a = D.shade(depth, label, rng)
+        assert a.shape == (H, W) and a.min() >= 0 and a.max() <= 1
+        ring = ~cv2.dilate(inside.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+        ground = yy > 88                         # a cast shadow may lie about its lowest point
+        assert a[ring & ~ground].max() < 0.02
+        d = light[:2] / (np.linalg.norm(light[:2]) + 1e-9) * 30
+        toward = a[int(60 + d[1]), int(60 + d[0])]
+        away = a[int(60 - d[1]), int(60 - d[0])]
+        lit_more += away > toward + 0.05
+    assert lit_more >= 9
+
+
+def test_style_mix_shares():
+    from models.synth.generate import STYLE_P, STYLES, style_mix
+    assert style_mix("default") == STYLE_P and STYLE_P[STYLES.index("shaded")] == 0.0
+    only = style_mix("shaded")
+    assert only[STYLES.index("shaded")] == 1.0 and sum(only) == 1.0
+    mix = style_mix("shaded=0.25")
+    assert abs(sum(mix) - 1) < 1e-9 and mix[STYLES.index("shaded")] == 0.25
+    c, f = STYLES.index("contour"), STYLES.index("filled")
+    assert abs(mix[c] / mix[f] - STYLE_P[c] / STYLE_P[f]) < 1e-9
+    with pytest.raises(ValueError, match="unknown style"):
+        style_mix("oils")
+    with pytest.raises(ValueError, match="add up"):
+        style_mix("shaded=0.7,stick=0.6")
+
+
 def test_generator_negatives_have_no_joints():
     _require_mocap()
     from models.synth.generate import Generator

@@ -109,6 +109,62 @@ def edge_map(depth, label, depth_jump, seams: bool):
     return E
 
 
+def shade(depth, label, rng):
+    """A value sketch's tone over the figure: (H, W) float32 darkness in [0, 1] (0 = paper).
+
+    Normals from the depth map (canvas pixels, z toward the viewer; a normalised masked blur
+    first, so a mesh's per-face depth gives smooth normals), one light from the front half,
+    Lambert's cosine cut into 2 or 3 values (light / half-tone / core shadow) or kept smooth,
+    over a local value per drawing; edges softened, marker-like streaks, sometimes a cast
+    shadow on the ground below the lowest point of the figure."""
+    H, W = depth.shape
+    mask = label >= 0
+    if not mask.any():
+        return np.zeros((H, W), np.float32)
+    m = mask.astype(np.float32)
+    z = np.where(mask, depth, 0).astype(np.float32)
+    sig = float(rng.uniform(1.0, 2.5))
+    zb = cv2.GaussianBlur(z, (0, 0), sig) / np.maximum(cv2.GaussianBlur(m, (0, 0), sig), 1e-3)
+    gy, gx = np.gradient(zb)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.3), rng.uniform(0.2, 1.0)], np.float32)
+    light /= np.linalg.norm(light)
+    lam = np.clip(n @ light, 0, 1)
+    r = rng.random()
+    if r < 0.4:                      # two values: light and shadow
+        cut = rng.uniform(0.2, 0.5)
+        dark = np.where(lam < cut, rng.uniform(0.45, 0.9), rng.uniform(0.0, 0.2))
+    elif r < 0.75:                   # three: light, half-tone, core shadow
+        c1, c2 = np.sort(rng.uniform(0.15, 0.7, size=2))
+        v = np.sort(rng.uniform(0.0, 0.9, size=3))[::-1]
+        dark = np.where(lam < c1, v[0], np.where(lam < c2, v[1], v[2]))
+    else:                            # smooth tone
+        dark = rng.uniform(0.4, 0.9) * (1 - lam) ** rng.uniform(0.6, 1.6)
+    dark = (dark + rng.uniform(0, 0.25)).astype(np.float32)     # the figure's local value
+    if rng.random() < 0.5:          # streaks of a marker or a broad pencil
+        a = rng.uniform(0, np.pi)
+        k = int(rng.uniform(5, 15)) | 1
+        ker = np.zeros((k, k), np.float32)
+        c = k // 2
+        cv2.line(ker, (int(c - c * np.cos(a)), int(c - c * np.sin(a))),
+                 (int(c + c * np.cos(a)), int(c + c * np.sin(a))), 1.0, 1)
+        ker /= ker.sum()
+        noise = cv2.filter2D(rng.normal(0, 1, size=(H, W)).astype(np.float32), -1, ker)
+        dark = dark * (1 + rng.uniform(0.1, 0.4) * noise / (noise.std() + 1e-6))
+    dark = np.clip(dark, 0, 1) * m
+    if rng.random() < 0.3:           # a cast shadow on the ground
+        ys, xs = np.nonzero(mask)
+        cx = float(xs.mean()) + rng.normal(0, 0.1) * (xs.max() - xs.min() + 1)
+        ax = 0.5 * (xs.max() - xs.min() + 1) * rng.uniform(0.5, 1.2)
+        sh = np.zeros((H, W), np.float32)
+        cv2.ellipse(sh, (int(cx), int(ys.max())), (int(ax), int(max(2, ax * rng.uniform(0.08, 0.25)))),
+                    0, 0, 360, float(rng.uniform(0.2, 0.6)), -1)
+        dark = np.maximum(dark, sh * (1 - m))
+    soft = float(rng.uniform(0.3, 1.5))
+    return np.clip(cv2.GaussianBlur(dark.astype(np.float32), (0, 0), soft), 0, 1)
+
+
 # ----------------------------------------------------------------------------- strokes
 def _smooth_noise(n, rng, scale, amp):
     if n < 2 or amp <= 0:

@@ -50,13 +50,37 @@ LIMB_DROP = {  # parts removed from the drawing -> joints then not drawn
     "l_leg": (("l_shin", "l_foot"), ("left_ankle", "left_toe")),
     "r_leg": (("r_shin", "r_foot"), ("right_ankle", "right_toe")),
 }
-STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy")
-STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15)
+STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy", "shaded")
+STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15, 0.0)
 
 
 # view mix (front +-50 deg, side 50-130 deg either way, back 130-230 deg); "uniform": every
 # azimuth equally (the held-out per-view evaluation)
 VIEW_MIXES = {"default": (0.40, 0.28, 0.32), "v1": (0.50, 0.32, 0.18), "uniform": None}
+
+
+def style_mix(spec: str = "default"):
+    """Shares of ``STYLES`` from "default" (``STYLE_P``), one style's name (that style alone:
+    a held-out style set) or "name=p,..." (those shares; the other styles keep their default
+    proportions in what is left)."""
+    if spec in ("", "default"):
+        return STYLE_P
+    if "=" not in spec:
+        if spec not in STYLES:
+            raise ValueError(f"unknown style {spec!r}; styles: {', '.join(STYLES)}")
+        return tuple(float(s == spec) for s in STYLES)
+    set_p = {}
+    for part in spec.split(","):
+        name, val = part.split("=")
+        if name not in STYLES:
+            raise ValueError(f"unknown style {name!r}; styles: {', '.join(STYLES)}")
+        set_p[name] = float(val)
+    rest = 1.0 - sum(set_p.values())
+    free = sum(p for s, p in zip(STYLES, STYLE_P) if s not in set_p)
+    if rest < 0 or (rest > 0 and free <= 0):
+        raise ValueError(f"style shares {spec!r} do not add up to 1")
+    return tuple(set_p[s] if s in set_p else (p * rest / free if free else 0.0)
+                 for s, p in zip(STYLES, STYLE_P))
 
 
 def view_rotation(rng, mix="default"):
@@ -130,9 +154,11 @@ SKIN = [(180, 200, 240), (150, 180, 225), (100, 140, 190), (80, 110, 150), (200,
 
 class Generator:
     def __init__(self, split: str = "train", seed: int = 0, neg_p: float = 0.12, views: str = "default",
-                 mesh_p: float = 0.0):
+                 mesh_p: float = 0.0, style_p=STYLE_P):
         """``mesh_p``: fraction of the figures drawn from the free body's mesh
-        (``models/synth/mesh.py``) instead of the primitive body."""
+        (``models/synth/mesh.py``) instead of the primitive body; ``style_p``: the share of
+        each of ``STYLES`` (``style_mix``)."""
+        self.style_p = np.asarray(style_p, np.float64) / np.sum(style_p)
         # "val": held-out primitive poses, mesh poses from the validation share of the
         # lifter's held-out clips (models/synth/mesh.py)
         self.poses, keys = load_poses("heldout" if split == "val" else split)
@@ -161,7 +187,7 @@ class Generator:
 
     def _sample(self, rng):
         negative = rng.random() < self.neg_p
-        style = STYLES[rng.choice(len(STYLES), p=STYLE_P)]
+        style = STYLES[rng.choice(len(STYLES), p=self.style_p)]
         drawn = np.ones(18, bool)
         labels3d = None
         head = None
@@ -265,13 +291,20 @@ class Generator:
                 E |= crease & (label >= 0) & (label < B.P_ID["hair"])
             if style in ("filled", "fill_only"):
                 img = self._fill(img, label, rng, soft=(style == "fill_only"))
+            if style == "shaded":
+                tone = np.array(D.INK_COLOURS[rng.integers(len(D.INK_COLOURS))], np.float32)
+                if rng.random() < 0.5:
+                    tone = np.full(3, rng.uniform(10, 90), np.float32)
+                a = D.shade(depth, label, rng)[:, :, None]
+                img = img * (1 - a) + tone * a
+                st["value"] *= rng.uniform(0.25, 0.9)       # light construction outlines
             if style == "sketchy":
                 st["double"] = max(st["double"], 0.5)
                 st["overshoot"] = max(st["overshoot"], 4 * scale)
                 st["stroke_len"] = (10 * scale, 50 * scale)
                 st["wobble"] = max(st["wobble"], 0.8 * scale)
                 st["break_p"] = max(st["break_p"], 0.2)
-            if style != "fill_only" or rng.random() < 0.3:
+            if style not in ("fill_only", "shaded") or rng.random() < (0.3 if style == "fill_only" else 0.6):
                 if style == "fill_only":
                     st["value"] *= 0.5
                 runs = D.contour_runs(label, E)
@@ -289,7 +322,7 @@ class Generator:
                 D.scribble(layer, hair, rng, int(rng.integers(3, 15)), st["value"], max(1, st["width"] * 0.7))
             if head is not None and rng.random() < 0.85:
                 self._face(layer, img, label, head, proj, rng, st, style)
-            if kind == "human" and style != "fill_only" and rng.random() < 0.45:
+            if kind == "human" and style not in ("fill_only", "shaded") and rng.random() < 0.45:
                 self._torso_marks(layer, label, kp2, torso_facing(labels3d, R), rng, st)
             if negative and kind == "creature" and cface is not None and rng.random() < 0.8:
                 fc = proj.pts(cface[0])
@@ -603,9 +636,10 @@ class Generator:
 # ----------------------------------------------------------------------------- CLI
 def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: int | None,
                  neg_p: float = 0.12, keep: int | None = None, views: str = "default",
-                 mesh_p: float = 0.0):
+                 mesh_p: float = 0.0, styles: str = "default"):
     out.mkdir(parents=True, exist_ok=True)
-    gen = Generator(split=split, seed=seed, neg_p=neg_p, views=views, mesh_p=mesh_p)
+    gen = Generator(split=split, seed=seed, neg_p=neg_p, views=views, mesh_p=mesh_p,
+                    style_p=style_mix(styles))
     k = 0
     while max_shards is None or k < max_shards:
         name = out / f"shard_{split}_{seed:04d}_{k:05d}.npz"
@@ -628,8 +662,9 @@ def write_shards(out: Path, split: str, seed: int, shard_size: int, max_shards: 
                 f.unlink(missing_ok=True)
 
 
-def preview(path: str, n: int, seed: int, split: str, views: str = "default", mesh_p: float = 0.0):
-    gen = Generator(split=split, seed=seed, views=views, mesh_p=mesh_p)
+def preview(path: str, n: int, seed: int, split: str, views: str = "default", mesh_p: float = 0.0,
+            styles: str = "default"):
+    gen = Generator(split=split, seed=seed, views=views, mesh_p=mesh_p, style_p=style_mix(styles))
     tiles = []
     for _ in range(n):
         s = gen.sample()
@@ -655,7 +690,8 @@ def preview(path: str, n: int, seed: int, split: str, views: str = "default", me
     cv2.imwrite(path, np.vstack(rows))
 
 
-def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p: float):
+def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p: float,
+                   styles: str = "default"):
     """Whole drawings with their 3D truth, for the end-to-end evaluation
     (``tests/bench/bench_end_to_end.py``): ``out/images/NNNNN.png`` and ``out/labels.npz`` with
     keypoints (N,18,3) canvas px + flag (0 not drawn, 1 occluded, 2 visible), joints3d (N,18,3)
@@ -666,7 +702,8 @@ def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p:
     in the body frame, body_pose, betas) with view_R (N,3,3) body -> viewer."""
     out = Path(out)
     (out / "images").mkdir(parents=True, exist_ok=True)
-    gen = Generator(split=split, seed=seed, neg_p=0.0, views=views, mesh_p=mesh_p)
+    gen = Generator(split=split, seed=seed, neg_p=0.0, views=views, mesh_p=mesh_p,
+                    style_p=style_mix(styles))
     gen.keep_canvas = True
     rows = []
     while len(rows) < n:
@@ -718,14 +755,18 @@ def main(argv=None):
                     "network's 50/32/18), uniform (every azimuth)")
     ap.add_argument("--mesh-p", type=float, default=0.0,
                     help="fraction of the figures drawn from the body mesh (models/synth/mesh.py)")
+    ap.add_argument("--styles", default="default",
+                    help="drawing styles: default, one style's name (that style alone, e.g. "
+                    "shaded), or shares 'name=p,...' (the others keep their proportions)")
     ap.add_argument("--export-dir", type=Path,
                     help="write --n whole drawings with their 3D truth (end-to-end test set)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
-        preview(a.preview, a.n, a.seed, a.split, a.views, a.mesh_p)
+        preview(a.preview, a.n, a.seed, a.split, a.views, a.mesh_p, a.styles)
     if a.bench:
-        gen = Generator(split=a.split, seed=a.seed, views=a.views, mesh_p=a.mesh_p)
+        gen = Generator(split=a.split, seed=a.seed, views=a.views, mesh_p=a.mesh_p,
+                        style_p=style_mix(a.styles))
         gen.sample()
         t0 = time.time()
         for _ in range(a.bench):
@@ -733,10 +774,10 @@ def main(argv=None):
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
     if a.export_dir:
-        export_testset(a.export_dir, a.n, a.seed, a.split, a.views, a.mesh_p)
+        export_testset(a.export_dir, a.n, a.seed, a.split, a.views, a.mesh_p, a.styles)
     if a.out:
         write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep, a.views,
-                     a.mesh_p)
+                     a.mesh_p, a.styles)
 
 
 if __name__ == "__main__":
