@@ -454,7 +454,8 @@ def gap_table(rows: list) -> list:
     the drawings both runs fitted and divided by their bones, split by the facing and by the
     larger error of each bone's two joints as the fit used them; gross bones (a joint off by
     PCK@0.1 or more) split by what their worse joint's error is."""
-    both = [r for r in rows if all(run in r and "bones" in r[run] for run in RUNS)]
+    both = [r for r in rows if all(run in r and "bones" in r[run] for run in RUNS)
+            and "joints" in r["e2e"]]          # rows of before the per-joint split have none
     if not both:
         return []
     n_all = 17 * len(both)
