@@ -255,7 +255,7 @@ class Check:
             self.esc_job = operators.current_job()
             report["esc_press"] = sorted(r)
             self.state = "esc_press"
-            return 0.3
+            return 0.05     # a flip takes 0.2-0.5 s: Esc while it runs
         if self.state == "esc_press":
             x, y = area.x + area.width // 2, area.y + area.height // 2
             win.event_simulate(type="MOUSEMOVE", value="NOTHING", x=x, y=y)
