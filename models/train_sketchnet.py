@@ -295,14 +295,15 @@ def losses(out, hm_t, kp_flag, con_t, fig_t, is_fig, hm_hi_t=None, facing_z=None
     return total, (l_hm.item(), l_con.item(), l_fig.item(), l_hi.item(), l_fac.item())
 
 
-def start_generators(work: Path, n: int, first_seed: int, mesh_p: float = 0.0):
+def start_generators(work: Path, n: int, first_seed: int, mesh_p: float = 0.0,
+                     styles: str = "default"):
     procs = []
     for i in range(n):
         seed = first_seed + i
         logf = open(work / f"gen_{seed}.log", "a")
         cmd = [sys.executable, "-m", "models.synth.generate", "--out", str(work / "shards"),
                "--split", "train", "--seed", str(seed), "--shard-size", "500", "--keep", "200",
-               "--mesh-p", str(mesh_p)]
+               "--mesh-p", str(mesh_p), "--styles", styles]
         procs.append(subprocess.Popen(cmd, cwd=str(ROOT), stdout=logf, stderr=subprocess.STDOUT,
                                       env=dict(os.environ, OMP_NUM_THREADS="1")))
     return procs
@@ -324,6 +325,8 @@ def main(argv=None):
     ap.add_argument("--gen-seed", type=int, default=100)
     ap.add_argument("--mesh-p", type=float, default=0.0, help="the generators' share of figures "
                     "drawn from the body mesh (models/synth/mesh.py)")
+    ap.add_argument("--styles", default="default", help="the generators' drawing styles "
+                    "(generate.py --styles: e.g. shaded=0.25)")
     ap.add_argument("--ckpt-min", type=float, default=5.0)
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--resume", action="store_true")
@@ -351,7 +354,7 @@ def main(argv=None):
     (work / "shards").mkdir(parents=True, exist_ok=True)
     device = torch.device(a.device)
     rng = np.random.default_rng(int(time.time()))
-    procs = start_generators(work, a.gen_workers, a.gen_seed, a.mesh_p) if a.gen_workers else []
+    procs = start_generators(work, a.gen_workers, a.gen_seed, a.mesh_p, a.styles) if a.gen_workers else []
 
     def stop(*_):
         raise KeyboardInterrupt
