@@ -88,22 +88,33 @@ def test_generator_labels_lie_on_the_drawn_figure():
     assert np.mean(near) > 0.95
 
 
-def test_shaded_style_is_lit_from_the_light_side():
-    """A value sketch's tone (``drawing.shade``) on a sphere: nothing off the figure, darker on
-    the side turned away from the light than on the side facing it."""
-    from models.synth import drawing as D
+def _sphere():
+    """A 121 px canvas with a sphere of radius 50 px: (H, W, yy, xx, inside, depth, label)."""
     H = W = 121
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
     r2 = 50.0 ** 2 - (xx - 60) ** 2 - (yy - 60) ** 2
     inside = r2 > 0
     depth = np.where(inside, np.sqrt(np.maximum(r2, 0)), -np.inf).astype(np.float32)
     label = np.where(inside, 0, -1).astype(np.int16)
+    return H, W, yy, xx, inside, depth, label
+
+
+def _light_of(seed):
+    """The light ``drawing.lambert`` draws first from ``default_rng(seed)``."""
+    probe = np.random.default_rng(seed)
+    probe.uniform(1.0, 2.5)
+    return np.array([probe.uniform(-1, 1), probe.uniform(-1.0, 0.3), probe.uniform(0.2, 1.0)])
+
+
+def test_shaded_style_is_lit_from_the_light_side():
+    """A value sketch's tone (``drawing.shade``) on a sphere: nothing off the figure, darker on
+    the side turned away from the light than on the side facing it."""
+    from models.synth import drawing as D
+    H, W, yy, xx, inside, depth, label = _sphere()
     lit_more = 0
     for seed in range(12):
         rng = np.random.default_rng(seed)
-        probe = np.random.default_rng(seed)      # the same draws: the light shade() will use
-        probe.uniform(1.0, 2.5)
-        light = np.array([probe.uniform(-1, 1), probe.uniform(-1.0, 0.3), probe.uniform(0.2, 1.0)])
+        light = _light_of(seed)
         a = D.shade(depth, label, rng)
         assert a.shape == (H, W) and a.min() >= 0 and a.max() <= 1
         ring = ~cv2.dilate(inside.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
@@ -116,9 +127,30 @@ def test_shaded_style_is_lit_from_the_light_side():
     assert lit_more >= 9
 
 
+def test_hatched_style_hatches_the_side_away_from_the_light():
+    """A pen drawing's hatching (``drawing.hatch_shading``) on a sphere: ink only on the figure,
+    more of it on the side turned away from the light than on the side facing it."""
+    from models.synth import drawing as D
+    H, W, yy, xx, inside, depth, label = _sphere()
+    darker_away = 0
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        light = _light_of(seed)
+        layer = np.zeros((H, W), np.uint8)
+        D.hatch_shading(layer, depth, label, rng, 1.0, 200, 1)
+        assert layer[~inside].max() == 0 and layer.max() > 0
+        d = light[:2] / (np.linalg.norm(light[:2]) + 1e-9)
+        side = (xx - 60) * d[0] + (yy - 60) * d[1]     # > 0: toward the light in the image
+        toward = layer[inside & (side > 15)].mean()
+        away = layer[inside & (side < -15)].mean()
+        darker_away += away > toward
+    assert darker_away >= 10
+
+
 def test_style_mix_shares():
     from models.synth.generate import STYLE_P, STYLES, style_mix
     assert style_mix("default") == STYLE_P and STYLE_P[STYLES.index("shaded")] == 0.0
+    assert STYLE_P[STYLES.index("hatched")] == 0.0 == style_mix("shaded=0.25")[STYLES.index("hatched")]
     only = style_mix("shaded")
     assert only[STYLES.index("shaded")] == 1.0 and sum(only) == 1.0
     mix = style_mix("shaded=0.25")

@@ -109,6 +109,22 @@ def edge_map(depth, label, depth_jump, seams: bool):
     return E
 
 
+def lambert(depth, mask, rng):
+    """Lambert's cosine of one random light from the front half on the figure's surface:
+    (H, W) float32 in [0, 1]. Normals from the depth map (canvas pixels, z toward the viewer)
+    after a normalised masked blur, so a mesh's per-face depth gives smooth normals."""
+    m = mask.astype(np.float32)
+    z = np.where(mask, depth, 0).astype(np.float32)
+    sig = float(rng.uniform(1.0, 2.5))
+    zb = cv2.GaussianBlur(z, (0, 0), sig) / np.maximum(cv2.GaussianBlur(m, (0, 0), sig), 1e-3)
+    gy, gx = np.gradient(zb)
+    n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.3), rng.uniform(0.2, 1.0)], np.float32)
+    light /= np.linalg.norm(light)
+    return np.clip(n @ light, 0, 1).astype(np.float32)
+
+
 def shade(depth, label, rng):
     """A value sketch's tone over the figure: (H, W) float32 darkness in [0, 1] (0 = paper).
 
@@ -122,15 +138,7 @@ def shade(depth, label, rng):
     if not mask.any():
         return np.zeros((H, W), np.float32)
     m = mask.astype(np.float32)
-    z = np.where(mask, depth, 0).astype(np.float32)
-    sig = float(rng.uniform(1.0, 2.5))
-    zb = cv2.GaussianBlur(z, (0, 0), sig) / np.maximum(cv2.GaussianBlur(m, (0, 0), sig), 1e-3)
-    gy, gx = np.gradient(zb)
-    n = np.stack([-gx, -gy, np.ones_like(gx)], -1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    light = np.array([rng.uniform(-1, 1), rng.uniform(-1.0, 0.3), rng.uniform(0.2, 1.0)], np.float32)
-    light /= np.linalg.norm(light)
-    lam = np.clip(n @ light, 0, 1)
+    lam = lambert(depth, mask, rng)
     r = rng.random()
     if r < 0.4:                      # two values: light and shadow
         cut = rng.uniform(0.2, 0.5)
@@ -304,6 +312,31 @@ def hatch(layer, mask, rng, spacing, angle, value, width=1):
         draw_polyline(tmp, pts, width, value * rng.uniform(0.6, 1.0))
     tmp[~mask] = 0
     np.maximum(layer, tmp, out=layer)
+
+
+def hatch_shading(layer, depth, label, rng, scale, value, width):
+    """A pen drawing's shading: parallel hatching where the surface turns from one random
+    light (``lambert``), cross-hatching over it in the core shadow, each set at its own
+    spacing and angle, clipped to the shadow with a ragged edge."""
+    mask = label >= 0
+    if not mask.any():
+        return
+    lam = lambert(depth, mask, rng)
+    lam = lam + _smooth_noise_2d(lam.shape, rng, 6.0 * scale, 0.06)     # hand-drawn, uneven edge
+    c1, c2 = np.sort(rng.uniform(0.15, 0.7, size=2))
+    spacing = float(rng.uniform(2.5, 6.0) * scale)
+    angle = float(rng.uniform(0, np.pi))
+    hatch(layer, mask & (lam < c2), rng, spacing, angle, value, width)
+    if rng.random() < 0.7:
+        turn = float(rng.uniform(0.5, 1.2)) * (1 if rng.random() < 0.5 else -1)
+        hatch(layer, mask & (lam < c1), rng, spacing * rng.uniform(0.8, 1.2), angle + turn, value, width)
+
+
+def _smooth_noise_2d(shape, rng, scale, amp):
+    H, W = shape
+    n = rng.normal(0, 1, size=(max(2, int(H / max(scale, 1)) + 2), max(2, int(W / max(scale, 1)) + 2)))
+    n = cv2.resize(n.astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    return (amp * n).astype(np.float32)
 
 
 def scribble(layer, mask, rng, n, value, width):

@@ -50,8 +50,11 @@ LIMB_DROP = {  # parts removed from the drawing -> joints then not drawn
     "l_leg": (("l_shin", "l_foot"), ("left_ankle", "left_toe")),
     "r_leg": (("r_shin", "r_foot"), ("right_ankle", "right_toe")),
 }
-STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy", "shaded")
-STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15, 0.0)
+# "shaded" (value sketches) and "hatched" (pen hatching) are off in the default mix, so older
+# shards stay reproducible; "shaded" is trained on with --styles shaded=p, "hatched" never: it is
+# the held-out style of the evaluation (models/README.md)
+STYLES = ("contour", "filled", "fill_only", "stick", "mannequin", "sketchy", "shaded", "hatched")
+STYLE_P = (0.38, 0.18, 0.07, 0.12, 0.10, 0.15, 0.0, 0.0)
 
 
 # view mix (front +-50 deg, side 50-130 deg either way, back 130-230 deg); "uniform": every
@@ -298,6 +301,9 @@ class Generator:
                 a = D.shade(depth, label, rng)[:, :, None]
                 img = img * (1 - a) + tone * a
                 st["value"] *= rng.uniform(0.25, 0.9)       # light construction outlines
+            if style == "hatched":      # a pen drawing shaded by hatching and cross-hatching
+                D.hatch_shading(layer, depth, label, rng, scale, st["value"] * rng.uniform(0.5, 0.9),
+                                max(1, st["width"] * rng.uniform(0.4, 0.8)))
             if style == "sketchy":
                 st["double"] = max(st["double"], 0.5)
                 st["overshoot"] = max(st["overshoot"], 4 * scale)
