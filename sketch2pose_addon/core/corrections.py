@@ -52,9 +52,10 @@ FACING_MARGIN = 0.02      # the mirrored reading wins only this much lower (char
 #                           quality: 0.014 lower, yet drawn facing the viewer)
 # the network's facing below this confidence is flagged unsure (extras.facing.unsure: the panel
 # lights Flip Facing, the command line says so). Chosen on the validation clips' drawings seen
-# from the front or the back: below 0.75 the committed network was wrong on 4 of 19, above on 0
-# of 47 (the network before it: 9 of 22 and 0 of 44; tests/bench/bench_end_to_end.py)
-FACING_UNSURE = 0.75
+# from the front or the back (e2e_val and e2e_shaded_val, 102, tests/bench/bench_end_to_end.py):
+# below 0.85 the committed network is wrong on 8 of 40, above on 0 of 62; at 0.75 three of
+# its 8 wrong readings went unflagged (models/README.md, "Facing unsure")
+FACING_UNSURE = 0.85
 AMBIGUOUS_MIN = math.sin(math.radians(15.0))  # limbs at least this far out of the screen
 LIMB_JOINTS = ("left_elbow", "left_wrist", "right_elbow", "right_wrist",
                "left_knee", "left_ankle", "right_knee", "right_ankle")
