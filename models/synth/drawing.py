@@ -128,11 +128,9 @@ def lambert(depth, mask, rng):
 def shade(depth, label, rng):
     """A value sketch's tone over the figure: (H, W) float32 darkness in [0, 1] (0 = paper).
 
-    Normals from the depth map (canvas pixels, z toward the viewer; a normalised masked blur
-    first, so a mesh's per-face depth gives smooth normals), one light from the front half,
-    Lambert's cosine cut into 2 or 3 values (light / half-tone / core shadow) or kept smooth,
-    over a local value per drawing; edges softened, marker-like streaks, sometimes a cast
-    shadow on the ground below the lowest point of the figure."""
+    The Lambert term of one light (``lambert``) cut into 2 or 3 values (light / half-tone /
+    core shadow) or kept smooth, over a local value per drawing; edges softened, marker-like
+    streaks, sometimes a cast shadow on the ground below the lowest point of the figure."""
     H, W = depth.shape
     mask = label >= 0
     if not mask.any():
