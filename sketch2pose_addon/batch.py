@@ -116,6 +116,7 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     settings.quality = args.quality.upper()
     settings.lambda_f = args.lambda_f
     settings.use_contacts = not args.no_contacts
+    settings.close_unsure_contacts = args.all_contacts
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)

@@ -1,7 +1,8 @@
 """Command line: pose SMPL-X from sketches, no Blender needed.
 
     python -m sketch2pose_addon.cli IMAGE [IMAGE ...] --out DIR [--keypoints FILE.json]
-        [--mode reprojection] [--preview] [--no-contacts] [--lambda-f X] [--quality fast|paper]
+        [--mode reprojection] [--preview] [--no-contacts | --all-contacts] [--lambda-f X]
+        [--quality fast|paper]
         [--depth JOINT=toward|away ...] [--facing toward|away|auto] [--swap arms|legs ...]
         [--touch HAND:PART ...]
 
@@ -34,6 +35,10 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
     ap.add_argument("--mode", choices=("sketch2pose", "reprojection"), default="sketch2pose",
                     help="reprojection: the plain L2 baseline of the paper")
     ap.add_argument("--no-contacts", action="store_true", help="switch off the contact terms")
+    ap.add_argument("--all-contacts", action="store_true",
+                    help="close every self-contact found in the drawing, also those the "
+                         "network is not sure of (by default they are only suggested: "
+                         "extras.contacts_suggested)")
     ap.add_argument("--lambda-f", type=float, default=10.0, help="foreshortening weight")
     ap.add_argument("--quality", choices=("fast", "paper"), default="fast",
                     help="fast: lifter start + pose prior, decimated contact mesh; paper: the "
@@ -110,6 +115,7 @@ def fit_options(args, body_path=None):
     from .core.corrections import parse_depth
     from .core.pipeline import FitOptions
     return FitOptions(mode=args.mode, lambda_f=args.lambda_f, use_contacts=not args.no_contacts,
+                      contact_sure=0.0 if getattr(args, "all_contacts", False) else None,
                       quality=args.quality, foreshortening=args.foreshortening,
                       body_path=body_path, depth=parse_depth(getattr(args, "depth", None)),
                       facing=getattr(args, "facing", None) or "auto",
@@ -204,9 +210,9 @@ def main(argv=None) -> int:
             path = run_one(image, joints_file_of(args, i), out_dir, options, args.preview,
                            stem, args)
             print(f"{image}: wrote {path}")
-            note = facing_note(path)
-            if note:
-                print(f"{image}: {note}")
+            for note in (facing_note(path), suggestions_note(path)):
+                if note:
+                    print(f"{image}: {note}")
         except InputError as exc:
             failures += 1
             msg = _one_line(exc)
@@ -228,6 +234,19 @@ def facing_note(json_path) -> str:
     return (f"facing unsure ({100 * float(facing.get('confidence') or 0.5):.0f} %, read as "
             f"{facing.get('value')}): if the figure faces {other}, run again with "
             f"--facing {other}")
+
+
+def suggestions_note(json_path) -> str:
+    """A line for a result with contacts found but not closed (``extras.contacts_suggested``)."""
+    from .core.preview import suggestion_label
+    from .core.result import contact_from_json
+    extras = json.loads(Path(json_path).read_text()).get("extras") or {}
+    found = [contact_from_json(c) for c in extras.get("contacts_suggested") or []]
+    if not found:
+        return ""
+    return (f"{len(found)} contact(s) not sure enough to close ("
+            + ", ".join(suggestion_label(c) for c in found)
+            + "): --all-contacts closes them, --touch HAND:PART puts one hand on a part")
 
 
 def _one_line(exc) -> str:

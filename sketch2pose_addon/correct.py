@@ -4,6 +4,7 @@ Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 ``sketch2pose.flip_facing``, ``sketch2pose.swap_sides(limbs="arms" | "legs")`` (the drawn arms
 or legs read with left and right exchanged), ``sketch2pose.refit``, ``sketch2pose.next_solution``,
 ``sketch2pose.release_contact(index=I)`` (fit again without one self-contact),
+``sketch2pose.accept_contact(index=I)`` (fit again with one suggested self-contact closed),
 ``sketch2pose.add_contact(hand="left", part="pelvis")`` (fit again with a hand put on a body
 part), and the
 helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the sketch),
@@ -34,6 +35,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from . import operators, preferences, scene
 from .core.errors import InputError
+from .core.result import contact_from_json, suggested_contacts
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
                                SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS,
                                own_arm)
@@ -54,14 +56,11 @@ DEPTH_ITEMS = [(j, j.replace("_", " ").title(), f"The bone that ends at the {j.r
 # ---------------------------------------------------------------------------------- reading
 def stored_result(arm):
     """The result stored on the armature, contacts included (``scene.PROP_RESULT``)."""
-    from .core.result import ContactRegion
     res = scene.result_from_prop(arm)
     if res is None:
         return None
     d = json.loads(arm[scene.PROP_RESULT])
-    res.contacts = [ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
-                                  list(c.get("regions", [])), c.get("gap_m"), c.get("touch"))
-                    for c in d.get("contacts", [])]
+    res.contacts = [contact_from_json(c) for c in d.get("contacts", [])]
     return res
 
 
@@ -87,6 +86,7 @@ def fit_options(context) -> dict:
     settings = context.scene.sketch2pose
     return dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
                 use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                contact_sure=0.0 if settings.close_unsure_contacts else None,
                 body_path=preferences.body_path(context))
 
 
@@ -450,6 +450,25 @@ class SKETCH2POSE_OT_release_contact(_CorrectionOperator, bpy.types.Operator):
         return {"index": self.index}
 
 
+class SKETCH2POSE_OT_accept_contact(_CorrectionOperator, bpy.types.Operator):
+    """Close this suggested self-contact (found in the drawing, but not sure enough to be
+    closed at once): the pose is fitted again with it, keeping the facing, the depth choices,
+    the pins and the other contacts"""
+    bl_idname = "sketch2pose.accept_contact"
+    bl_label = "Close Contact"
+    bl_options = {"REGISTER", "UNDO"}
+    call = "accept_contact"
+
+    index: IntProperty(name="Suggestion", min=0, description="The suggestion's place in the "
+                       "result's list (the Contacts box, under the closed ones, top first)")
+
+    def job_kwargs(self, context, arm):
+        n = len(suggested_contacts(stored_result(arm)))
+        if self.index >= n:
+            raise InputError(f"no suggested contact {self.index} to close: the result has {n}")
+        return {"index": self.index}
+
+
 HAND_ITEMS = [("left", "Left Hand", "The character's left hand"),
               ("right", "Right Hand", "The character's right hand")]
 PART_ITEMS = [(k, v, f"Put the hand on the {v.lower()}") for k, v in TOUCH_PARTS.items()]
@@ -641,7 +660,7 @@ class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
 CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
            SKETCH2POSE_OT_swap_sides,
            SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_release_contact,
-           SKETCH2POSE_OT_add_contact, SKETCH2POSE_OT_edit_joints,
+           SKETCH2POSE_OT_accept_contact, SKETCH2POSE_OT_add_contact, SKETCH2POSE_OT_edit_joints,
            SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)
 
 

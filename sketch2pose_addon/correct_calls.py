@@ -99,6 +99,19 @@ def release_contact(text, index, options, pins=None, progress=None, cancel=None)
     return _payload(out, options, f"Released the contact {what}", t0)
 
 
+def accept_contact(text, index, options, pins=None, progress=None, cancel=None) -> dict:
+    """Fit again with the result's suggested contact ``index`` closed
+    (``corrections.accept_contact``)."""
+    t0 = time.perf_counter()
+    options = worker.fit_options(options or {})
+    out = corrections.accept_contact(result_from_text(text), int(index), options, pins=pins,
+                                     progress=progress, cancel=cancel)
+    c = out.contacts[-1] if out.contacts else None
+    what = "-".join(c.regions or c.bones[:2]) if c is not None else "contact"
+    gap = f": {100 * c.gap_m:.1f} cm apart" if c is not None and c.gap_m is not None else ""
+    return _payload(out, options, f"Closed the contact {what}{gap}", t0)
+
+
 def add_contact(text, hand, part, options, pins=None, progress=None, cancel=None) -> dict:
     """Fit again with ``hand`` on the body part ``part`` (``corrections.add_contact``)."""
     t0 = time.perf_counter()

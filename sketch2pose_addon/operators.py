@@ -141,6 +141,7 @@ def make_request(context) -> PoseRequest:
     # the reading of lower energy, or the facing a result file recorded: worker.run_pose)
     options = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
                    use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                   contact_sure=0.0 if settings.close_unsure_contacts else None,
                    body_path=body_path, facing="auto")
     keypoints_path = bpy.path.abspath(settings.keypoints_path) if settings.keypoints_path \
         else None

@@ -3,7 +3,9 @@
 Each contact region the networks found in the sketch (``PoseResult.contacts``: its hull
 points in image pixels) is drawn on the sketch's image Empty as orange dots with a dark
 outline, joined by a thin orange outline, and labelled with the two body parts that touch and
-their final 3D gap (``right_wrist-pelvis 0.4 cm``). The checkbox in the header of the sidebar's
+their final 3D gap (``right_wrist-pelvis 0.4 cm``); a contact found but not sure enough to be
+closed (``extras.contacts_suggested``) as its grey outline, labelled ``maybe ...`` with the
+heatmap's peak in it. The checkbox in the header of the sidebar's
 *Contacts* box (``scene.sketch2pose.show_contacts``) switches it off and on.
 
 Where a pixel lies. ``scene.ensure_reference`` shows the sketch as an image Empty: in its local
@@ -29,6 +31,7 @@ from . import scene
 FILL = (1.0, 0.55, 0.0, 1.0)          # orange
 EDGE = (0.08, 0.1, 0.22, 1.0)         # dark outline
 LINE = (1.0, 0.55, 0.0, 0.8)
+SUGGESTED = (0.45, 0.45, 0.45, 0.9)    # a contact found but not closed
 DOT_RADIUS = 0.0035                    # of the sketch's larger side
 LINE_WIDTH = 0.0015
 LABEL_PX = 12
@@ -76,6 +79,18 @@ def contact_label(contact) -> str:
     return label(contact)
 
 
+def suggestion_label(contact) -> str:
+    """A suggested contact's label (``core.preview.suggestion_label``)."""
+    from .core.preview import suggestion_label as label
+    return label(contact)
+
+
+def suggested_contacts(result) -> list:
+    """The contacts the result found but did not close (``core.result.suggested_contacts``)."""
+    from .core.result import suggested_contacts as found
+    return found(result)
+
+
 def stored_result(arm):
     """The result stored on ``arm``, parsed once per change of its text (draws are often)."""
     text = arm.get(scene.PROP_RESULT)
@@ -119,15 +134,18 @@ def contact_draw_data(context):
         normal = m[:3, 2] / max(np.linalg.norm(m[:3, 2]), 1e-12)
         size = float(ref.empty_display_size) * float(np.linalg.norm(m[:3, 0]))
         out = []
-        for c in result.contacts:
+        shown = [(c, False) for c in result.contacts] + \
+            [(c, True) for c in suggested_contacts(result)]
+        for c, suggested in shown:
             pts = np.asarray(c.points, float).reshape(-1, 2)
             if not len(pts):
                 continue
             world = pixels_to_world(ref, result.image_size, pts)
             out.append({"points": world, "centre": world.mean(0), "normal": normal,
                         "radius": DOT_RADIUS * size, "line": LINE_WIDTH * size,
-                        "label": contact_label(c),
-                        "label_at": world[int(np.argmax(world @ m[:3, 0]))]})
+                        "label": suggestion_label(c) if suggested else contact_label(c),
+                        "label_at": world[int(np.argmax(world @ m[:3, 0]))],
+                        "suggested": suggested})
         return out
     except (ReferenceError, KeyError, ValueError, TypeError, AttributeError):
         return None          # an object removed or a result edited by hand: draw nothing
@@ -194,9 +212,12 @@ def draw_view():
         for c in data:
             n = c["normal"]
             pts = c["points"] + n * lift
-            parts = ((outline_triangles(pts, c["line"], n), LINE),
-                     (disc_triangles(pts, c["radius"] * 1.5, n), EDGE),
-                     (disc_triangles(pts + n * lift, c["radius"], n), FILL))
+            if c.get("suggested"):          # found, not closed: its grey outline alone
+                parts = ((outline_triangles(pts, c["line"], n), SUGGESTED),)
+            else:
+                parts = ((outline_triangles(pts, c["line"], n), LINE),
+                         (disc_triangles(pts, c["radius"] * 1.5, n), EDGE),
+                         (disc_triangles(pts + n * lift, c["radius"], n), FILL))
             for tris, colour in parts:
                 if not len(tris):
                     continue

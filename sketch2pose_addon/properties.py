@@ -73,6 +73,11 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
         name="Use Contacts",
         description="Make body parts that touch in the sketch touch in 3D (self-contacts)",
         default=True)
+    close_unsure_contacts: BoolProperty(
+        name="Close Unsure Contacts",
+        description="Also close the self-contacts the network is not sure of (otherwise they "
+                    "are only suggested in the Contacts box, each closed with one click)",
+        default=False)
     quality: EnumProperty(
         name="Quality", description="Speed of the fit",
         items=[("FAST", "Fast", "The learned lifter starts the fit and sets the foreshortening; "

@@ -91,15 +91,21 @@ class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
         arm = overlay.result_armature(context)
         result = overlay.stored_result(arm) if arm is not None else None
         contacts = result.contacts if result is not None else []
+        suggested = overlay.suggested_contacts(result) if result is not None else []
         col = self.layout.column(align=True)
         col.active = context.scene.sketch2pose.show_contacts
-        if not contacts:
+        if not contacts and not suggested:
             col.label(text="No self-contact found")
         for i, c in enumerate(contacts):
             row = col.row(align=True)
             row.label(text=overlay.contact_label(c), icon="HAND" if c.touch else "DOT")
             # one click lets a contact go that the drawing does not show (refits without it)
             row.operator("sketch2pose.release_contact", text="", icon="X").index = i
+        for i, c in enumerate(suggested):
+            row = col.row(align=True)
+            row.label(text=overlay.suggestion_label(c), icon="QUESTION")
+            # found but not sure: one click closes it (refits with it)
+            row.operator("sketch2pose.accept_contact", text="", icon="CHECKMARK").index = i
         # and one puts a hand where the drawing shows it touching (refits with it)
         touch = context.scene.sketch2pose_correct
         row = self.layout.row(align=True)
@@ -124,6 +130,9 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
         col.active = settings.mode == "SKETCH2POSE"
         col.prop(settings, "lambda_f")
         col.prop(settings, "use_contacts")
+        sub = col.column()
+        sub.active = settings.use_contacts
+        sub.prop(settings, "close_unsure_contacts")
         layout.prop(settings, "quality")
         from . import preferences
         prefs = preferences.get(context)

@@ -190,7 +190,7 @@ def test_contact_points_lie_on_the_sketch(posed):
     switched off, when the result is gone or when the sketch object is deleted, and it never
     writes to the scene."""
     from sketch2pose_addon import overlay, scene
-    from sketch2pose_addon.core.result import ContactRegion, result_to_text
+    from sketch2pose_addon.core.result import ContactRegion, contact_json, result_to_text
     arm, ref = posed.armature, posed.reference
     text = arm[scene.PROP_RESULT]
     result = scene.result_from_prop(arm)
@@ -199,12 +199,17 @@ def test_contact_points_lie_on_the_sketch(posed):
     pts = np.stack([wrist, hip, (wrist + hip) / 2 + [5.0, -3.0]])
     result.contacts = [ContactRegion(["right_wrist", "right_hip"], pts,
                                      ["right_wrist", "pelvis"], 0.004)]
+    # and one found but not closed: drawn as a suggestion, after the closed ones
+    maybe = ContactRegion(["left_knee", "left_wrist"], pts + [40.0, 0.0], confidence=0.64)
+    result.extras["contacts_suggested"] = [contact_json(maybe)]
     arm[scene.PROP_RESULT] = result_to_text(result)
     try:
         bpy.context.view_layer.update()
         before = _scene_snapshot()
         data = overlay.contact_draw_data(bpy.context)
-        assert data is not None and len(data) == 1
+        assert data is not None and len(data) == 2
+        assert [d["suggested"] for d in data] == [False, True]
+        assert data[1]["label"] == "maybe left_wrist-left_knee 64 %"
         c = data[0]
         assert c["label"] == "right_wrist-pelvis 0.4 cm"
         sc, bx, by = scene.image_similarity(result)

@@ -277,6 +277,24 @@ def test_an_unsure_facing_gets_a_line_naming_the_other_reading(tmp_path):
     assert facing_note(path) == ""
 
 
+def test_unsure_contacts_get_a_line_and_all_contacts_closes_them(tmp_path):
+    """A result with contacts found but not closed says so, naming them and the two ways to
+    close them; ``--all-contacts`` is the fit that closes every found contact."""
+    from sketch2pose_addon.cli import suggestions_note
+    path = tmp_path / "r.json"
+    maybe = {"bones": ["left_knee", "left_wrist"], "points": [[1, 2], [3, 4], [5, 1]],
+             "confidence": 0.64}
+    path.write_text(json.dumps({"extras": {"contacts_suggested": [maybe]}}))
+    assert suggestions_note(path) == (
+        "1 contact(s) not sure enough to close (maybe left_wrist-left_knee 64 %): "
+        "--all-contacts closes them, --touch HAND:PART puts one hand on a part")
+    path.write_text(json.dumps({"extras": {}}))
+    assert suggestions_note(path) == ""
+    assert cli.fit_options(cli.parse_args(["a.png", "--out", "o"])).contact_sure is None
+    assert cli.fit_options(cli.parse_args(["a.png", "--out", "o", "--all-contacts"])
+                           ).contact_sure == 0.0
+
+
 def test_touch_closes_a_hand_and_a_result_file_keeps_it(good_run, tmp_path, capsys):
     """``--touch left:head``: the result lists the artist's contact with its gap, and the result
     fed back as ``--keypoints`` fits it again; a malformed or own-arm touch is a usage error."""

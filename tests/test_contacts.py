@@ -488,6 +488,53 @@ def test_releasing_a_contact_fits_as_if_it_had_not_been_found(body):
         corrections.release_contact(pulled, 1)
 
 
+def test_an_unsure_contact_is_suggested_and_closed_in_one_click(body):
+    """A contact region whose heatmap peak is under ``contacts.SURE`` (0.6 here: the left hand
+    held 17 cm in front of the chest) is not closed: the hand stays where the drawing alone
+    puts it, and the result suggests the contact (``extras.contacts_suggested``, with its
+    peak). The suggestion lives through a result file and a depth flip; accepting it (the
+    Contacts box's check mark, one click) closes it; releasing it then lets it go for good.
+    ``contact_sure=0`` (``--all-contacts``) closes it at once."""
+    from sketch2pose_addon.core import contacts, corrections, pipeline
+    from sketch2pose_addon.core.preview import (closest_between_parts, posed_vertices,
+                                                suggestion_label)
+    from sketch2pose_addon.core.result import (result_from_text, result_to_text,
+                                               suggested_contacts)
+    assert contacts.SURE > 0.6
+    kp = keypoints_of(make_rough(body, HAND_BEFORE_CHEST))
+    hm = 0.6 * blob(kp[KEYPOINT_INDEX["left_wrist"], :2] + [0.0, 4.0], 8.0)
+
+    def gap(result):
+        v, _, labels = posed_vertices(result, body)
+        return closest_between_parts(v, labels, "left_wrist", "spine3")[0]
+
+    unsure = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(), contacts_heatmap=hm)
+    assert unsure.contacts == [] and "contacts" not in unsure.extras["energies"]
+    (s,) = suggested_contacts(unsure)
+    assert "left_wrist" in s.bones and s.confidence == pytest.approx(0.6, abs=0.01)
+    assert suggestion_label(s).startswith("maybe left_wrist") and "60 %" in suggestion_label(s)
+    assert [d.get("suggested") for d in unsure.extras["contacts_detected"]] == [True]
+    assert gap(unsure) > 0.10, gap(unsure)
+    again = result_from_text(result_to_text(unsure))
+    assert [c.bones for c in suggested_contacts(again)] == [s.bones]
+    flipped = corrections.flip_depth(again, "right_knee", pipeline.FitOptions())
+    assert flipped.contacts == [] and len(suggested_contacts(flipped)) == 1
+    closed = corrections.accept_contact(again, 0, pipeline.FitOptions())
+    (c,) = closed.contacts
+    assert suggested_contacts(closed) == [] and c.confidence == pytest.approx(s.confidence)
+    assert gap(closed) < 0.02 and c.gap_m < 0.02, (gap(closed), c.gap_m)
+    with pytest.raises(InputError, match="no suggested contact 0 to close: the result has 0"):
+        corrections.accept_contact(closed, 0)
+    released = corrections.release_contact(closed, 0, pipeline.FitOptions())
+    assert released.contacts == [] and suggested_contacts(released) == []
+    assert gap(released) > 0.10
+    every = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(contact_sure=0.0),
+                                         contacts_heatmap=hm)
+    assert len(every.contacts) == 1 and suggested_contacts(every) == []
+    assert every.contacts[0].gap_m < 0.02 and gap(every) < 0.03, (every.contacts[0].gap_m,
+                                                                  gap(every))
+
+
 def test_a_hand_put_on_a_part_is_closed_kept_through_a_flip_and_released(body):
     """The artist's own contact (the Contacts box's Touch): with no heatmap at all, the left
     hand 42 cm from the hips is closed onto them; the result lists it (``touch``), a result

@@ -435,7 +435,7 @@ def _undo_restores(before):
 
 def test_operators_are_registered(posed):
     for op in ("flip_depth", "flip_facing", "swap_sides", "refit", "next_solution",
-               "release_contact", "add_contact"):
+               "release_contact", "accept_contact", "add_contact"):
         assert getattr(bpy.ops.sketch2pose, op).poll()
     assert bpy.ops.sketch2pose.flip_depth.get_rna_type().bl_rna.properties[
         "joint"].enum_items.get("left_wrist") is not None
@@ -701,6 +701,42 @@ def test_release_contact_operator_drops_one_contact_and_undoes(posed):
         bpy.ops.sketch2pose.release_contact(index=5)
     assert _same_state(_state(_arm()), before)
     _arm()[scene.PROP_RESULT] = original           # the made-up contacts gone again
+    bpy.ops.ed.undo_push(message="contacts as fitted")
+
+
+def test_accept_contact_operator_closes_a_suggestion_and_undoes(posed):
+    """The Contacts box's check mark on a suggested contact (found, under ``contacts.SURE``):
+    the stored result has it among its contacts, closed, and no suggestion left; one undo step
+    brings the suggestion back. An index past the list is refused and changes nothing."""
+    from sketch2pose_addon import scene
+    from sketch2pose_addon.core.result import (ContactRegion, contact_json, result_from_text,
+                                               result_to_text, suggested_contacts)
+    arm = _arm()
+    original = arm[scene.PROP_RESULT]
+    result = scene.result_from_prop(arm)
+    kp = result.keypoints
+    pa, pb = kp[KEYPOINT_INDEX["right_wrist"], :2], kp[KEYPOINT_INDEX["right_hip"], :2]
+    maybe = ContactRegion(["right_wrist", "right_hip"],
+                          np.stack([pa, pb, (pa + pb) / 2 + [4.0, -3.0]]), confidence=0.6)
+    result.contacts = []
+    result.extras["contacts_suggested"] = [contact_json(maybe)]
+    arm[scene.PROP_RESULT] = result_to_text(result)
+    bpy.ops.ed.undo_push(message="one suggestion")
+    before = _state(_arm())
+    _run(bpy.ops.sketch2pose.accept_contact, index=0)
+    after = result_from_text(_arm()[scene.PROP_RESULT])
+    assert len(after.contacts) == 1 and {"right_wrist", "right_hip"} <= set(after.contacts[0].bones)
+    assert after.contacts[0].confidence == pytest.approx(0.6)
+    assert suggested_contacts(after) == []
+    assert "closed the contact" in bpy.context.window_manager.sketch2pose_job.message.lower()
+    _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
+    assert len(suggested_contacts(result_from_text(_arm()[scene.PROP_RESULT]))) == 1
+    with pytest.raises(RuntimeError, match="no suggested contact 3 to close: the result has 1"):
+        bpy.ops.sketch2pose.accept_contact(index=3)
+    assert _same_state(_state(_arm()), before)
+    _arm()[scene.PROP_RESULT] = original           # the made-up suggestion gone again
     bpy.ops.ed.undo_push(message="contacts as fitted")
 
 

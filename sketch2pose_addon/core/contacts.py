@@ -58,6 +58,16 @@ from .self_contact import SelfContactLoss, body_parts
 # contacts kept 47 / 45 / 36 %, free hands ending on the body 13 / 11 / 7 %; correct hands
 # (kept minus invented) 38 / 38 / 32, so the paper's value stays.
 THRESHOLD = 0.5
+# A found region is closed by the fit when the heatmap's peak in it reaches SURE; a region
+# under it (0.5 <= peak < SURE) is only suggested (``ContactTerms.suggested``, the result's
+# ``extras.contacts_suggested``): the artist closes it in one click
+# (``corrections.accept_contact``). Chosen on the validation clips' drawings (``e2e_val`` and
+# ``e2e_shaded_val``, tests/bench/bench_end_to_end.py, models/README.md "Sure and suggested
+# contacts"): of the hands in a found region, touching / free (over 10 cm from the body) at a
+# peak >= 0.5: 102 / 34, >= 0.6: 76 / 19, >= 0.65: 50 / 10, >= 0.7: 33 / 2, >= 0.75: 15 / 0;
+# 0.7 is the lowest that keeps the free hands the contact terms close under 2 % of the 239.
+# 0 closes every found region.
+SURE = 0.7
 PAPER_FRAME_PX = 224.0          # the paper's EFT/SPIN input resolution
 LAMBDA_3D = 0.06
 LAMBDA_2D = 1e-3
@@ -200,6 +210,14 @@ def contact_regions(heatmap: np.ndarray, threshold: float = THRESHOLD,
     return hulls
 
 
+def region_peak(heatmap: np.ndarray, hull: np.ndarray) -> float:
+    """The contact heatmap's highest value inside a region's hull."""
+    mask = np.zeros(heatmap.shape, np.uint8)
+    cv2.fillConvexPoly(mask, np.round(hull).astype(np.int32), 1)
+    vals = heatmap[mask > 0]
+    return float(np.nanmax(vals)) if vals.size else 0.0
+
+
 def _sample_bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     mx = pts[:, 0].astype(np.float32).reshape(1, -1)
     my = pts[:, 1].astype(np.float32).reshape(1, -1)
@@ -273,6 +291,7 @@ class ContactTerms:
     segments: list = field(default_factory=list)         # per region: list[BoneSegment]
     vertex_sets: list = field(default_factory=list)      # per region: contact-mesh indices
     dropped: list = field(default_factory=list)          # (ContactRegion, reason)
+    suggested: list = field(default_factory=list)        # ContactRegion: peak under ``sure``
     rough_gaps: list = field(default_factory=list)       # per kept region: rough-fit gap (m)
     hand_sets: list = field(default_factory=list)        # (hand vertices, region off its arm)
     image_size: tuple = (0, 0)                            # (W, H)
@@ -422,7 +441,7 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
                         threshold: float = THRESHOLD, margin_frac: float = 0.05,
                         end_pad_m: float = 0.02, refresh_every: int = 10,
                         inside: str = "auto", general: bool = True, touches=(),
-                        image_size=None) -> ContactTerms:
+                        image_size=None, sure: float = SURE) -> ContactTerms:
     """Contact regions of a sketch mapped onto the rough fit's body (paper Fig. 8).
 
     contact_heatmap: (H, W) float in original image pixels, or None (no contacts).
@@ -433,6 +452,9 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     goes to ``rough_gaps``. It is no evidence against a contact: on the validation clips'
     drawings true contacts (hands clasped) start up to 72 cm apart, as far as false ones
     (``tests/bench/bench_end_to_end.py``, ``contacts_detected``), so no region is dropped by it.
+
+    sure: a region the fit could close whose heatmap peak is under it is not closed but goes to
+    ``suggested`` (``SURE``; 0: every such region is closed).
 
     touches: the artist's own contacts, (hand "left" | "right", body part) pairs
     (``corrections.add_contact``): that hand's vertices closed onto the part's (SMPL-X joint
@@ -478,7 +500,8 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
     for hull in hulls:
         segs = hull_bone_segments(hull, kp, hm, margin)
         region = ContactRegion(bones=[KEYPOINT_NAMES[SKETCH_BONE_INDICES[s.bone][1]]
-                                      for s in segs], points=hull.astype(np.float64))
+                                      for s in segs], points=hull.astype(np.float64),
+                               confidence=region_peak(hm, hull))
         if not segs:
             terms.dropped.append((region, "touches no drawn bone"))
             continue
@@ -501,6 +524,9 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
         pair_ok &= ends[idx][:, None] | ends[idx][None, :]
         if not pair_ok.any():
             terms.dropped.append((region, "no hand, forearm end, shin or foot in it"))
+            continue
+        if region.confidence < sure:
+            terms.suggested.append(region)
             continue
         for s in segs:               # a hand drawn touching: its vertices, the rest off its arm
             if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand

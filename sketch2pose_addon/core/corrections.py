@@ -19,7 +19,8 @@ pointing away project to the same strokes. These are the tools to choose:
 * **alternatives**: the K lowest-energy distinct depth readings, re-solved from flipped starts
   of the most ambiguous (most foreshortened) limbs (``alternatives``).
 * **contacts**: a self-contact the network found that the drawing does not show, let go
-  (``release_contact``), or a hand put on a body part where the network missed the touch
+  (``release_contact``), one it found but was not sure enough of to close, closed
+  (``accept_contact``), or a hand put on a body part where the network missed the touch
   (``add_contact``): the result fitted afresh with the changed contacts.
 * **swap** ``"arms" | "legs"``: the drawn arms (elbows, wrists) or legs (knees, ankles, toes)
   read with the character's left and right exchanged, the torso kept (``swap_sides``): where
@@ -435,21 +436,23 @@ def check_touches(touches) -> tuple:
 
 def contact_heatmap(result) -> np.ndarray | None:
     """A heatmap with the result's contact regions found in the drawing filled (re-solving
-    keeps the contacts; the artist's own go as ``touches_of``)."""
-    if not any(not c.touch for c in result.contacts):
+    keeps the contacts; the artist's own go as ``touches_of``): the closed ones at 1, the
+    suggested ones at their own peak, so a re-solve closes and suggests the same."""
+    from .result import suggested_contacts
+    found = [(c, 1.0) for c in result.contacts if not c.touch]
+    found = [(c, float(c.confidence)) for c in suggested_contacts(result)] + found
+    if not found:
         return None
     import cv2
     w, h = result.image_size
     hm = np.zeros((int(h), int(w)), np.float32)
-    for c in result.contacts:
-        if c.touch:
-            continue
+    for c, value in found:
         pts = np.round(np.asarray(c.points, float)).astype(np.int32).reshape(-1, 1, 2)
         if len(pts) >= 3:
-            cv2.fillPoly(hm, [pts], 1.0)
+            cv2.fillPoly(hm, [pts], value)
         elif len(pts):
             for x, y in pts[:, 0]:
-                cv2.circle(hm, (int(x), int(y)), 2, 1.0, -1)
+                cv2.circle(hm, (int(x), int(y)), 2, value, -1)
     return hm if hm.max() > 0 else None
 
 
@@ -473,6 +476,20 @@ def held_depths(result, except_joints=()) -> dict:
         if abs(z[i]) >= AMBIGUOUS_MIN:
             out[b] = "toward" if z[i] > 0 else "away"
     return out
+
+
+def _keep_confidences(out, contacts) -> None:
+    """A re-solve finds its closed contacts again in ``contact_heatmap``'s filled regions
+    (peak 1): each takes back the heatmap peak of the one it came from (the nearest centre)."""
+    before = [c for c in contacts if not c.touch and len(c.points) and c.confidence is not None]
+    if not before:
+        return
+    centres = np.array([np.asarray(c.points, float).reshape(-1, 2).mean(0) for c in before])
+    for c in out.contacts:
+        if c.touch or not len(c.points):
+            continue
+        d = np.linalg.norm(centres - np.asarray(c.points, float).reshape(-1, 2).mean(0), axis=1)
+        c.confidence = before[int(np.argmin(d))].confidence
 
 
 def _carry_extras(out, ex: dict) -> None:
@@ -509,6 +526,7 @@ def resolve(result, options=None, *, keypoints=None, smplx=None, depth=None, pin
     heatmap = contact_heatmap(result) if options.use_contacts else None
     out = pose_from_keypoints(kp, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)
+    _keep_confidences(out, result.contacts)
     _carry_extras(out, ex)
     return out
 
@@ -575,6 +593,7 @@ def _fit_with_contacts(result, contacts, options, pins, progress, cancel, keypoi
     kp = result.keypoints if keypoints is None else keypoints
     out = pose_from_keypoints(kp, result.image_size, opts, contacts_heatmap=heatmap,
                               progress=progress, cancel=cancel, image_path=result.image_path)
+    _keep_confidences(out, chosen.contacts)
     _carry_extras(out, ex)
     return out
 
@@ -631,6 +650,25 @@ def release_contact(result, index: int, options=None, pins=None, progress=None, 
                                            or []) + [{"bones": list(gone.bones),
                                                       "regions": list(gone.regions)}]
     return out
+
+
+def accept_contact(result, index: int, options=None, pins=None, progress=None, cancel=None):
+    """``result`` fitted again with its suggested contact ``index`` closed (one the network
+    found but was not sure of, ``suggested_contacts``). The drawn joints, the facing, the
+    depth choices, the pins and the other contacts stay; the contact then counts as found and
+    closed (its X lets it go again)."""
+    from .result import contact_json, suggested_contacts
+    suggested = suggested_contacts(result)
+    if not 0 <= int(index) < len(suggested):
+        raise InputError(f"no suggested contact {index} to close: the result has "
+                         f"{len(suggested)}")
+    options = _result_options(result, options)
+    taken = suggested.pop(int(index))
+    ex = dict(result.extras or {})
+    ex["contacts_suggested"] = [contact_json(c) for c in suggested]
+    chosen = type(result)(**{**result.__dict__, "extras": ex})
+    return _fit_with_contacts(chosen, list(result.contacts) + [taken], options, pins, progress,
+                              cancel)
 
 
 def add_contact(result, hand: str, part: str, options=None, pins=None, progress=None,

@@ -20,7 +20,7 @@ from . import corrections
 from .errors import Cancelled, InputError
 from .final_fit import DETECTION_NOISE, FinalTerms, noise_terms, final_fit, final_params
 from .joint_names import KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
-from .result import PoseResult
+from .result import PoseResult, contact_json
 from .rough_fit import rough_fit
 
 MIN_JOINTS = 6          # fewer drawn joints do not pin down a pose
@@ -61,6 +61,9 @@ class FitOptions:
     # final_fit.DETECTION_NOISE (now 0 too) for the network's in pose_from_image
     keypoint_noise: float | None = None
     use_contacts: bool = True
+    # a found contact is closed when the heatmap's peak in it reaches this, else only
+    # suggested; None: contacts.SURE; 0: every found contact is closed
+    contact_sure: float | None = None
     quality: str = "fast"                 # "fast" | "paper"
     body_path: str | None = None          # None: the free body; or a user's SMPLX_NEUTRAL.npz
     use_parallel: bool = True
@@ -194,11 +197,12 @@ def _contact_terms(heatmap, kp, body, rough, options: FitOptions, image_size=Non
     if options.mode != "sketch2pose" or not (options.touches or (
             options.use_contacts and heatmap is not None)):
         return None
-    from .contacts import build_contact_terms
+    from .contacts import SURE, build_contact_terms
     hm = np.asarray(heatmap, np.float32) if options.use_contacts and heatmap is not None \
         else None
+    sure = SURE if options.contact_sure is None else float(options.contact_sure)
     return build_contact_terms(hm, kp, body, rough, touches=options.touches,
-                               image_size=image_size)
+                               image_size=image_size, sure=sure)
 
 
 def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None,
@@ -376,13 +380,21 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     extras["facing"] = facing
     if pins:
         extras["pinned"] = sorted(pins)
-    if contact_terms is not None and (contact_terms.regions or contact_terms.dropped):
-        # every region the contact heatmap gave: kept (with the gap the rough fit left
-        # between its parts, before the contact terms closed it) or dropped (with the reason)
+    if contact_terms is not None and contact_terms.suggested:
+        # found, but not sure enough to be closed: the artist closes one in one click
+        extras["contacts_suggested"] = [contact_json(r) for r in contact_terms.suggested]
+    if contact_terms is not None and (contact_terms.regions or contact_terms.dropped
+                                      or contact_terms.suggested):
+        # every region the contact heatmap gave, with the heatmap's peak in it: kept (with
+        # the gap the rough fit left between its parts, before the contact terms closed it),
+        # suggested (under contacts.SURE: not closed) or dropped (with the reason)
         extras["contacts_detected"] = (
-            [{"bones": list(r.bones), "kept": True, "rough_gap_m": round(g, 4)}
+            [{"bones": list(r.bones), "kept": True, "rough_gap_m": round(g, 4),
+              "confidence": r.confidence}
              for r, g in zip(contact_terms.regions, contact_terms.rough_gaps)]
-            + [{"bones": list(r.bones), "kept": False, "reason": why}
+            + [{"bones": list(r.bones), "kept": False, "suggested": True,
+                "confidence": r.confidence} for r in contact_terms.suggested]
+            + [{"bones": list(r.bones), "kept": False, "reason": why, "confidence": r.confidence}
                for r, why in contact_terms.dropped])
     out_kp = kp.copy()
     out_kp[:, 2] = np.clip(detected[:, 2], 0.0, 1.0)

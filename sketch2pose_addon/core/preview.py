@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from .joint_names import KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
+from .result import suggested_contacts
 
 PANEL = 360
 INPUT_COLOUR = (40, 40, 230)      # BGR: drawn joints (red)
@@ -18,6 +19,7 @@ FIT_COLOUR = (200, 120, 20)       # fitted skeleton (blue)
 LEFT_COLOUR = (40, 160, 40)       # character's left side bones drawn greener
 CONTACT_COLOUR = (0, 140, 255)    # contact points (orange)
 CONTACT_EDGE = (20, 30, 60)       # their outline (dark)
+SUGGESTED_COLOUR = (110, 110, 110)  # a contact found but not closed (grey outline)
 
 
 def _cv2():
@@ -108,17 +110,29 @@ def contact_label(contact) -> str:
     return text
 
 
-def draw_contact_points(panel, points_px, label=None, radius=4):
+def suggestion_label(contact) -> str:
+    """"maybe left_wrist-left_knee 64 %": a contact found but not closed (its hands' bones
+    first, at most three sketch bones) and the heatmap's peak in it."""
+    bones = sorted(contact.bones, key=lambda b: not b.endswith("_wrist"))
+    text = "maybe " + "-".join(bones[:3]) + ("..." if len(bones) > 3 else "")
+    if contact.confidence is not None:
+        text += f" {100 * float(contact.confidence):.0f} %"
+    return text
+
+
+def draw_contact_points(panel, points_px, label=None, radius=4, suggested=False):
     """One contact region over the sketch: its points as orange dots with a dark outline, its
-    outline as a thin line, and the label beside it."""
+    outline as a thin line, and the label beside it; a suggested one (found, not closed) as its
+    grey outline alone."""
     cv2 = _cv2()
     p = np.asarray(points_px, float).reshape(-1, 2)
     if not len(p):
         return panel
     q = np.round(p).astype(np.int32)
     if len(q) >= 3:
-        cv2.polylines(panel, [q.reshape(-1, 1, 2)], True, CONTACT_COLOUR, 1, cv2.LINE_AA)
-    for x, y in q:
+        cv2.polylines(panel, [q.reshape(-1, 1, 2)], True,
+                      SUGGESTED_COLOUR if suggested else CONTACT_COLOUR, 1, cv2.LINE_AA)
+    for x, y in ([] if suggested else q):
         cv2.circle(panel, (int(x), int(y)), radius + 1, CONTACT_EDGE, -1, cv2.LINE_AA)
         cv2.circle(panel, (int(x), int(y)), radius, CONTACT_COLOUR, -1, cv2.LINE_AA)
     if label:
@@ -220,6 +234,9 @@ def preview_image(result, body=None, image: np.ndarray | None = None,
     for c in result.contacts:
         draw_contact_points(panel, to_panel(np.asarray(c.points, float).reshape(-1, 2)),
                             contact_label(c), radius=3)
+    for c in suggested_contacts(result):
+        draw_contact_points(panel, to_panel(np.asarray(c.points, float).reshape(-1, 2)),
+                            suggestion_label(c), radius=3, suggested=True)
 
     v, faces, parts = posed_vertices(result, body)
     side_view = rotation_y(-np.pi / 2)

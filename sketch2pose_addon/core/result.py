@@ -27,6 +27,7 @@ class ContactRegion:
     gap_m: float | None = None     # final 3D gap between them (metres; < 0.02: touching)
     touch: list | None = None      # the artist's contact ["left" | "right", body part]
     #                                (corrections.add_contact); None: found in the drawing
+    confidence: float | None = None    # found in the drawing: the contact heatmap's peak in it
 
 
 @dataclass
@@ -79,7 +80,22 @@ def contact_json(c: ContactRegion) -> dict:
         out["gap_m"] = round(float(c.gap_m), 4)
     if c.touch:
         out["touch"] = list(c.touch)
+    if c.confidence is not None:
+        out["confidence"] = round(float(c.confidence), 3)
     return out
+
+
+def contact_from_json(c: dict) -> ContactRegion:
+    """The inverse of ``contact_json``."""
+    return ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
+                         list(c.get("regions", [])), c.get("gap_m"), c.get("touch"),
+                         c.get("confidence"))
+
+
+def suggested_contacts(result: PoseResult) -> list:
+    """The contacts the result found but did not close (``extras.contacts_suggested``: the
+    heatmap's peak in them is under ``contacts.SURE``), as ContactRegions."""
+    return [contact_from_json(c) for c in (result.extras or {}).get("contacts_suggested") or []]
 
 
 def check_smplx(smplx: dict) -> dict:
@@ -110,9 +126,7 @@ def result_from_json_dict(d: dict) -> PoseResult:
     return PoseResult(
         image_path=d["image"]["path"], image_size=(d["image"]["width"], d["image"]["height"]),
         keypoints=kp, smplx=check_smplx(d["smplx"]), joints_3d=j3,
-        contacts=[ContactRegion(c["bones"], np.asarray(c["points"], float).reshape(-1, 2),
-                                list(c.get("regions", [])), c.get("gap_m"), c.get("touch"))
-                  for c in d.get("contacts", [])],
+        contacts=[contact_from_json(c) for c in d.get("contacts", [])],
         timings_s=d.get("timings_s", {}), extras=d.get("extras", {}))
 
 

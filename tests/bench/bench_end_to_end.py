@@ -2,7 +2,7 @@
 """End to end on held-out rendered drawings with 3D truth (run by hand).
 
     PYTHONPATH=. .venv/bin/python tests/bench/bench_end_to_end.py --data models/work/e2e_test \
-        --threads 1 [--n N] [--shard k/n] [--no-contacts] [--pictures K] [--out DIR]
+        --threads 1 [--n N] [--shard k/n] [--no-contacts | --all-contacts] [--pictures K] [--out DIR]
     PYTHONPATH=. .venv/bin/python tests/bench/bench_end_to_end.py --data ... --merge
 
 The set (``models/synth/generate.py --export-dir``, ``export_testset``): whole drawings
@@ -245,7 +245,8 @@ def run(args, lab, names):
           flush=True)
     if not todo:
         return
-    flags = ["--threads", str(args.threads)] + (["--no-contacts"] if args.no_contacts else [])
+    flags = ["--threads", str(args.threads)] + (["--no-contacts"] if args.no_contacts else []) \
+        + (["--all-contacts"] if args.all_contacts else [])
     scratch = Path(tempfile.mkdtemp(prefix="bench_e2e_"))
     runner = Runner(flags, scratch)
     body = pipeline.get_body()
@@ -264,7 +265,8 @@ def run(args, lab, names):
                "style": str(lab["style"][i]), "mesh": int(lab["mesh"][i]),
                "pose_kind": str(lab["pose_kind"][i]),
                "hand_gap": [float(x) for x in lab["hand_gap"][i]],
-               "load_average": os.getloadavg()[0], "contacts_terms": not args.no_contacts}
+               "load_average": os.getloadavg()[0], "contacts_terms": not args.no_contacts,
+               "all_contacts": bool(args.all_contacts)}
         img = load_image(str(image))
         h, w = img.shape[:2]
         det = SketchNetworks.shared().detect(img)          # the network's joints, for PCK
@@ -385,7 +387,8 @@ def table(rows: list, args) -> str:
               "kept exact | mean gap exact (cm) | free hands (> 10 cm) ending in contact e2e | "
               "exact | result contacts e2e, mean (fits with any) | wall s/image e2e | CPU s e2e "
               "| wall s exact | CPU s exact | kept true contacts e2e: hand inside the body, "
-              "mean / p90 / max (cm), deeper than 2 cm |", "|" + "---|" * 13]
+              "mean / p90 / max (cm), deeper than 2 cm | suggested, not closed e2e: hands "
+              "touching / free (> 10 cm) |", "|" + "---|" * 14]
     for v, rs in groups:
         if not rs:
             continue
@@ -423,6 +426,9 @@ def table(rows: list, args) -> str:
         cells.append(f"{100 * depth.mean():.1f} / {100 * np.percentile(depth, 90):.1f} / "
                      f"{100 * depth.max():.1f}, {int((depth > 0.02).sum())}/{len(depth)}"
                      if len(depth) else "–")
+        sug = [r["hand_gap"][h] for r in rs if ok["e2e"](r)
+               for h in suggested_hands(r["e2e"])]
+        cells.append(f"{sum(g < CONTACT_M for g in sug)} / {sum(g > FREE_M for g in sug)}")
         lines.append("| " + " | ".join(cells) + " |")
     lines += gap_table(rows)
     errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS
@@ -431,6 +437,13 @@ def table(rows: list, args) -> str:
         lines += ["", f"{len(errors)} runs without a result:"]
         lines += [f"- {n} {run}: {e}" for n, run, e in errors[:20]]
     return "\n".join(lines)
+
+
+def suggested_hands(run: dict) -> list:
+    """The hands (0 left, 1 right) in a contact region the fit only suggested (heatmap peak
+    under ``contacts.SURE``), each once."""
+    return sorted({h for c in run.get("contacts_detected", []) if c.get("suggested")
+                   for h, side in enumerate(("left", "right")) if f"{side}_wrist" in c["bones"]})
 
 
 def _gross_kind(joints: list, j: int) -> str:
@@ -510,6 +523,8 @@ def main(argv=None):
                     "n processes on one --out, then --merge)")
     ap.add_argument("--merge", action="store_true", help="only the table of every shard's rows")
     ap.add_argument("--no-contacts", action="store_true", help="the CLI's --no-contacts")
+    ap.add_argument("--all-contacts", action="store_true", help="the CLI's --all-contacts "
+                    "(every found contact closed, the unsure ones too)")
     ap.add_argument("--pictures", type=int, default=0, help="pictures of the first K drawings")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_end_to_end"))
     ap.add_argument("--runs", default=",".join(RUNS), help="which runs: 'e2e,exact' (default), "

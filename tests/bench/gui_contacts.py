@@ -13,7 +13,10 @@ sidebar):
 It enables the add-on, opens the Sketch2Pose tab, poses ``S2P_SKETCH`` (default: the bundled
 hand-on-hip drawing) with the networks and waits for the result, takes the window
 (``gui_contacts_before.png``: the Contacts box lists each contact with its X, the viewport draws
-its points over the sketch), then presses the first contact's X
+its points over the sketch). If the fit only suggested a contact (found, not sure enough to be
+closed), it first takes ``gui_contacts_suggested.png`` and presses the first suggestion's check
+mark (``sketch2pose.accept_contact(index=0)``), measuring ``accept_press_s``, ``accept_s`` and
+``accept_max_gap_ms`` the same way. Then it presses the first contact's X
 (``sketch2pose.release_contact(index=0)``, ``INVOKE_DEFAULT`` in the 3D View, with undo) and
 measures ``release_press_s`` (how long the press held the main thread), ``release_s`` (press to
 the new pose in the scene) and the longest gap of a 20 ms ``bpy.app.timers`` probe in between.
@@ -117,7 +120,9 @@ class Check:
             report["contacts_before"] = [c.get("regions") or c["bones"] for c in
                                          res.get("contacts", [])]
             report["facing"] = res.get("extras", {}).get("facing")
-            if not res.get("contacts"):
+            report["suggested_before"] = [c["bones"] for c in
+                                          res.get("extras", {}).get("contacts_suggested", [])]
+            if not res.get("contacts") and not report["suggested_before"]:
                 report["error"] = "no self-contact found in the drawing: nothing to release"
                 finish(False)
                 return None
@@ -128,6 +133,29 @@ class Check:
             r3d.view_rotation = mathutils.Euler((1.5708, 0, 0)).to_quaternion()
             r3d.view_location = (0, 0, 0.15)
             r3d.view_distance = 2.6
+            self.state = "accept" if report["suggested_before"] else "before"
+            return 3.0
+        if self.state == "accept":          # a suggested contact: its check mark first
+            shot(win, area, "gui_contacts_suggested")
+            with bpy.context.temp_override(window=win, area=area, region=region):
+                self.t_press = time.perf_counter()
+                r = bpy.ops.sketch2pose.accept_contact("INVOKE_DEFAULT", True, index=0)
+                report["accept_press_s"] = round(time.perf_counter() - self.t_press, 3)
+            report["accept"] = sorted(r)
+            self.state = "accepting"
+            return 0.05
+        if self.state == "accepting":
+            if operators.current_job() is not None:
+                return 0.05
+            t_end = time.perf_counter()
+            report["accept_s"] = round(t_end - self.t_press, 2)
+            gaps = [y - x for x, y in zip(self.ticks, self.ticks[1:])
+                    if y >= self.t_press and x <= t_end]
+            report["accept_max_gap_ms"] = round(max(gaps) * 1000, 1) if gaps else None
+            report["accept_message"] = bpy.context.window_manager.sketch2pose_job.message
+            res = stored()
+            report["contacts_accepted"] = [[c.get("regions") or c["bones"], c.get("gap_m")]
+                                           for c in res.get("contacts", [])]
             self.state = "before"
             return 3.0
         if self.state == "before":
