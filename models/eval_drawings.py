@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from sketch2pose_addon.core.contacts import SURE as CONTACT_SURE  # noqa: E402
 from sketch2pose_addon.core.contacts import THRESHOLD as CONTACT_THRESHOLD  # noqa: E402
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,  # noqa: E402
@@ -199,6 +200,16 @@ def make_grid(tiles, h, cols=6):
     return np.vstack([np.hstack(rs[i:i + cols]) for i in range(0, len(rs), cols)])
 
 
+def sure_regions(prob: np.ndarray, above: np.ndarray) -> np.ndarray:
+    """The components of ``above`` (a thresholded contact map) whose peak in ``prob`` reaches
+    ``contacts.SURE``: the regions the fit closes."""
+    n, lab = cv2.connectedComponents(above.astype(np.uint8))
+    keep = np.zeros(n, bool)
+    for i in range(1, n):
+        keep[i] = prob[lab == i].max() >= CONTACT_SURE
+    return keep[lab]
+
+
 def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
     from models.train_sketchnet import contact_maps, contact_region_pr, load_folder, pck
     if n_generate:
@@ -219,12 +230,17 @@ def eval_synth(nets, val_dir: Path, n_generate: int = 0, flip: bool = True):
     # region level (figures only): see train_sketchnet.contact_region_pr
     rp, rr, _, _ = contact_region_pr(pr[isf], tgt[isf])
     rp2, rr2, _, _ = contact_region_pr(pr[isf], tgt[isf], tolerance=2)   # within 2 cells (8 px)
+    # the regions the fit closes: those whose peak reaches contacts.SURE (the rest it suggests)
+    sure = np.stack([sure_regions(c, p) for c, p in zip(cps[isf], pr[isf])]) if isf.any() \
+        else pr[isf]
+    sp, sr, _, _ = contact_region_pr(sure, tgt[isf])
     return dict(n=int(isf.sum()), n_neg=int((~isf).sum()),
                 pck10=float(ok1.sum() / tot.sum()), pck05=float(ok05.sum() / tot.sum()),
                 per_joint=dict(zip(KEYPOINT_NAMES, (ok1 / np.maximum(tot, 1)).round(3).tolist())),
                 contact_pixel_p=tp / max(float(pr.sum()), 1), contact_pixel_r=tp / max(float(tgt.sum()), 1),
                 contact_region_p=rp, contact_region_r=rr,
                 contact_region_p_2cells=rp2, contact_region_r_2cells=rr2,
+                contact_sure_region_p=sp, contact_sure_region_r=sr,
                 figure_acc=float(((figs >= 0.5) == isf).mean()))
 
 
@@ -382,7 +398,9 @@ def main(argv=None):
                   f"PCK@0.1 {m['pck10']:.3f} PCK@0.05 {m['pck05']:.3f}; contacts pixel P "
                   f"{m['contact_pixel_p']:.2f} R {m['contact_pixel_r']:.2f}, region P "
                   f"{m['contact_region_p']:.2f} R {m['contact_region_r']:.2f} (within 2 cells: P "
-                  f"{m['contact_region_p_2cells']:.2f} R {m['contact_region_r_2cells']:.2f}); "
+                  f"{m['contact_region_p_2cells']:.2f} R {m['contact_region_r_2cells']:.2f}; "
+                  f"the sure ones, which the fit closes: P {m['contact_sure_region_p']:.2f} R "
+                  f"{m['contact_sure_region_r']:.2f}); "
                   f"figure classifier accuracy {m['figure_acc']:.3f}")
             res["synthetic" if what == "keypoints" else "synthetic_contacts"] = m
         # non-figures: calib_neg_v2 (the negatives the rule was chosen on) and calib_neg_v3
