@@ -296,13 +296,13 @@ def losses(out, hm_t, kp_flag, con_t, fig_t, is_fig, hm_hi_t=None, facing_z=None
 
 
 def start_generators(work: Path, n: int, first_seed: int, mesh_p: float = 0.0,
-                     styles: str = "default"):
+                     styles: str = "default", shard_size: int = 500):
     procs = []
     for i in range(n):
         seed = first_seed + i
         logf = open(work / f"gen_{seed}.log", "a")
         cmd = [sys.executable, "-m", "models.synth.generate", "--out", str(work / "shards"),
-               "--split", "train", "--seed", str(seed), "--shard-size", "500", "--keep", "200",
+               "--split", "train", "--seed", str(seed), "--shard-size", str(shard_size), "--keep", "200",
                "--mesh-p", str(mesh_p), "--styles", styles]
         procs.append(subprocess.Popen(cmd, cwd=str(ROOT), stdout=logf, stderr=subprocess.STDOUT,
                                       env=dict(os.environ, OMP_NUM_THREADS="1")))
@@ -323,6 +323,8 @@ def main(argv=None):
     ap.add_argument("--min-pool", type=int, default=1000)
     ap.add_argument("--gen-workers", type=int, default=0)
     ap.add_argument("--gen-seed", type=int, default=100)
+    ap.add_argument("--shard-size", type=int, default=500, help="drawings per shard the "
+                    "generators write (the pool sees a shard when it is complete)")
     ap.add_argument("--mesh-p", type=float, default=0.0, help="the generators' share of figures "
                     "drawn from the body mesh (models/synth/mesh.py)")
     ap.add_argument("--styles", default="default", help="the generators' drawing styles "
@@ -346,6 +348,10 @@ def main(argv=None):
                     "--hours instead of over --steps (whichever is further along)")
     ap.add_argument("--lr-init-scale", type=float, default=1.0, help="with --init: learning-rate "
                     "factor for the weights taken from the initial checkpoint (new heads get --lr)")
+    ap.add_argument("--snapshots", type=Path, help="also write the EMA weights alone (a few MB, "
+                    "what export_onnx.py needs) to DIR/snap_sNNNNN.pt every --snapshot-min "
+                    "minutes and at the end (the device machine's $OUT)")
+    ap.add_argument("--snapshot-min", type=float, default=2.0)
     a = ap.parse_args(argv)
 
     torch.set_num_threads(a.threads)
@@ -354,7 +360,8 @@ def main(argv=None):
     (work / "shards").mkdir(parents=True, exist_ok=True)
     device = torch.device(a.device)
     rng = np.random.default_rng(int(time.time()))
-    procs = start_generators(work, a.gen_workers, a.gen_seed, a.mesh_p, a.styles) if a.gen_workers else []
+    procs = start_generators(work, a.gen_workers, a.gen_seed, a.mesh_p, a.styles,
+                             a.shard_size) if a.gen_workers else []
 
     def stop(*_):
         raise KeyboardInterrupt
@@ -399,7 +406,7 @@ def main(argv=None):
     pool.refresh()
     while pool.n < a.min_pool:
         log(f"waiting for data: {pool.n} samples in pool")
-        time.sleep(20)
+        time.sleep(5)
         pool.refresh()
 
     def save(path, extra=None):
@@ -412,8 +419,20 @@ def main(argv=None):
         torch.save(ck, tmp)
         os.replace(tmp, path)
 
+    def snapshot():
+        if a.snapshots is None:
+            return
+        a.snapshots.mkdir(parents=True, exist_ok=True)
+        path = a.snapshots / f"snap_s{step:05d}.pt"
+        torch.save(dict(ema={k: v.detach().cpu() for k, v in ema.state_dict().items()},
+                        step=step, seen=seen, width=a.width, net_h=NET_H, net_w=NET_W,
+                        init=str(a.init) if a.init else None, **arch), str(path) + ".tmp")
+        os.replace(str(path) + ".tmp", path)
+        log(f"snapshot {path}")
+
     t_start = time.time()
     t_ckpt = time.time()
+    t_snap = time.time()
     t_log = time.time()
     acc = np.zeros(6)
     n_acc = 0
@@ -491,11 +510,15 @@ def main(argv=None):
             if time.time() - t_ckpt > a.ckpt_min * 60:
                 save(last)
                 t_ckpt = time.time()
+            if time.time() - t_snap > a.snapshot_min * 60:
+                snapshot()
+                t_snap = time.time()
     except KeyboardInterrupt:
         log("interrupted")
     finally:
         save(last)
         log(f"saved {last} at step {step}")
+        snapshot()
         for p in procs:
             p.terminate()
 
