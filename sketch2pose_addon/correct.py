@@ -35,10 +35,10 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, Po
 
 from . import operators, preferences, scene
 from .core.errors import InputError
-from .core.result import contact_from_json, suggested_contacts
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
                                SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS,
                                own_arm)
+from .core.result import contact_from_json, suggested_contacts
 
 JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
