@@ -462,6 +462,18 @@ class SKETCH2POSE_OT_accept_contact(_CorrectionOperator, bpy.types.Operator):
     index: IntProperty(name="Suggestion", min=0, description="The suggestion's place in the "
                        "result's list (the Contacts box, under the closed ones, top first)")
 
+    @classmethod
+    def description(cls, context, properties):
+        """The tooltip names the whole suggestion (the box's label is cut to its width)."""
+        doc = " ".join(cls.__doc__.split())
+        try:
+            found = suggested_contacts(stored_result(operators._result_armature(context)))
+            c = found[properties.index]
+        except (AttributeError, IndexError, KeyError, TypeError, ValueError):
+            return doc
+        return (f"{doc}. Found on the sketch bones {', '.join(c.bones)}, heatmap peak "
+                f"{100 * float(c.confidence or 0.0):.0f} %")
+
     def job_kwargs(self, context, arm):
         n = len(suggested_contacts(stored_result(arm)))
         if self.index >= n:

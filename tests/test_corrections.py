@@ -723,6 +723,13 @@ def test_accept_contact_operator_closes_a_suggestion_and_undoes(posed):
     arm[scene.PROP_RESULT] = result_to_text(result)
     bpy.ops.ed.undo_push(message="one suggestion")
     before = _state(_arm())
+    from types import SimpleNamespace
+
+    from sketch2pose_addon.correct import SKETCH2POSE_OT_accept_contact as accept
+    tip = accept.description(bpy.context, SimpleNamespace(index=0))
+    assert tip.startswith("Close this suggested self-contact") and \
+        tip.endswith("sketch bones right_wrist, right_hip, heatmap peak 60 %"), tip
+    assert accept.description(bpy.context, SimpleNamespace(index=4)).startswith("Close this")
     _run(bpy.ops.sketch2pose.accept_contact, index=0)
     after = result_from_text(_arm()[scene.PROP_RESULT])
     assert len(after.contacts) == 1 and {"right_wrist", "right_hip"} <= set(after.contacts[0].bones)
