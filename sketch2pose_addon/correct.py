@@ -38,7 +38,7 @@ from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
                                SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS,
                                own_arm)
-from .core.result import contact_from_json, suggested_contacts
+from .core.result import suggested_contacts
 
 JOINTS_EDIT_NAME = "Sketch2Pose Joints"
 NOT_DRAWN_GROUP = "Not Drawn"
@@ -54,16 +54,6 @@ DEPTH_ITEMS = [(j, j.replace("_", " ").title(), f"The bone that ends at the {j.r
 
 
 # ---------------------------------------------------------------------------------- reading
-def stored_result(arm):
-    """The result stored on the armature, contacts included (``scene.PROP_RESULT``)."""
-    res = scene.result_from_prop(arm)
-    if res is None:
-        return None
-    d = json.loads(arm[scene.PROP_RESULT])
-    res.contacts = [contact_from_json(c) for c in d.get("contacts", [])]
-    return res
-
-
 def pins_of(arm) -> dict:
     """The pinned bones' rotations, as SMPL-X local axis-angle (the inverse of
     ``scene.apply_pose``: R = C^T B Q B^T C)."""
@@ -419,7 +409,7 @@ class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
     call = "refit"
 
     def job_kwargs(self, context, arm):
-        result = stored_result(arm)
+        result = scene.result_from_prop(arm)
         joints = joints_object(context)
         kp = np.asarray(result.keypoints, float)
         edited = set((result.extras or {}).get("edited_joints") or [])
@@ -444,7 +434,7 @@ class SKETCH2POSE_OT_release_contact(_CorrectionOperator, bpy.types.Operator):
                        "result's list (the Contacts box, top first)")
 
     def job_kwargs(self, context, arm):
-        n = len(stored_result(arm).contacts)
+        n = len(scene.result_from_prop(arm).contacts)
         if self.index >= n:
             raise InputError(f"no contact {self.index} to release: the result has {n}")
         return {"index": self.index}
@@ -467,15 +457,15 @@ class SKETCH2POSE_OT_accept_contact(_CorrectionOperator, bpy.types.Operator):
         """The tooltip names the whole suggestion (the box's label is cut to its width)."""
         doc = " ".join(cls.__doc__.split())
         try:
-            found = suggested_contacts(stored_result(operators._result_armature(context)))
-            c = found[properties.index]
+            arm = operators._result_armature(context)
+            c = suggested_contacts(scene.result_from_prop(arm))[properties.index]
         except (AttributeError, IndexError, KeyError, TypeError, ValueError):
             return doc
         return (f"{doc}. Found on the sketch bones {', '.join(c.bones)}, heatmap peak "
                 f"{100 * float(c.confidence or 0.0):.0f} %")
 
     def job_kwargs(self, context, arm):
-        n = len(suggested_contacts(stored_result(arm)))
+        n = len(suggested_contacts(scene.result_from_prop(arm)))
         if self.index >= n:
             raise InputError(f"no suggested contact {self.index} to close: the result has {n}")
         return {"index": self.index}
@@ -526,7 +516,7 @@ class SKETCH2POSE_OT_edit_joints(operators._ResultOperator, bpy.types.Operator):
 
     def execute(self, context):
         correct = context.scene.sketch2pose_correct
-        result = stored_result(operators._result_armature(context))
+        result = scene.result_from_prop(operators._result_armature(context))
         if context.mode != "OBJECT":
             bpy.ops.object.mode_set(mode="OBJECT")
         obj = ensure_joints_edit(context, result, joints_object(context))

@@ -15,7 +15,7 @@ import numpy as np
 from . import worker
 from .core import corrections
 from .core.joint_names import SKETCH_BONES, TOUCH_PARTS, mirror_name
-from .core.result import result_from_text, result_to_text
+from .core.result import result_from_text, result_to_text, suggested_contacts
 
 TOWARD = {"toward": "toward the viewer", "away": "away from the viewer"}
 PARTS = {"elbow": "upper arm", "wrist": "forearm", "knee": "thigh", "ankle": "shin",
@@ -104,9 +104,12 @@ def accept_contact(text, index, options, pins=None, progress=None, cancel=None) 
     (``corrections.accept_contact``)."""
     t0 = time.perf_counter()
     options = worker.fit_options(options or {})
-    out = corrections.accept_contact(result_from_text(text), int(index), options, pins=pins,
+    result = result_from_text(text)
+    out = corrections.accept_contact(result, int(index), options, pins=pins,
                                      progress=progress, cancel=cancel)
-    c = out.contacts[-1] if out.contacts else None
+    # the closed contact keeps the heatmap peak it was suggested with
+    peak = suggested_contacts(result)[int(index)].confidence
+    c = next((c for c in out.contacts if not c.touch and c.confidence == peak), None)
     what = "-".join(c.regions or c.bones[:2]) if c is not None else "contact"
     gap = f": {100 * c.gap_m:.1f} cm apart" if c is not None and c.gap_m is not None else ""
     return _payload(out, options, f"Closed the contact {what}{gap}", t0)

@@ -86,6 +86,26 @@ class Check:
         self.ticks.append(time.perf_counter())
         return PROBE_S
 
+    def press(self, name, op, **kw):
+        """Press ``op`` in the 3D View as its button does: ``<name>_press_s`` is how long the
+        press held the main thread, ``<name>`` what the operator returned."""
+        win, area, region = view3d()
+        with bpy.context.temp_override(window=win, area=area, region=region):
+            self.t_press = time.perf_counter()
+            r = op("INVOKE_DEFAULT", True, **kw)
+            report[f"{name}_press_s"] = round(time.perf_counter() - self.t_press, 3)
+        report[name] = sorted(r)
+
+    def landed(self, name, gap_key, message_key):
+        """The pressed job's pose is in the scene: ``<name>_s`` from the press, the longest
+        probe gap in between and the panel's message."""
+        t_end = time.perf_counter()
+        report[f"{name}_s"] = round(t_end - self.t_press, 2)
+        gaps = [y - x for x, y in zip(self.ticks, self.ticks[1:])
+                if y >= self.t_press and x <= t_end]
+        report[gap_key] = round(max(gaps) * 1000, 1) if gaps else None
+        report[message_key] = bpy.context.window_manager.sketch2pose_job.message
+
     def step(self):
         try:
             return self._step()
@@ -137,22 +157,13 @@ class Check:
             return 3.0
         if self.state == "accept":          # a suggested contact: its check mark first
             shot(win, area, "gui_contacts_suggested")
-            with bpy.context.temp_override(window=win, area=area, region=region):
-                self.t_press = time.perf_counter()
-                r = bpy.ops.sketch2pose.accept_contact("INVOKE_DEFAULT", True, index=0)
-                report["accept_press_s"] = round(time.perf_counter() - self.t_press, 3)
-            report["accept"] = sorted(r)
+            self.press("accept", bpy.ops.sketch2pose.accept_contact, index=0)
             self.state = "accepting"
             return 0.05
         if self.state == "accepting":
             if operators.current_job() is not None:
                 return 0.05
-            t_end = time.perf_counter()
-            report["accept_s"] = round(t_end - self.t_press, 2)
-            gaps = [y - x for x, y in zip(self.ticks, self.ticks[1:])
-                    if y >= self.t_press and x <= t_end]
-            report["accept_max_gap_ms"] = round(max(gaps) * 1000, 1) if gaps else None
-            report["accept_message"] = bpy.context.window_manager.sketch2pose_job.message
+            self.landed("accept", "accept_max_gap_ms", "accept_message")
             res = stored()
             report["contacts_accepted"] = [[c.get("regions") or c["bones"], c.get("gap_m")]
                                            for c in res.get("contacts", [])]
@@ -162,22 +173,13 @@ class Check:
             shot(win, area, "gui_contacts_before")
             bpy.ops.ed.undo_push(message="before release")
             self.before = stored()
-            with bpy.context.temp_override(window=win, area=area, region=region):
-                self.t_press = time.perf_counter()
-                r = bpy.ops.sketch2pose.release_contact("INVOKE_DEFAULT", True, index=0)
-                report["release_press_s"] = round(time.perf_counter() - self.t_press, 3)
-            report["release"] = sorted(r)
+            self.press("release", bpy.ops.sketch2pose.release_contact, index=0)
             self.state = "releasing"
             return 0.05
         if self.state == "releasing":
             if operators.current_job() is not None:
                 return 0.05
-            t_end = time.perf_counter()
-            report["release_s"] = round(t_end - self.t_press, 2)
-            gaps = [y - x for x, y in zip(self.ticks, self.ticks[1:])
-                    if y >= self.t_press and x <= t_end]
-            report["max_gap_ms"] = round(max(gaps) * 1000, 1) if gaps else None
-            report["message"] = bpy.context.window_manager.sketch2pose_job.message
+            self.landed("release", "max_gap_ms", "message")
             self.after = stored()
             report["contacts_after"] = [c.get("regions") or c["bones"] for c in
                                         self.after.get("contacts", [])]
