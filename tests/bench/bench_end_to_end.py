@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import tempfile
 import time
@@ -246,7 +247,7 @@ def run(args, lab, names):
     if not todo:
         return
     flags = ["--threads", str(args.threads)] + (["--no-contacts"] if args.no_contacts else []) \
-        + (["--all-contacts"] if args.all_contacts else [])
+        + (["--all-contacts"] if args.all_contacts else []) + shlex.split(args.cli)
     scratch = Path(tempfile.mkdtemp(prefix="bench_e2e_"))
     runner = Runner(flags, scratch)
     body = pipeline.get_body()
@@ -525,6 +526,8 @@ def main(argv=None):
     ap.add_argument("--no-contacts", action="store_true", help="the CLI's --no-contacts")
     ap.add_argument("--all-contacts", action="store_true", help="the CLI's --all-contacts "
                     "(every found contact closed, the unsure ones too)")
+    ap.add_argument("--cli", default="", help="more command-line flags for both runs, "
+                    "e.g. '--lambda-f 5'")
     ap.add_argument("--pictures", type=int, default=0, help="pictures of the first K drawings")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench_end_to_end"))
     ap.add_argument("--runs", default=",".join(RUNS), help="which runs: 'e2e,exact' (default), "
