@@ -34,7 +34,9 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                          "(once for all images, or once per image in order)")
     ap.add_argument("--mode", choices=("sketch2pose", "reprojection"), default="sketch2pose",
                     help="reprojection: the plain L2 baseline of the paper")
-    ap.add_argument("--no-contacts", action="store_true", help="switch off the contact terms")
+    ap.add_argument("--no-contacts", action="store_true",
+                    help="switch off the contact terms (and the push-out that keeps the hands "
+                         "out of the body)")
     ap.add_argument("--all-contacts", action="store_true",
                     help="close every self-contact found in the drawing, also those the "
                          "network is not sure of (by default they are only suggested: "

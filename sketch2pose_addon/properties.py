@@ -71,7 +71,8 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
         default=10.0, min=0.0, soft_max=50.0)
     use_contacts: BoolProperty(
         name="Use Contacts",
-        description="Make body parts that touch in the sketch touch in 3D (self-contacts)",
+        description="Make body parts that touch in the sketch touch in 3D (self-contacts), "
+                    "and keep the hands out of the body",
         default=True)
     close_unsure_contacts: BoolProperty(
         name="Close Unsure Contacts",

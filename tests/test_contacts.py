@@ -406,6 +406,88 @@ def test_push_resolves_interpenetration(body):
     assert n0 > 100 and n1 < 0.4 * n0
 
 
+def _inside_count(body, vertices, parts=(18, 20)):
+    """Exact count (winding numbers) of the left forearm's and hand's vertices inside the body,
+    each offset 1 mm along its normal as the terms test them."""
+    labels = body_parts(body.lbs_weights[body.contact_vertices].numpy())
+    idx = np.flatnonzero(np.isin(labels, parts))
+    v = vertices.detach().reshape(-1, 3)
+    n = vertex_normals(v[None], body.contact_faces)[0]
+    pts = (v[idx] + INSIDE_OFFSET * n[idx]).numpy()
+    return int(inside_mask(v.numpy(), body.contact_faces.numpy(), pts, "winding").sum())
+
+
+def test_hand_push_out_pushes_only_forearms_and_hands(body):
+    """``HandPushOut``: L_P alone, searched only between the forearms / hands and the rest of
+    the body. The hand through the belly is seen and pushed out; the rest pose has nothing
+    inside; every candidate pair has a forearm or hand vertex on one side."""
+    from sketch2pose_addon.core.self_contact import PUSH_OUT_PARTS, HandPushOut
+    push = HandPushOut.for_body(body)
+    with torch.no_grad():
+        rest, _ = body.contact_forward(torch.zeros(1, 3), torch.zeros(1, 63))
+    assert not push.hands_inside(rest[0]) and float(push.push(rest)) == 0.0
+    bp = body_pose(HAND_IN_TORSO).requires_grad_(True)
+    with torch.no_grad():
+        v0, _ = body.contact_forward(torch.zeros(1, 3), bp)
+    push.reset()
+    assert push.hands_inside(v0[0])
+    st = push._refresh(v0[0])
+    labels = body_parts(body.lbs_weights[body.contact_vertices].numpy())
+    ends = np.isin(labels, PUSH_OUT_PARTS)
+    assert len(st["cand"]) and (ends[st["cand"].numpy()] | ends[st["nbr"][:, 0].numpy()]).all()
+    n0 = _inside_count(body, v0[0])
+    opt = torch.optim.Adam([bp], lr=0.02)
+    push.reset()
+    for _ in range(20):
+        opt.zero_grad()
+        v, _ = body.contact_forward(torch.zeros(1, 3), bp)
+        push.push(v).backward()
+        opt.step()
+    with torch.no_grad():
+        v1, _ = body.contact_forward(torch.zeros(1, 3), bp)
+    assert n0 > 100 and _inside_count(body, v1[0]) < 0.4 * n0
+
+
+def test_a_hand_the_fit_leaves_inside_the_body_is_pushed_out(body):
+    """A fit that closes no contact has no push-out, so a hand drawn over the belly can end
+    inside it (here: a re-solve from a pose with the left hand 4-5 cm into the belly, its own
+    joints as the drawing). With contacts on (the default) the fit runs again with the hands'
+    push-out: the hand comes out, the joints still follow the drawing, and the result's
+    energies say so. A fit that leaves no hand inside is the fit without the push-out."""
+    from sketch2pose_addon.core import pipeline
+    pose = dict(HAND_IN_TORSO, left_elbow=[0.6 * x for x in HAND_IN_TORSO["left_elbow"]])
+    rough = make_rough(body, pose)
+    kp = keypoints_of(rough)
+    warm = {"global_orient": np.zeros(3), "body_pose": body_pose(pose)[0].numpy(),
+            "camera": (rough.scale, np.zeros(2))}
+
+    def inside(result):
+        p = {k: torch.as_tensor(np.asarray(result.smplx[k], np.float32)).reshape(1, -1)
+             for k in ("global_orient", "body_pose")}
+        with torch.no_grad():
+            v, _ = body.contact_forward(p["global_orient"], p["body_pose"])
+        return _inside_count(body, v[0])
+
+    def drawing_error(result):
+        cam = result.extras["camera"]
+        s, (cx, cy) = cam["metres_per_pixel"], cam["origin_px"]
+        j = result.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
+        px = np.stack([cx + j[:, 0] / s, cy - j[:, 1] / s], 1)
+        return float(np.linalg.norm(px - kp[:, :2], axis=1).mean())
+
+    sunk = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(
+        warm_start=warm, use_contacts=False))
+    out = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(warm_start=warm))
+    assert "push_out" not in sunk.extras["energies"] and "push_out" in out.extras["energies"]
+    assert inside(sunk) > 100 and inside(out) < 0.25 * inside(sunk), (inside(sunk), inside(out))
+    assert drawing_error(out) < drawing_error(sunk) + 3.0, (drawing_error(sunk),
+                                                            drawing_error(out))
+    free = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions(use_contacts=False))
+    cold = pipeline.pose_from_keypoints(kp, (W, H), pipeline.FitOptions())
+    assert inside(cold) == 0 and "push_out" not in cold.extras["energies"]
+    np.testing.assert_allclose(cold.smplx["body_pose"], free.smplx["body_pose"], atol=1e-5)
+
+
 def test_body_parts_labels(body):
     parts = body_parts(body.lbs_weights[body.contact_vertices].numpy())
     assert parts.min() >= 0 and parts.max() <= 21

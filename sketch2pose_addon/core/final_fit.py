@@ -18,6 +18,7 @@ from .foreshortening import (HEAD_BONES, TORSO_BONES, shown_foreshortening,
 from .losses import (angle_prior, bone_vectors, depth_angle_loss, foreshortening_loss,
                      parallel_loss, parallel_weights, regularity_loss, regularity_targets,
                      drawn_bones, BONE_CHILDREN, BONE_PARENTS)
+from .contacts import LAMBDA_3D
 from .joint_names import KEYPOINT_SMPLX_INDICES
 from .lbs import batch_rodrigues, forward_kinematics
 from .rough_fit import N_BODY, RoughFit, body_joints, smplx_params
@@ -135,11 +136,14 @@ def posed_mesh(body, go, bp, transl, fast: bool, skin: ContactSkin | None = None
 
 def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None, prior=None,
               contacts=None, iterations: int = 60, lr: float = 0.02, fast: bool = True,
-              progress=None, cancel=None, start=None, extra_energy=None, bone_mask=None):
+              progress=None, cancel=None, start=None, extra_energy=None, bone_mask=None,
+              push_out=None):
     """Optimise Eq. 4 from the rough fit. Returns (global_orient (1,3), body_pose (1,63), info).
 
     contacts: a ``contacts.ContactTerms`` (``loss_3d(vertices)``, ``loss_2d(joints, to_pixels)``,
     ``empty``) or None.
+    push_out: a ``self_contact.HandPushOut`` for a fit whose contacts close nothing: its L_P
+    (weighted lambda_3D, as in E_cont3D) keeps the forearms and hands out of the body.
     start: a pose module (``DirectPose``-like: ``forward() -> (go, bp)``) to start from instead
     of the rough fit; extra_energy: ``f(go, bp, joints (B, 22, 3)) -> (B,)`` added to Eq. 4
     (the artist's corrections, ``corrections.py``); bone_mask (17,) bool: False drops a bone
@@ -182,6 +186,7 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
         keep = torch.as_tensor(c >= np.cos(np.radians(terms.regularity_gate_deg)))
         pairs, signs = pairs[keep], signs[keep]
     use_contacts = terms.contacts and contacts is not None and not contacts.empty
+    use_push = terms.contacts and push_out is not None and not use_contacts
 
     pose_model = rough.pose_model
     if terms.start == "lifter" and lifter_pose is not None and hasattr(pose_model, "body_pose"):
@@ -196,11 +201,11 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
     opt = torch.optim.Adam(pose_model.parameters(), lr=1e-4 if lifter_mode else lr)
     transl = rough.params["transl"]
 
-    skin = ContactSkin(body) if use_contacts and fast else None
+    skin = ContactSkin(body) if (use_contacts or use_push) and fast else None
 
     def energy():
         go, bp = pose_model()
-        if use_contacts:
+        if use_contacts or use_push:
             verts, j55 = posed_mesh(body, go, bp, transl, fast, skin)
             j = j55[:, :22]
         else:
@@ -222,6 +227,9 @@ def final_fit(keypoints, body, rough: RoughFit, terms: FinalTerms | None = None,
             parts["naturalness"] = terms.prior_weight * 1e-3 * ep
         if use_contacts:
             parts["contacts"] = contacts.loss(verts, j55, rough.to_pixels)
+        if use_push:
+            mesh = verts if fast else verts[:, body.contact_vertices]
+            parts["push_out"] = LAMBDA_3D * push_out.push(mesh)
         if extra_energy is not None:
             parts["corrections"] = extra_energy(go, bp, j)
         total = sum(parts.values()) if parts else None

@@ -6,6 +6,7 @@ between iterations; raises ``errors.Cancelled``). Bad input raises ``errors.Inpu
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -335,23 +336,41 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
             terms.foreshortening_transform = terms.subtract_min = False
             if warm_reading:                   # the mirrored reading starts where it is
                 terms.start = "rough"
-        start, extra = None, None
         # depth signs to hold: the artist's choices, and on a re-solve the bones it keeps
         hold = {**((warm or {}).get("keep_depth") or {}), **options.depth}
-        if hold or pins or warm_reading:
+        extra = corrections.depth_energy(hold) if hold else None
+
+        def fit_start():
+            if not (hold or pins or warm_reading):
+                return None
             lifter_pose = rough.extras.get("lifter_pose")
             go0, bp0 = (lifter_pose if terms.start == "lifter" and lifter_pose is not None
                         else (rough.params["global_orient"], rough.params["body_pose"]))
             go0, bp0 = corrections.apply_depth_start(body, go0, bp0, options.depth)
-            start = corrections.PinnedPose(go0, bp0, pins)
-            if hold:
-                extra = corrections.depth_energy(hold)
-        go, bp, fit_info = final_fit(kp, body, rough, terms, prior=prior,
-                                     contacts=contact_terms, iterations=n_final,
-                                     fast=fast_mesh, progress=stage("final fit", 0.65, 1.0),
-                                     cancel=cancel, start=start, extra_energy=extra,
-                                     bone_mask=corrections.pinned_bone_mask(pins)
-                                     if pins else None)
+            return corrections.PinnedPose(go0, bp0, pins)
+
+        closes = contact_terms is not None and not contact_terms.empty
+        push = terms.contacts and not closes
+        if push:                 # the fit may run again from the same rough fit
+            rough_pose_model = copy.deepcopy(rough.pose_model)
+        fit = functools.partial(final_fit, kp, body, rough, terms, prior=prior,
+                                contacts=contact_terms, iterations=n_final, fast=fast_mesh,
+                                cancel=cancel, extra_energy=extra,
+                                bone_mask=corrections.pinned_bone_mask(pins) if pins else None)
+        go, bp, fit_info = fit(start=fit_start(), progress=stage("final fit", 0.65, 0.95))
+        if push:
+            # no contact is closed, so nothing keeps a hand out of the body: where one ends
+            # inside it, the same fit again with the hands' push-out (on the validation
+            # drawings 22 % of the fits; hands deeper than 2 cm 35 -> 3 of 112 on the body,
+            # bone error and false contacts unchanged: models/README.md)
+            from .self_contact import HandPushOut
+            push_out = HandPushOut.for_body(body)
+            with torch.no_grad():
+                v, _ = body.contact_forward(go, bp, transl=rough.params["transl"])
+            if push_out.hands_inside(v[0]):
+                rough.pose_model = rough_pose_model
+                go, bp, fit_info = fit(start=fit_start(), push_out=push_out,
+                                       progress=stage("hands out of the body", 0.95, 1.0))
         info.update(fit_info)
     params, scale, center = final_params(body, go, bp, kp, rough)
     with torch.no_grad():

@@ -38,6 +38,10 @@ Deviations, for speed (the paper spends 90 % of 90 s on a GPU in winding numbers
   agreement and speed of the three.
 - Müller's filtering of the template's own self-intersections is not needed: the free body's
   rest, arms-down and sitting poses have no inside vertex.
+
+``HandPushOut`` is L_P alone between the forearms / hands and the rest of the body: the fit
+runs it where no contact is closed and a hand would otherwise end inside the body
+(``pipeline.pose_from_keypoints``).
 """
 from __future__ import annotations
 
@@ -429,16 +433,22 @@ class SelfContactLoss:
     def __call__(self, vertices: torch.Tensor) -> dict:
         return self.loss(vertices)
 
-    def loss(self, vertices: torch.Tensor) -> dict:
-        """Terms summed over the batch: contact_set (L_C~), pull (L_C), push (L_P),
-        align (L_A) and their sum ``total`` (unweighted: the caller applies lambda_3D); also
-        ``closing`` (the regions' squared gaps, as ``closing``; not in ``total``)."""
+    def _step(self, vertices: torch.Tensor) -> torch.Tensor:
+        """One optimisation step's bookkeeping: (Vc, 3) -> (1, Vc, 3), the candidate sets
+        refreshed every ``refresh_every`` steps (or for a new batch size)."""
         if vertices.dim() == 2:
             vertices = vertices[None]
         if self._state is None or self.step % self.refresh_every == 0 \
                 or len(self._state) != len(vertices):
             self._state = [self._refresh(v) for v in vertices]
         self.step += 1
+        return vertices
+
+    def loss(self, vertices: torch.Tensor) -> dict:
+        """Terms summed over the batch: contact_set (L_C~), pull (L_C), push (L_P),
+        align (L_A) and their sum ``total`` (unweighted: the caller applies lambda_3D); also
+        ``closing`` (the regions' squared gaps, as ``closing``; not in ``total``)."""
+        vertices = self._step(vertices)
         zero = vertices.sum() * 0.0
         terms = {k: zero for k in ("contact_set", "pull", "push", "align", "closing")}
         for v, st in zip(vertices, self._state):
@@ -547,3 +557,50 @@ class SelfContactLoss:
             incontact[cand.numpy()] = (dmin < T_EUCL).numpy()
             inside[cand.numpy()] = st["inside"].numpy()
         return {"in_contact": incontact, "inside": inside}
+
+
+# ----------------------------------------------------------------------------- the hands' push-out
+PUSH_OUT_PARTS = (18, 19, 20, 21)   # SMPL-X left/right elbow (the forearm's skin), wrist (hand)
+
+
+class HandPushOut(SelfContactLoss):
+    """Müller's push term L_P alone, for the forearms and hands: it keeps a hand out of the
+    body in a fit that closes no contact (a hand that touches the body without a contact term
+    has no push-out and sinks in). Candidates are searched only between those parts and the
+    rest of the body; ``push(vertices)`` is L_P over them, ``hands_inside(vertices)`` the exact
+    test (ray parity) of whether any of them lies inside the body."""
+
+    @classmethod
+    def for_body(cls, body, parts=PUSH_OUT_PARTS, **kw) -> "HandPushOut":
+        far = body.contact_geodesic_far
+        far = far.numpy() if isinstance(far, torch.Tensor) else np.asarray(far)
+        labels = body_parts(body.lbs_weights[body.contact_vertices].numpy())
+        loss = cls(body.contact_faces.numpy(), far, body.contact_mask.numpy(), (), parts=labels,
+                   **kw)
+        present = np.unique(labels[loss._ok])
+        keep = [n for n, (a, b, _) in enumerate(loss.part_pairs)
+                if present[a] in parts or present[b] in parts]
+        loss.part_pairs = [loss.part_pairs[n] for n in keep]
+        loss._pair_a, loss._pair_b = loss._pair_a[keep], loss._pair_b[keep]
+        return loss
+
+    def push(self, vertices: torch.Tensor) -> torch.Tensor:
+        """L_P over the forearm and hand candidates of posed contact meshes (B, Vc, 3) or
+        (Vc, 3), summed over the batch (unweighted: the caller applies lambda_3D)."""
+        vertices = self._step(vertices)
+        total = vertices.sum() * 0.0
+        for v, st in zip(vertices, self._state):
+            cand, nbr, inside = st["cand"], st["nbr"], st["inside"]
+            if len(cand) == 0:
+                continue
+            sub = v[st["gather"]]
+            c, k = nbr.shape
+            fg = (sub[:c, None] - sub[c:].view(c, k, 3)).norm(dim=-1).min(1).values
+            total = total + BETA1 * (torch.tanh(fg / BETA2) ** 2 * inside).sum()
+        return total
+
+    def hands_inside(self, vertices: torch.Tensor) -> bool:
+        """Whether a forearm or hand vertex of one posed contact mesh (Vc, 3) lies inside the
+        body (exact inside test; the optimisation state is left alone)."""
+        st = self._refresh(vertices.detach().reshape(-1, 3), method="rays")
+        return bool(len(st["cand"]) and st["inside"].any())
