@@ -360,9 +360,9 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
         go, bp, fit_info = fit(start=fit_start(), progress=stage("final fit", 0.65, 0.95))
         if push:
             # no contact is closed, so nothing keeps a hand out of the body: where one ends
-            # inside it, the same fit again with the hands' push-out (on the validation
-            # drawings 22 % of the fits; hands deeper than 2 cm 35 -> 3 of 112 on the body,
-            # bone error and false contacts unchanged: models/README.md)
+            # inside it, the same fit again with the hands' push-out (22 % of the validation
+            # fits; held out, kept contacts deeper than 2 cm 14 of 54 -> 3 of 53, bone error
+            # +0.03 deg, false contacts as before: models/README.md)
             from .self_contact import HandPushOut
             push_out = HandPushOut.for_body(body)
             with torch.no_grad():
