@@ -572,14 +572,11 @@ class HandPushOut(SelfContactLoss):
 
     @classmethod
     def for_body(cls, body, parts=PUSH_OUT_PARTS, **kw) -> "HandPushOut":
-        far = body.contact_geodesic_far
-        far = far.numpy() if isinstance(far, torch.Tensor) else np.asarray(far)
+        loss = super().for_body(body, **kw)
         labels = body_parts(body.lbs_weights[body.contact_vertices].numpy())
-        loss = cls(body.contact_faces.numpy(), far, body.contact_mask.numpy(), (), parts=labels,
-                   **kw)
-        present = np.unique(labels[loss._ok])
+        label_of = [labels[g[0]] for g in loss.parts]     # the part of each searched group
         keep = [n for n, (a, b, _) in enumerate(loss.part_pairs)
-                if present[a] in parts or present[b] in parts]
+                if label_of[a] in parts or label_of[b] in parts]
         loss.part_pairs = [loss.part_pairs[n] for n in keep]
         loss._pair_a, loss._pair_b = loss._pair_a[keep], loss._pair_b[keep]
         return loss
