@@ -103,7 +103,8 @@ def check(joined: Path, path_a: Path, path_b: Path, weight_b: float) -> float:
     import onnxruntime as ort
     sess = [ort.InferenceSession(str(p), providers=["CPUExecutionProvider"])
             for p in (joined, path_a, path_b)]
-    x = np.random.default_rng(0).random((2, 1, 160, 128), dtype=np.float32)
+    h, w = sess[0].get_inputs()[0].shape[2:]
+    x = np.random.default_rng(0).random((2, 1, h, w), dtype=np.float32)
     j, ra, rb = [dict(zip(OUTPUTS, s.run(None, {"image": x}))) for s in sess]
     err = 0.0
     for k in OUTPUTS:

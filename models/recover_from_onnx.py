@@ -57,6 +57,13 @@ def following_bn(net: nn.Module, conv_name: str):
     return None
 
 
+def input_size(onnx_path: Path) -> tuple:
+    """(rows, cols) of the file's input image."""
+    import onnx
+    dims = onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim
+    return int(dims[2].dim_value), int(dims[3].dim_value)
+
+
 def recover(onnx_path: Path, contact_refiner: bool = True, h: int = 160, w: int = 128) -> SketchNet:
     """SketchNet with the file's weights, with the 1/2-resolution heatmap head when the file's
     heatmaps are at 1/2 resolution and the facing head when it has a ``facing`` output."""
@@ -132,9 +139,10 @@ def main(argv=None):
     ap.add_argument("--step", type=int, default=19500, help="training step the ONNX file was exported at")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    net = recover(a.onnx)
+    h, w = input_size(a.onnx)
+    net = recover(a.onnx, h=h, w=w)
     rng = np.random.default_rng(0)
-    x = rng.random((4, 1, 160, 128), dtype=np.float32)
+    x = rng.random((4, 1, h, w), dtype=np.float32)
     x[2:] = (x[2:] > 0.93).astype(np.float32)            # sparse ink-like inputs
     err = check_against_onnx(net, a.onnx, x)
     print(f"recovered {a.onnx.name}: max abs diff torch vs onnxruntime {err:.2e}")
@@ -142,7 +150,7 @@ def main(argv=None):
         raise SystemExit("recovered network does not reproduce the ONNX outputs")
     a.out.parent.mkdir(parents=True, exist_ok=True)
     sd = net.state_dict()
-    torch.save(dict(model=sd, ema=sd, step=a.step, seen=0, best=-1.0, width=1.0, net_h=160, net_w=128,
+    torch.save(dict(model=sd, ema=sd, step=a.step, seen=0, best=-1.0, width=1.0, net_h=h, net_w=w,
                     contact_refiner=True, hires=net.hires is not None, facing=net.facing is not None,
                     recovered_from=a.onnx.name, max_diff=err), a.out)
     print(f"wrote {a.out}")

@@ -298,7 +298,7 @@ def decode_structured(hm: np.ndarray, link: float = 0.1, subcell: str | None = N
     out = decode_heatmaps(hm, subcell)
     L = _dark_maps(hm) if subcell == "dark" else None
     size = float(hm.shape[1])
-    cell = size / (NET_H / STRIDE)            # map cells per 1/4-resolution cell
+    cell = size / 40.0                        # map cells per cell of a 40-row map
     for a, b, pa, pb in _PAIRS:
         ia, ib = K[a], K[b]
         ca = peaks(hm[ia], log_map=None if L is None else L[ia])

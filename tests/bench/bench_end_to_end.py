@@ -253,7 +253,10 @@ def run(args, lab, names):
     body = pipeline.get_body()
     gaps = HandGaps(body)
     data = Path(args.data)
-    runner(data / "images" / names[todo[0]], "warmup")            # loads everything once
+    try:                                   # loads everything once (a refused drawing too)
+        runner(data / "images" / names[todo[0]], "warmup")
+    except InputError:
+        pass
     rows_path = out / f"rows_{k}_{n}.jsonl"
     t_all = time.perf_counter()
     for m, i in enumerate(todo):
