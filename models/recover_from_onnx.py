@@ -57,19 +57,15 @@ def following_bn(net: nn.Module, conv_name: str):
     return None
 
 
-def input_size(onnx_path: Path) -> tuple:
-    """(rows, cols) of the file's input image."""
-    import onnx
-    dims = onnx.load(str(onnx_path)).graph.input[0].type.tensor_type.shape.dim
-    return int(dims[2].dim_value), int(dims[3].dim_value)
-
-
-def recover(onnx_path: Path, contact_refiner: bool = True, h: int = 160, w: int = 128) -> SketchNet:
+def recover(onnx_path: Path, contact_refiner: bool = True) -> SketchNet:
     """SketchNet with the file's weights, with the 1/2-resolution heatmap head when the file's
-    heatmaps are at 1/2 resolution and the facing head when it has a ``facing`` output."""
+    heatmaps are at 1/2 resolution and the facing head when it has a ``facing`` output; its
+    input size (rows, cols) as ``net.input_size``."""
     import onnx
     from onnx import numpy_helper
     model = onnx.load(str(onnx_path))
+    dims = model.graph.input[0].type.tensor_type.shape.dim
+    h, w = int(dims[2].dim_value), int(dims[3].dim_value)
     init = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
     outs = {o.name: o for o in model.graph.output}
     facing = "facing" in outs
@@ -115,6 +111,7 @@ def recover(onnx_path: Path, contact_refiner: bool = True, h: int = 160, w: int 
         if k.endswith("num_batches_tracked"):
             sd[k] = full[k]
     net.load_state_dict(sd)
+    net.input_size = (h, w)
     return net
 
 
@@ -139,8 +136,8 @@ def main(argv=None):
     ap.add_argument("--step", type=int, default=19500, help="training step the ONNX file was exported at")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    h, w = input_size(a.onnx)
-    net = recover(a.onnx, h=h, w=w)
+    net = recover(a.onnx)
+    h, w = net.input_size
     rng = np.random.default_rng(0)
     x = rng.random((4, 1, h, w), dtype=np.float32)
     x[2:] = (x[2:] > 0.93).astype(np.float32)            # sparse ink-like inputs

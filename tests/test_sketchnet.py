@@ -187,7 +187,7 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
     # finds land where the plain pass finds them, with no radial shift (a missing or wrong
     # warp moves a joint r cells from the centre by (z - 1) r, ~2-4 cells of a 40-row map
     # here); the network itself reads the zoomed crops up to about one such cell apart
-    from sketch2pose_addon.core.keypoints import decode_heatmaps, to_network_input
+    from sketch2pose_addon.core.keypoints import DECODE_ROWS, decode_heatmaps, to_network_input
     img = load_image(EXAMPLE)
     x = to_network_input(img, letterbox_transform(find_figure_box(img)[0]))[None]
     ref = decode_heatmaps(nets.infer(x, False, (1.0,))[0][0])
@@ -196,7 +196,7 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
         # heatmaps at 1/4 (first network) or 1/2 resolution (version 2); contacts at 1/4
         assert hm.shape[1] == 18 and hm.shape[2:] in ((NET_H // 4, NET_W // 4), (NET_H // 2, NET_W // 2))
         assert con.shape[1:] == (1, NET_H // 4, NET_W // 4)
-        q = 40.0 / hm.shape[2]       # map cells -> cells of a 40-row map (the figure's scale)
+        q = DECODE_ROWS / hm.shape[2]    # map cells -> cells of a 40-row map (figure's scale)
         diff = (decode_heatmaps(hm[0])[:, :2] - ref[:, :2]) * q
         r = (ref[:, :2] - np.array([hm.shape[3], hm.shape[2]]) / 2) * q
         radial = (diff * r).sum(1) / np.maximum(np.linalg.norm(r, axis=1), 1e-6)

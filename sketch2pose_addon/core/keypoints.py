@@ -23,6 +23,7 @@ from .paths import model_file
 
 NET_H, NET_W = 160, 128      # network input (rows, cols)
 STRIDE = 4                   # heatmaps are NET_H/4 x NET_W/4
+DECODE_ROWS = 40             # decoding measures distances in cells of a map this many rows high
 MODEL_NAME = "sketch_keypoints.onnx"
 FRAME_MARGIN = 0.08          # crop margin around the ink, fraction of the box's longer side
 FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
@@ -298,7 +299,7 @@ def decode_structured(hm: np.ndarray, link: float = 0.1, subcell: str | None = N
     out = decode_heatmaps(hm, subcell)
     L = _dark_maps(hm) if subcell == "dark" else None
     size = float(hm.shape[1])
-    cell = size / 40.0                        # map cells per cell of a 40-row map
+    cell = size / DECODE_ROWS                 # map cells per cell of a 40-row map
     for a, b, pa, pb in _PAIRS:
         ia, ib = K[a], K[b]
         ca = peaks(hm[ia], log_map=None if L is None else L[ia])

@@ -212,6 +212,19 @@ def _part_pairs(far: np.ndarray, parts: np.ndarray, ok: np.ndarray):
             np.array([b for _, b, _ in pairs], np.int64))
 
 
+def _nearest_far(sub: torch.Tensor, o: int, nbr: torch.Tensor):
+    """f_g of the candidates: ``sub`` holds, from ``o`` on, the candidates (C) then their kept
+    partners (C * K, ``nbr``'s rows); returns each candidate's distance to the nearest of its
+    partners and that partner's column (C,), (C,)."""
+    c, k = nbr.shape
+    return (sub[o:o + c, None] - sub[o + c:].view(c, k, 3)).norm(dim=-1).min(1)
+
+
+def _push_term(fg: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
+    """L_P: b1 * sum tanh^2(f_g / b2) over the candidates inside the body."""
+    return BETA1 * (torch.tanh(fg / BETA2) ** 2 * inside).sum()
+
+
 # ----------------------------------------------------------------------------- the loss module
 
 class SelfContactLoss:
@@ -465,15 +478,12 @@ class SelfContactLoss:
             if not self.general or len(st["cand"]) == 0:
                 continue
             cand, nbr, inside = st["cand"], st["nbr"], st["inside"]
-            c, k = nbr.shape
-            # f_g: the nearest far vertex among each candidate's kept partners
-            d = (sub[o:o + c, None] - sub[o + c:].view(c, k, 3)).norm(dim=-1)   # (C, K)
-            fg, which = d.min(1)
+            fg, which = _nearest_far(sub, o, nbr)
             free = fg.detach()
             pull = (free < T_EUCL) & ~inside              # in contact, outside: pulled
             terms["pull"] = terms["pull"] + ALPHA1 * (
                 torch.tanh(fg / ALPHA2) ** 2 * pull).sum()
-            terms["push"] = terms["push"] + BETA1 * (torch.tanh(fg / BETA2) ** 2 * inside).sum()
+            terms["push"] = terms["push"] + _push_term(fg, inside)
             close = free < T_ALIGN
             if close.any():
                 i = cand[close]
@@ -587,13 +597,10 @@ class HandPushOut(SelfContactLoss):
         vertices = self._step(vertices)
         total = vertices.sum() * 0.0
         for v, st in zip(vertices, self._state):
-            cand, nbr, inside = st["cand"], st["nbr"], st["inside"]
-            if len(cand) == 0:
+            if len(st["cand"]) == 0:
                 continue
-            sub = v[st["gather"]]
-            c, k = nbr.shape
-            fg = (sub[:c, None] - sub[c:].view(c, k, 3)).norm(dim=-1).min(1).values
-            total = total + BETA1 * (torch.tanh(fg / BETA2) ** 2 * inside).sum()
+            fg, _ = _nearest_far(v[st["gather"]], 0, st["nbr"])   # no regions: candidates first
+            total = total + _push_term(fg, st["inside"])
         return total
 
     def hands_inside(self, vertices: torch.Tensor) -> bool:
