@@ -163,6 +163,22 @@ def test_style_mix_shares():
         style_mix("shaded=0.7,stick=0.6")
 
 
+def test_exported_test_set_marks_the_cartoon_figures(tmp_path):
+    """The end-to-end test sets say which primitive figures have cartoon proportions (the
+    torso-tilt rows of ``tests/bench/bench_end_to_end.py``), and those are the distorted ones."""
+    _require_mocap()
+    from models.synth.generate import export_testset
+    export_testset(tmp_path, n=16, seed=7, split="heldout", views="uniform", mesh_p=0.0)
+    lab = np.load(tmp_path / "labels.npz")
+    cartoon = lab["cartoon"].astype(bool)
+    assert cartoon.shape == (16,) and 0 < cartoon.sum() < 16
+    j = lab["joints3d"]
+    legs = (np.linalg.norm(j[:, KI["left_hip"]] - j[:, KI["left_knee"]], axis=1)
+            + np.linalg.norm(j[:, KI["left_knee"]] - j[:, KI["left_ankle"]], axis=1))
+    ratio = legs / np.linalg.norm(j[:, KI["neck"]] - j[:, KI["pelvis"]], axis=1)
+    assert np.ptp(ratio[cartoon]) > 2 * np.ptp(ratio[~cartoon])
+
+
 def test_generator_negatives_have_no_joints():
     _require_mocap()
     from models.synth.generate import Generator

@@ -196,6 +196,7 @@ class Generator:
         head = None
         fig = None
         mesh_pts = None
+        cartoon = False
         if negative:
             kind = rng.choice(["creature"] * 5 + ["text", "empty", "scribble"])
             cface = None
@@ -405,6 +406,7 @@ class Generator:
             out["joints3d_view"] = (labels3d @ R.T).astype(np.float32) if kind == "human" else None
             out["figure"] = fig
             out["view_R"] = R
+            out["cartoon"] = np.uint8(cartoon)
         return out
 
     # ------------------------------------------------------------------ helpers
@@ -702,8 +704,9 @@ def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p:
     (``tests/bench/bench_end_to_end.py``): ``out/images/NNNNN.png`` and ``out/labels.npz`` with
     keypoints (N,18,3) canvas px + flag (0 not drawn, 1 occluded, 2 visible), joints3d (N,18,3)
     metres in the viewer frame (x right, y up, z toward the viewer, pelvis-relative as drawn),
-    facing_z, yaw_deg (0 = chest to the viewer), style, mesh, hand_gap (N,2) m (left, right: a
-    hand's 3D gap to the body outside its own arm; NaN for primitive figures), contacts3d
+    facing_z, yaw_deg (0 = chest to the viewer), style, mesh, cartoon (1: cartoon proportions:
+    a big head, and on primitive figures limbs and torso out of scale), hand_gap (N,2) m (left,
+    right: a hand's 3D gap to the body outside its own arm; NaN for primitive figures), contacts3d
     (N,24,3) viewer frame + ncontacts, and the SMPL-X parameters of mesh figures (global_orient
     in the body frame, body_pose, betas) with view_R (N,3,3) body -> viewer."""
     out = Path(out)
@@ -730,7 +733,7 @@ def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p:
         rows.append(dict(
             name=name, keypoints=smp["canvas_kps"], joints3d=smp["joints3d_view"],
             facing_z=smp["facing_z"], yaw_deg=np.float32(np.degrees(np.arctan2(fwd[0], fwd[2]))),
-            style=STYLES[smp["style"]], mesh=smp["mesh"],
+            style=STYLES[smp["style"]], mesh=smp["mesh"], cartoon=smp["cartoon"],
             hand_gap=(fig.hand_gap if fig is not None else np.full(2, np.nan, np.float32)),
             contacts3d=c3, ncontacts=np.int32(nc),
             global_orient=(fig.params["global_orient"] if fig is not None else np.zeros(3, np.float32)),

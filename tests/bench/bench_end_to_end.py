@@ -67,6 +67,7 @@ FACING_MIN = 0.35         # |facing_z| below this: a profile, facing not scored
 CONTACT_M = 0.02          # a hand this close to the body touches it
 FREE_M = 0.10             # a hand this far from the body is free
 MATE = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
+PELVIS, NECK = KEYPOINT_NAMES.index("pelvis"), KEYPOINT_NAMES.index("neck")
 BONE_JOINTS = [(KEYPOINT_NAMES.index(a), KEYPOINT_NAMES.index(b)) for a, b in SKETCH_BONES]
 GROSS = 0.10              # a joint this far off (PCK@0.1 missed) is a gross error
 
@@ -214,6 +215,13 @@ def joint_errors(kp: np.ndarray, true_kp: np.ndarray) -> list:
     return out
 
 
+def torso_pitch(joints: np.ndarray) -> float:
+    """The pelvis -> neck direction's tilt toward the viewer (degrees; + toward, - away) in
+    the viewer frame (y up, z toward the viewer): the lean a drawing's foreshortening hides."""
+    t = joints[NECK] - joints[PELVIS]
+    return float(np.degrees(np.arctan2(t[2], np.hypot(t[0], t[1]))))
+
+
 def evaluate(result, wall, cpu, lab: dict, i: int, body, gaps: HandGaps) -> dict:
     gt = lab["joints3d"][i].astype(float)
     pred = result.joints_3d[list(KEYPOINT_SMPLX_INDICES)]
@@ -222,6 +230,7 @@ def evaluate(result, wall, cpu, lab: dict, i: int, body, gaps: HandGaps) -> dict
     row = {"angle": float(bones.mean()), "bones": [round(float(b), 2) for b in bones],
            "joints": joint_errors(np.asarray(result.keypoints, float), lab["keypoints"][i]),
            "pampjpe_mm": 1000 * bf.pa_mpjpe(pred, gt),
+           "torso_pitch_error": round(torso_pitch(pred) - torso_pitch(gt), 2),
            "facing": fac.get("value"), "facing_source": fac.get("source"),
            "facing_confidence": fac.get("confidence"), "contacts": len(result.contacts),
            "wall": wall, "cpu": cpu, "timings": result.timings_s,
@@ -268,6 +277,7 @@ def run(args, lab, names):
                "yaw_deg": float(lab["yaw_deg"][i]), "facing_z": float(lab["facing_z"][i]),
                "style": str(lab["style"][i]), "mesh": int(lab["mesh"][i]),
                "pose_kind": str(lab["pose_kind"][i]),
+               "cartoon": int(lab["cartoon"][i]) if "cartoon" in lab else None,
                "hand_gap": [float(x) for x in lab["hand_gap"][i]],
                "load_average": os.getloadavg()[0], "contacts_terms": not args.no_contacts,
                "all_contacts": bool(args.all_contacts)}
@@ -435,6 +445,7 @@ def table(rows: list, args) -> str:
         cells.append(f"{sum(g < CONTACT_M for g in sug)} / {sum(g > FREE_M for g in sug)}")
         lines.append("| " + " | ".join(cells) + " |")
     lines += gap_table(rows)
+    lines += torso_table(rows)
     errors = [(r["name"], run, r[run]["error"]) for r in rows for run in RUNS
               if run in r and not ok[run](r)]
     if errors:
@@ -516,6 +527,27 @@ def gap_table(rows: list) -> list:
         if n:
             lines.append(f"| &nbsp;&nbsp;its worse joint: {label} | {n} | | | {s / n_all:.2f} |")
     return lines
+
+
+def torso_table(rows: list) -> list:
+    """The torso's tilt toward or away from the viewer, result - truth (``torso_pitch``), for
+    the figures of cartoon proportions (big head, short legs) and the others."""
+    groups = [("cartoon proportions", [r for r in rows if r.get("cartoon") == 1]),
+              ("ordinary proportions", [r for r in rows if r.get("cartoon") == 0]),
+              ("all", rows)]
+    lines = ["", "Torso tilt toward (+) or away from (-) the viewer, result - truth "
+             "(pelvis -> neck, degrees):", "",
+             "| figures | run | n | mean | mean abs | within 5 deg | off by > 15 deg |",
+             "|---|---|---|---|---|---|---|"]
+    for label, rs in groups:
+        for run in RUNS:
+            d = np.array([r[run]["torso_pitch_error"] for r in rs
+                          if run in r and "torso_pitch_error" in r[run]])
+            if len(d):
+                lines.append(f"| {label} | {run} | {len(d)} | {d.mean():+.1f} | "
+                             f"{np.abs(d).mean():.1f} | {_frac(int((np.abs(d) <= 5).sum()), len(d))}"
+                             f" | {_frac(int((np.abs(d) > 15).sum()), len(d))} |")
+    return lines if len(lines) > 5 else []
 
 
 def main(argv=None):
