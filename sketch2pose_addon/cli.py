@@ -54,7 +54,7 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                          "from the viewer; repeatable")
     ap.add_argument("--facing", choices=("toward", "away", "auto"), default=None,
                     help="whether the figure faces the viewer (default auto: the network's "
-                         "facing; for a joints file, the reading of lower energy)")
+                         "facing; for a joints file, the one its left/right labels give)")
     ap.add_argument("--touch", action="append", default=[], metavar="HAND:PART",
                     help="close that hand onto that body part (e.g. left:pelvis, right:head, "
                          "left:right_wrist for hands together; the parts: "

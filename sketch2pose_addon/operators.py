@@ -138,7 +138,8 @@ def make_request(context) -> PoseRequest:
     if body_path and not os.path.isfile(body_path):
         raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
     # facing "auto" as on the command line: the keypoint network's facing (for a joints file,
-    # the reading of lower energy, or the facing a result file recorded: worker.run_pose)
+    # the reading its left/right labels give, or the facing a result file recorded:
+    # worker.run_pose)
     options = dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
                    use_contacts=settings.use_contacts, quality=settings.quality.lower(),
                    contact_sure=0.0 if settings.close_unsure_contacts else None,

@@ -151,11 +151,13 @@ def test_facing_choices(fitted):
     unsure = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto",
                                                                         facing_prob=0.65))
     assert unsure.extras["facing"]["value"] == "toward" and unsure.extras["facing"]["unsure"]
-    # without it, both readings and the lower energy: char1 is drawn facing the viewer
+    # without it (a joints file), the reading its labels give: char1 is drawn facing the
+    # viewer, and the same joints with left and right swapped face away
     auto = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto"))
-    assert auto.extras["facing"]["value"] == "toward"
-    assert auto.extras["facing"]["source"] == "energy"
-    assert 0.5 <= auto.extras["facing"]["confidence"] <= 1.0
+    assert auto.extras["facing"] == {"value": "toward", "confidence": None, "source": "labels"}
+    swapped = pipeline.pose_from_keypoints(C.mirror_keypoints(kp), SIZE,
+                                           pipeline.FitOptions(facing="auto"))
+    assert swapped.extras["facing"]["value"] == "away" == C.facing_of(swapped.joints_3d)[0]
     # flip_facing turns a result to the other reading
     flipped = C.flip_facing(fitted)
     assert C.facing_of(flipped.joints_3d)[0] != C.facing_of(fitted.joints_3d)[0]

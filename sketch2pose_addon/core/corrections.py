@@ -48,9 +48,6 @@ DEPTH_VALUES = ("toward", "away")
 FACING_VALUES = ("toward", "away", "auto")
 DEPTH_MARGIN = math.sin(math.radians(10.0))  # a constrained bone tilts at least 10 degrees
 DEPTH_WEIGHT = 100.0                         # hinge weight: well above Eq. 4's terms
-FACING_ENERGY_SCALE = 0.02                   # Eq. 4 energy: 0.02 lower -> confidence 0.73
-FACING_MARGIN = 0.02      # the mirrored reading wins only this much lower (char1, paper
-#                           quality: 0.014 lower, yet drawn facing the viewer)
 # the network's facing below this confidence is flagged unsure (extras.facing.unsure: the panel
 # lights Flip Facing, the command line says so). Chosen on the validation clips' drawings seen
 # from the front or the back (e2e_val and e2e_shaded_val, 102, tests/bench/bench_end_to_end.py):

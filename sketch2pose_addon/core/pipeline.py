@@ -9,7 +9,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -225,33 +224,6 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
         out.timings_s = {**first.timings_s, **{k: first.timings_s.get(k, 0.0) + v
                                                for k, v in out.timings_s.items()}}
         return out
-    p = options.facing_prob
-    if options.facing == "auto" and options.warm_start is None and p is None:
-        # no facing from the network (given joints): fit both readings, keep the one of lower
-        # energy (Eq. 4). The joints' own labels are evidence too, so the mirrored reading must
-        # be lower by FACING_MARGIN. With the network's facing that is taken instead, however
-        # unsure: the network names the joints by its own reading (a back view read as a front
-        # view has its sides swapped, and that reading's mirror is as natural), so the energy
-        # cannot undo it. On the validation clips' mesh drawings the network alone is right on
-        # 64 % of the figures it is unsure of (0.25-0.75), the energy on 55 % of them end to end
-        # (tests/bench/bench_end_to_end.py); from exact joints the energy is right on 96 %.
-        kw = dict(contacts_heatmap=contacts_heatmap, progress=progress, cancel=cancel,
-                  image_path=image_path)
-        own = pose_from_keypoints(keypoints, image_size, dataclasses.replace(
-            options, facing=None), timings=timings, **kw)
-        other = pose_from_keypoints(corrections.mirror_keypoints(keypoints), image_size,
-                                    dataclasses.replace(options, facing=None), **kw)
-        diff = (corrections.reading_energy(own) - corrections.FACING_MARGIN
-                - corrections.reading_energy(other))
-        best = other if diff > 0 else own
-        best.extras["facing"] = {
-            "value": best.extras["facing"]["value"], "source": "energy",
-            "confidence": float(1.0 / (1.0 + math.exp(-abs(diff)
-                                                      / corrections.FACING_ENERGY_SCALE)))}
-        best.timings_s = {**own.timings_s, **{k: own.timings_s.get(k, 0.0)
-                                              + other.timings_s.get(k, 0.0)
-                                              for k in ("contacts", "fit", "total")}}
-        return best
     detected = np.asarray(keypoints, dtype=float)
     if image_size is None:
         vis = kp[:, 2] > 0
@@ -432,7 +404,13 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
     rough = run_rough(rough_kp)
     value = corrections.facing_of(rough.joints_viewer)[0]
     wanted, p = options.facing, options.facing_prob
-    if wanted is None:
+    if wanted is None or (wanted == "auto" and p is None):
+        # no network facing (a joints file): the joints' own labels name the sides, so their
+        # reading is kept. Fitting the mirrored reading as well and keeping the lower energy
+        # (Eq. 4) overturned right labels: from the true joints of the validation clips'
+        # drawings it turned 11 of 99 mesh figures and 22 of 155 primitive ones the wrong way
+        # (bone error 17.9 -> 13.0 and 23.8 -> 16.2 deg without it; models/README.md, "A
+        # joints file: its own labels decide the facing")
         return rough, kp, {"value": value, "confidence": None, "source": "labels"}, False
     confidence, source = 1.0, "user"
     if wanted == "auto" and p is not None:
@@ -457,7 +435,7 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
         rough_m = run_rough(kp_m, start=start, camera=(rough.scale, txy),
                             iterations=WARM_ROUGH_ITERATIONS, fraction=(0.5, 0.6))
         return rough_m, kp_m, extras, True
-    raise AssertionError("auto facing is chosen in pose_from_keypoints")
+    raise AssertionError(f"unknown facing {wanted!r}")
 
 
 def pose_from_image(image_path, options: FitOptions | None = None, progress=None,
