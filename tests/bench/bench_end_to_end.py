@@ -535,19 +535,21 @@ def torso_table(rows: list) -> list:
     groups = [("cartoon proportions", [r for r in rows if r.get("cartoon") == 1]),
               ("ordinary proportions", [r for r in rows if r.get("cartoon") == 0]),
               ("all", rows)]
-    lines = ["", "Torso tilt toward (+) or away from (-) the viewer, result - truth "
-             "(pelvis -> neck, degrees):", "",
-             "| figures | run | n | mean | mean abs | within 5 deg | off by > 15 deg |",
-             "|---|---|---|---|---|---|---|"]
+    cells = []
     for label, rs in groups:
         for run in RUNS:
             d = np.array([r[run]["torso_pitch_error"] for r in rs
                           if run in r and "torso_pitch_error" in r[run]])
             if len(d):
-                lines.append(f"| {label} | {run} | {len(d)} | {d.mean():+.1f} | "
+                cells.append(f"| {label} | {run} | {len(d)} | {d.mean():+.1f} | "
                              f"{np.abs(d).mean():.1f} | {_frac(int((np.abs(d) <= 5).sum()), len(d))}"
                              f" | {_frac(int((np.abs(d) > 15).sum()), len(d))} |")
-    return lines if len(lines) > 5 else []
+    if not cells:                      # rows of before the tilt was kept
+        return []
+    return ["", "Torso tilt toward (+) or away from (-) the viewer, result - truth "
+            "(pelvis -> neck, degrees):", "",
+            "| figures | run | n | mean | mean abs | within 5 deg | off by > 15 deg |",
+            "|---|---|---|---|---|---|---|"] + cells
 
 
 def main(argv=None):
