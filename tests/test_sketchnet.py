@@ -330,6 +330,78 @@ def test_structured_decoding_gives_the_same_joints_at_any_heatmap_resolution():
     assert np.hypot(*(out[4][KI["left_wrist"]] - out[4][KI["right_wrist"]])) > 40
 
 
+def _sampling_network(path, hm_stride=2, contact_stride=4):
+    """A stand-in ONNX file with the sketch network's outputs, each the input sampled on the
+    training convention (input pixel p is cell p / stride: Resize, "asymmetric"), the same
+    map for every joint: the test-time passes' geometry can then be checked exactly."""
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    def scales(name, s):
+        return numpy_helper.from_array(np.array([1, 1, 1 / s, 1 / s], np.float32), name)
+    nodes = [helper.make_node("Resize", ["image", "", "s_hm"], ["one"], mode="linear",
+                              coordinate_transformation_mode="asymmetric"),
+             helper.make_node("Tile", ["one", "reps"], ["heatmaps"]),
+             helper.make_node("Resize", ["image", "", "s_con"], ["contacts"], mode="linear",
+                              coordinate_transformation_mode="asymmetric"),
+             helper.make_node("ReduceMean", ["image"], ["mean"], axes=[1, 2, 3], keepdims=1),
+             helper.make_node("Flatten", ["mean"], ["figure"], axis=1)]
+    inits = [scales("s_hm", hm_stride), scales("s_con", contact_stride),
+             numpy_helper.from_array(np.array([1, 18, 1, 1], np.int64), "reps")]
+    out = lambda n, c, s: helper.make_tensor_value_info(  # noqa: E731
+        n, TensorProto.FLOAT, ["n", c, NET_H // s, NET_W // s])
+    graph = helper.make_graph(
+        nodes, "sampler", [helper.make_tensor_value_info("image", TensorProto.FLOAT,
+                                                         ["n", 1, NET_H, NET_W])],
+        [out("heatmaps", 18, hm_stride), out("contacts", 1, contact_stride),
+         helper.make_tensor_value_info("figure", TensorProto.FLOAT, ["n", 1])], inits)
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)]), str(path))
+    return path
+
+
+@pytest.mark.parametrize("hm_stride", [2, 4])
+def test_mirrored_pass_lands_where_the_plain_pass_does(tmp_path, hm_stride):
+    # the mirrored crop's maps, flipped back, must sit on the plain crop's cells: flipping
+    # the map as a plain array leaves the mirrored pass (stride - 1) / stride of a cell to
+    # the left (half of it in the averaged map: a bias of every joint's x)
+    from sketch2pose_addon.core.keypoints import decode_heatmaps
+    nets = SketchNetworks(_sampling_network(tmp_path / "s.onnx", hm_stride), threads=1)
+    yy, xx = np.mgrid[0:NET_H, 0:NET_W].astype(np.float32)
+    for x0, y0 in [(41.3, 97.6), (88.8, 20.2), (12.5, 140.0)]:   # off the centre and the grid
+        crop = np.exp(-((xx - x0) ** 2 + (yy - y0) ** 2) / (2 * 5.0 ** 2))[None]
+        plain, plain_con, _ = nets.infer(crop, False, (1.0,))
+        both, both_con, _ = nets.infer(crop, True, (1.0,))
+        assert np.abs(both - plain).max() < 0.1 * plain.max()     # interpolated back
+        xs_plain = decode_heatmaps(plain[0])[:, 0] * hm_stride
+        xs_both = decode_heatmaps(both[0])[:, 0] * hm_stride
+        assert np.abs(xs_both - xs_plain).max() < 0.15
+        assert np.abs(xs_both - x0).max() < 0.5
+        # the contact map (stride 4): its centre of mass stays put
+        cx = lambda m: float((m * xx[::4, ::4]).sum() / m.sum())  # noqa: E731
+        assert abs(cx(both_con[0, 0] ** 4) - cx(plain_con[0, 0] ** 4)) < 0.15
+
+
+def test_contact_map_lands_on_the_drawing_in_original_pixels(tmp_path):
+    # the contact map comes back onto the drawing's own pixels where the ink is: two dots
+    # framed in one box on a big page (the crop shrinks it ~5x, so a slip of 0.375 cell of
+    # the 1/4-resolution map moves it ~7 px); the stand-in network's contact map is the
+    # crop's ink sampled on the training convention
+    nets = SketchNetworks(_sampling_network(tmp_path / "s.onnx"), threads=1)
+    page = np.full((900, 1200, 3), 255, np.uint8)
+    dots = [(301.0, 203.0), (806.0, 694.0)]
+    for x, y in dots:
+        cv2.circle(page, (int(x), int(y)), 28, (0, 0, 0), -1, lineType=cv2.LINE_AA)
+    det = nets.detect(page, box=(180.0, 90.0, 930.0, 810.0), flip_test=False)
+    cm = det.contact_heatmap
+    yy, xx = np.mgrid[0:cm.shape[0], 0:cm.shape[1]]
+    for x, y in dots:
+        win = (np.abs(xx - x) < 70) & (np.abs(yy - y) < 70)
+        m = np.where(win, cm, 0.0)
+        assert m.sum() > 0
+        cx, cy = (m * xx).sum() / m.sum(), (m * yy).sum() / m.sum()
+        assert abs(cx - x) < 3.5 and abs(cy - y) < 3.5, (cx, cy, x, y)
+
+
 def test_facing_label_follows_the_torso():
     # the generator's facing label: +1 for a chest turned to the viewer, -1 from behind,
     # about 0 in profile (body frame: +X the character's left, +Y up, +Z forward)

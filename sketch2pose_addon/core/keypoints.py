@@ -170,7 +170,9 @@ def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
     if s < 0.5:  # pre-shrink big images so the warp averages instead of aliasing
         f = 2.0 * s
         src = cv2.resize(image_bgr, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        # the shrunk image's pixel d averages the original's around (d + 0.5) / f - 0.5
         M = M.copy()
+        M[:, 2] += M[:, :2] @ np.full(2, 0.5 / f - 0.5)
         M[:, :2] /= f
     # darkest channel, not luminance: yellow, pink and light-skin washes on white keep their
     # contrast (luminance makes a yellow arm nearly paper-white); black ink is unchanged
@@ -357,6 +359,7 @@ class SketchNetworks:
         self.net_w = shape[3] if isinstance(shape[3], int) else NET_W
         self.threads = threads
         self.path = path
+        self._strides = None              # input pixels per heatmap / contact cell (x)
         self.structured = True
         self.zooms = TEST_ZOOMS
         self._run_lock = threading.Lock()
@@ -374,6 +377,41 @@ class SketchNetworks:
         with self._run_lock:
             outs = self.session.run(None, {self.input_name: x.astype(np.float32)})
         return dict(zip(self.output_names, outs))
+
+    def strides(self) -> tuple:
+        """(heatmap, contact map) stride: input pixels per output cell along x, from the
+        file's output shapes (or one run on a blank crop where they are symbolic)."""
+        if self._strides is None:
+            shapes = {o.name: o.shape for o in self.session.get_outputs()}
+            widths = [shapes.get(k, [None])[-1] for k in ("heatmaps", "contacts")]
+            if not all(isinstance(v, int) for v in widths):
+                out = self.run_crop(np.zeros((1, 1, self.net_h, self.net_w), np.float32))
+                widths = [out[k].shape[-1] for k in ("heatmaps", "contacts")]
+            self._strides = tuple(self.net_w / float(v) for v in widths)
+        return self._strides
+
+    @staticmethod
+    def _unmirrored(a: np.ndarray, stride: float) -> np.ndarray:
+        """Output maps (N, C, h, w) of the mirrored crops back on the plain crop's cells.
+        Training and decoding put a joint at input pixel p in cell p / stride. The mirrored
+        crop (p -> W - 1 - p) puts it in cell (W - 1 - p) / stride, which the flipped array
+        holds at (p + 1 - stride) / stride: (stride - 1) / stride of a cell to the left, so
+        the flipped maps are moved right by that much."""
+        a = a[..., ::-1]
+        d = (stride - 1.0) / stride
+        if abs(d) < 1e-6:
+            return np.ascontiguousarray(a)
+        cv2 = _cv2()
+        n, c, h, w = a.shape
+        M = np.array([[1.0, 0.0, d], [0.0, 1.0, 0.0]], np.float64)
+        flat = a.reshape(n * c, h, w)
+        out = np.empty(flat.shape, np.float32)
+        for i in range(0, n * c, 500):            # OpenCV warps at most 512 channels at once
+            chunk = np.ascontiguousarray(flat[i:i + 500].transpose(1, 2, 0), dtype=np.float32)
+            moved = cv2.warpAffine(chunk, M, (w, h), flags=cv2.INTER_LINEAR,
+                                   borderMode=cv2.BORDER_REPLICATE)
+            out[i:i + 500] = moved.reshape(h, w, -1).transpose(2, 0, 1)
+        return out.reshape(n, c, h, w)
 
     def infer(self, crops: np.ndarray, flip_test: bool = True, zooms=None):
         """Network outputs for prepared crops (N, H, W) float32 ink maps, averaged over the
@@ -401,7 +439,7 @@ class SketchNetworks:
                                                   borderValue=0.0) for c in crops]))
         x = np.concatenate(views)[:, None]
         if flip_test:
-            x = np.concatenate([x, x[:, :, :, ::-1]])
+            x = np.concatenate([x, x[..., ::-1]])
         out = self.run_crop(np.ascontiguousarray(x, dtype=np.float32))
         hm = out["heatmaps"].astype(np.float32)
         con = out["contacts"].astype(np.float32)
@@ -413,8 +451,8 @@ class SketchNetworks:
             from .joint_names import mirror_name
             perm = [KEYPOINT_NAMES.index(mirror_name(k)) for k in KEYPOINT_NAMES]
             m = len(hm) // 2
-            hm = 0.5 * (hm[:m] + hm[m:][:, perm][:, :, :, ::-1])
-            con = 0.5 * (con[:m] + con[m:][:, :, :, ::-1])
+            hm = 0.5 * (hm[:m] + self._unmirrored(hm[m:][:, perm], self.strides()[0]))
+            con = 0.5 * (con[:m] + self._unmirrored(con[m:], self.strides()[1]))
             fig = 0.5 * (fig[:m] + fig[m:])
             if fac is not None:
                 fac = 0.5 * (fac[:m] + fac[m:])
@@ -462,10 +500,12 @@ class SketchNetworks:
         xy = pts @ inv.T
         conf = np.clip(kp[:, 2], 0.0, 1.0)
         keypoints = np.concatenate([xy, conf[:, None]], axis=1).astype(np.float32)
-        # contact map back to original pixels
+        # contact map back to original pixels in one warp: original pixel q is crop pixel
+        # M q, which is contact cell M q / stride (the convention of the joints above)
         cv2 = _cv2()
-        cm = cv2.resize(con[0], (self.net_w, self.net_h), interpolation=cv2.INTER_LINEAR)
-        contact = cv2.warpAffine(cm, inv, (w, h), flags=cv2.INTER_LINEAR,
+        to_cells = M / np.array([[self.net_w / con.shape[2]], [self.net_h / con.shape[1]]])
+        contact = cv2.warpAffine(con[0], to_cells, (w, h),
+                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
         figure_conf = figure_confidence(figc, conf)
         return Detection(keypoints=keypoints, contact_heatmap=contact.astype(np.float32),
