@@ -359,7 +359,6 @@ class SketchNetworks:
         self.net_w = shape[3] if isinstance(shape[3], int) else NET_W
         self.threads = threads
         self.path = path
-        self._strides = None              # input pixels per heatmap / contact cell (x)
         self.structured = True
         self.zooms = TEST_ZOOMS
         self._run_lock = threading.Lock()
@@ -377,18 +376,6 @@ class SketchNetworks:
         with self._run_lock:
             outs = self.session.run(None, {self.input_name: x.astype(np.float32)})
         return dict(zip(self.output_names, outs))
-
-    def strides(self) -> tuple:
-        """(heatmap, contact map) stride: input pixels per output cell along x, from the
-        file's output shapes (or one run on a blank crop where they are symbolic)."""
-        if self._strides is None:
-            shapes = {o.name: o.shape for o in self.session.get_outputs()}
-            widths = [shapes.get(k, [None])[-1] for k in ("heatmaps", "contacts")]
-            if not all(isinstance(v, int) for v in widths):
-                out = self.run_crop(np.zeros((1, 1, self.net_h, self.net_w), np.float32))
-                widths = [out[k].shape[-1] for k in ("heatmaps", "contacts")]
-            self._strides = tuple(self.net_w / float(v) for v in widths)
-        return self._strides
 
     @staticmethod
     def _unmirrored(a: np.ndarray, stride: float) -> np.ndarray:
@@ -451,8 +438,8 @@ class SketchNetworks:
             from .joint_names import mirror_name
             perm = [KEYPOINT_NAMES.index(mirror_name(k)) for k in KEYPOINT_NAMES]
             m = len(hm) // 2
-            hm = 0.5 * (hm[:m] + self._unmirrored(hm[m:][:, perm], self.strides()[0]))
-            con = 0.5 * (con[:m] + self._unmirrored(con[m:], self.strides()[1]))
+            hm = 0.5 * (hm[:m] + self._unmirrored(hm[m:][:, perm], W / hm.shape[3]))
+            con = 0.5 * (con[:m] + self._unmirrored(con[m:], W / con.shape[3]))
             fig = 0.5 * (fig[:m] + fig[m:])
             if fac is not None:
                 fac = 0.5 * (fac[:m] + fac[m:])
