@@ -4,7 +4,9 @@
 #
 #   bash models/device_train.sh prepare [INIT.pt]
 #       here: .devdata/ gets the mocap files the generator reads and the EMA weights of INIT.pt
-#       (default: the committed network's checkpoint) as a slim starting checkpoint; prints
+#       (default: the committed network's training checkpoint, or where that is absent, as in
+#       a fresh checkout, its weights recovered from models/sketch_keypoints.onnx) as a slim
+#       starting checkpoint; prints
 #       what to carry and the size that travels.
 #   bash models/device_train.sh run MINUTES
 #       there (the command "bash models/device_train.sh run 7", carrying [".devdata",
@@ -30,6 +32,13 @@ prepare)
     mkdir -p $DEV/data/mocap
     cp "$data/mocap/cmu_poses.npz" "$data/mocap/cmu_poses_extra.npz" $DEV/data/mocap/
     PY=${PYTHON:-.venv/bin/python}
+    if [ -z "${2:-}" ] && [ ! -f "$init" ]; then
+        # a fresh checkout has no training checkpoint (models/work is git-ignored): the
+        # committed ONNX file's weights, put back into the torch network, are the same network
+        init=models/work/sketchnet_recovered.pt
+        $PY models/recover_from_onnx.py --onnx models/sketch_keypoints.onnx --out "$init"
+    fi
+    test -f "$init" || { echo "$init: no such checkpoint"; exit 1; }
     $PY - "$init" $DEV/init.pt <<'EOF'
 import sys, torch
 ck = torch.load(sys.argv[1], map_location="cpu", weights_only=False)
