@@ -139,33 +139,17 @@ def upper(net, data):
 
 def lifter(net, data):
     from sketch2pose_addon.core.body_model import load_body
-    from sketch2pose_addon.core.prior import fit_scale_translation, load_lifter, normalize_keypoints
-    from sketch2pose_addon.core.rough_fit import body_joints
+    from sketch2pose_addon.core.prior import load_lifter
     lift, body = load_lifter(), load_body()
     bands = [(0.1, 0.2), (0.2, 0.3), (0.3, 0.5), (0.5, 1.01)]
     rows = []
     for img, tk, size, _ in drawings(data):
         kp = net.detect(img).keypoints.astype(float)
         kp[kp[:, 2] < 0.1, 2] = 0
-        used = np.flatnonzero((kp[:, 2] > 0) & (tk[:, 2] > 0))
-        ins = []
-        for j in used:                               # each joint left out in turn
-            k = kp.copy()
-            k[j, 2] = 0
-            ins.append(normalize_keypoints(k))
-        kp2d = torch.tensor(np.array([a[0] for a in ins]))
-        vis = torch.tensor(np.array([a[1] for a in ins]))
-        with torch.no_grad():
-            out = lift(kp2d, vis)
-            joints = body_joints(body, out["global_orient"], out["body_pose"])
-            j2d = joints[:, list(KEYPOINT_SMPLX_INDICES), :2]
-            s, t = fit_scale_translation(j2d, kp2d, vis)
-            pred = (s[:, None, None] * j2d + t[:, None]).numpy()
+        guess = _lifter_guesses(lift, body, kp)      # each joint left out in turn
         net_err = errors(kp, tk, size)
-        for r, j in enumerate(used):
-            centre, scale = ins[r][2], ins[r][3]
-            px = np.array([pred[r, j, 0] * scale + centre[0], centre[1] - pred[r, j, 1] * scale])
-            rows.append((kp[j, 2], net_err[j], np.linalg.norm(px - tk[j, :2]) / size))
+        for j in np.flatnonzero((kp[:, 2] > 0) & (tk[:, 2] > 0) & np.isfinite(guess[:, 0])):
+            rows.append((kp[j, 2], net_err[j], np.linalg.norm(guess[j] - tk[j, :2]) / size))
     rows = np.array(rows)
     for lo, hi in bands:
         m = (rows[:, 0] >= lo) & (rows[:, 0] < hi)
