@@ -68,9 +68,10 @@ def load_net(path: Path) -> SketchNet:
 
 
 def features(net, folder: Path, mirrors: bool):
-    """Decoder features, quarter-resolution heatmaps, stem features (half resolution) of the
-    figures in a shard folder, in half precision, with their keypoints (crop px); ``mirrors``
-    adds each crop's mirror image (keypoints mirrored, left and right swapped)."""
+    """Decoder features and quarter-resolution heatmaps of the figures in a shard folder, in
+    half precision, with their keypoints (crop px). ``mirrors`` (training) adds each crop's
+    mirror image (keypoints mirrored, left and right swapped); without it (validation) the
+    stem's half-resolution features come too, for the network's half-resolution head."""
     d = load_folder(folder)
     isf = d["is_figure"].astype(bool)
     img, kps = d["image"][isf], d["kps"][isf].astype(np.float32)
@@ -87,9 +88,10 @@ def features(net, folder: Path, mirrors: bool):
                 y, heat, _, _, h2, _ = net.features(x)
                 out["y"].append(y.half())
                 out["heat"].append(heat.half())
-                out["h2"].append(h2.half())
+                if not mirrors:
+                    out["h2"].append(h2.half())
         out["kps"].append(torch.from_numpy(k))
-    return {key: torch.cat(v) for key, v in out.items()}
+    return {key: torch.cat(v) for key, v in out.items() if v}
 
 
 def validate(net, refiner, v, batch: int = 64):

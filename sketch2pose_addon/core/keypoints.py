@@ -463,6 +463,16 @@ class SketchNetworks:
             fac = fac.reshape(len(zooms), n).mean(0)
         return dict(heatmaps=hm_acc / len(zooms), contacts=con_acc / len(zooms), figure=fig, facing=fac)
 
+    def read_figure(self, img: np.ndarray, box=None, flip_test: bool = True):
+        """``infer_all``'s outputs for the figure of a BGR image (framed by ``find_figure_box``
+        unless ``box`` is given), the 2x3 transform from image pixels to the network input, and
+        the box."""
+        if box is None:
+            box, _ = find_figure_box(img)
+        M = letterbox_transform(box, self.net_h, self.net_w)
+        x = to_network_input(img, M, self.net_h, self.net_w)[None]
+        return self.infer_all(x, flip_test), M, box
+
     def detect(self, image, box=None, flip_test: bool = True) -> Detection:
         """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
         or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing."""
@@ -472,11 +482,7 @@ class SketchNetworks:
         else:
             img = to_bgr(image)
         h, w = img.shape[:2]
-        if box is None:
-            box, _ = find_figure_box(img)
-        M = letterbox_transform(box, self.net_h, self.net_w)
-        x = to_network_input(img, M, self.net_h, self.net_w)[None]
-        res = self.infer_all(x, flip_test)
+        res, M, box = self.read_figure(img, box, flip_test)
         hm, con, figc = res["heatmaps"][0], res["contacts"][0], float(res["figure"][0])
         facing = None if res["facing"] is None else float(res["facing"][0])
         kp = decode_structured(hm) if self.structured else decode_heatmaps(hm)

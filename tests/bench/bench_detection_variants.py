@@ -45,7 +45,8 @@ sys.path.insert(0, str(ROOT))
 
 from sketch2pose_addon.core import keypoints as K  # noqa: E402
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
-from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, mirror_name  # noqa: E402
+from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,  # noqa: E402
+                                                SKETCH_BONES, mirror_name)
 
 GAMMAS = (1.0, 0.7, 0.5, 0.4)
 ARMS = [KEYPOINT_NAMES.index(n) for n in ("left_elbow", "right_elbow", "left_wrist", "right_wrist")]
@@ -158,13 +159,10 @@ def lifter(net, data):
               flush=True)
 
 
-
 # ----------------------------------------------------------------------------- other peaks
 MATE = [KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES]
-PARENT = [KEYPOINT_NAMES.index(p) for p in (
-    "neck", "spine", "pelvis", "spine", "neck", "left_shoulder", "left_elbow", "neck",
-    "right_shoulder", "right_elbow", "pelvis", "left_hip", "left_knee", "left_ankle", "pelvis",
-    "right_hip", "right_knee", "right_ankle")]
+# each joint's parent along the sketch bones (the pelvis's: the spine)
+PARENT = [KEYPOINT_NAMES.index({b: a for a, b in SKETCH_BONES}.get(n, "spine")) for n in KEYPOINT_NAMES]
 KINDS = sorted({n.replace("left_", "").replace("right_", "") for n in KEYPOINT_NAMES})
 
 
@@ -199,16 +197,14 @@ def candidates(net, data, lifter=False):
     """Per drawing: the decoded joints (18, 3) in image px, their candidates (rows: joint,
     source 0 own map / 1 the other side's / -1 the decoded joint itself, rank, x, y, heat), the
     lifter's leave-one-out guesses (or None), the true keypoints and the true figure size."""
-    perm = MATE
     lift = body = None
     if lifter:
         from sketch2pose_addon.core.body_model import load_body
         from sketch2pose_addon.core.prior import load_lifter
         lift, body = load_lifter(), load_body()
     for img, tk, size, _ in drawings(data):
-        box, _ = K.find_figure_box(img)
-        M = K.letterbox_transform(box, net.net_h, net.net_w)
-        hm = net.infer_all(K.to_network_input(img, M, net.net_h, net.net_w)[None])["heatmaps"][0]
+        res, M, _ = net.read_figure(img)
+        hm = res["heatmaps"][0]
         kp = K.decode_structured(hm)
         inv = cv2.invertAffineTransform(M)
         st = np.array([net.net_w / hm.shape[2], net.net_h / hm.shape[1]])
@@ -220,7 +216,7 @@ def candidates(net, data, lifter=False):
         rows = []
         for j in range(18):
             rows.append((j, -1, 0, dec[j, 0], dec[j, 1], dec[j, 2]))
-            for src, m, k in ((0, hm[j], 3), (1, hm[perm[j]], 2)):
+            for src, m, k in ((0, hm[j], 3), (1, hm[MATE[j]], 2)):
                 for r, (x, y, v) in enumerate(K.peaks(m, k=k)):
                     q = px((x, y))[0]
                     rows.append((j, src, r, q[0], q[1], v))
@@ -325,6 +321,7 @@ def select(net, train_sets, sets):
             e = e[np.isfinite(e)]
             print(f"| {data.name} | {'as decoded' if margin is None else margin} | "
                   f"{np.mean(e < 0.1):.3f} | {np.mean(e < 0.05):.3f} |", flush=True)
+
 
 HEADERS = {
     "facing": "| set | gamma | front views read toward | back views read away | AUC |\n|---|---|---|---|---|",
