@@ -3,6 +3,7 @@
     .venv/bin/python -m models.synth.generate --out models/work/shards --split train --seed 1
     .venv/bin/python -m models.synth.generate --preview /tmp/synth_preview.png --n 24
     .venv/bin/python -m models.synth.generate --bench 200
+    .venv/bin/python -m models.synth.generate --export-dir DIR --sequences 8 --frames 8 --split heldout
 
 Each sample: the network-input crop (NET_H x NET_W uint8 ink map, made by the same framing
 and normalisation the product runs on a user's image), the 18 keypoints in crop pixels with a
@@ -177,6 +178,9 @@ class Generator:
         self.views = views
         self.keep_canvas = False
         self.contact_kind = None    # mesh figures: always this pose (MeshBody.CONTACT_KINDS)
+        # one shot of a sequence (``sequence_shot``): every sample then draws the mesh figure
+        # of pose ``index`` with the shot's shape, style and view, no contact pose solved
+        self.shot = None
 
     # ------------------------------------------------------------------ one sample
     def sample(self):
@@ -191,6 +195,9 @@ class Generator:
     def _sample(self, rng):
         negative = rng.random() < self.neg_p
         style = STYLES[rng.choice(len(STYLES), p=self.style_p)]
+        shot = self.shot
+        if shot is not None:
+            negative, style = False, shot["style"]
         drawn = np.ones(18, bool)
         labels3d = None
         head = None
@@ -203,11 +210,17 @@ class Generator:
             prims, cface = B.build_creature(rng) if kind == "creature" else ([], None)
             if style == "stick":
                 style = "contour"
-        elif self.mesh is not None and rng.random() < self.mesh_p:
+        elif self.mesh is not None and (shot is not None or rng.random() < self.mesh_p):
             from models.synth.mesh import extra_prims
             kind = "human"
             cartoon = rng.random() < 0.2
-            fig = self.mesh.sample_figure(rng, cartoon=cartoon, contact_kind=self.contact_kind)
+            if shot is not None:
+                cartoon = shot["cartoon"]
+                fig = self.mesh.sample_figure(rng, cartoon=cartoon, contact_p=0.0,
+                                              index=shot["index"], build=shot["build"])
+            else:
+                fig = self.mesh.sample_figure(rng, cartoon=cartoon,
+                                              contact_kind=self.contact_kind)
             labels3d, head, contacts3d = fig.labels3d, fig.head, fig.contacts3d
             prims = extra_prims(fig, rng, cartoon)
             mesh_pts = fig.verts[::4]
@@ -243,7 +256,7 @@ class Generator:
             contacts3d, _ = B.self_contacts(nominal)
 
         # ---------------------------------------------------------- view and canvas
-        R = view_rotation(rng, self.views)
+        R = view_rotation(rng, self.views) if shot is None else shot["view_R"]
         pts3 = _prim_points(prims) if prims else np.array([[-0.3, 0, 0], [0.3, 1.7, 0]])
         if mesh_pts is not None:
             pts3 = np.vstack([mesh_pts, pts3]) if prims else mesh_pts
@@ -698,6 +711,29 @@ def preview(path: str, n: int, seed: int, split: str, views: str = "default", me
     cv2.imwrite(path, np.vstack(rows))
 
 
+def _export_row(smp: dict, name: str) -> dict:
+    """One row of an end-to-end test set's ``labels.npz`` from a ``keep_canvas`` sample."""
+    fig, R = smp["figure"], smp["view_R"]
+    fwd = R @ np.array([0.0, 0.0, 1.0])
+    c3 = np.zeros((MAX_CONTACTS, 3), np.float32)
+    nc = 0
+    if fig is not None and len(fig.contacts3d):
+        cc = fig.contacts3d[:MAX_CONTACTS] @ R.T
+        nc = len(cc)
+        c3[:nc] = cc
+    return dict(
+        name=name, keypoints=smp["canvas_kps"], joints3d=smp["joints3d_view"],
+        facing_z=smp["facing_z"], yaw_deg=np.float32(np.degrees(np.arctan2(fwd[0], fwd[2]))),
+        style=STYLES[smp["style"]], mesh=smp["mesh"], cartoon=smp["cartoon"],
+        hand_gap=(fig.hand_gap if fig is not None else np.full(2, np.nan, np.float32)),
+        contacts3d=c3, ncontacts=np.int32(nc),
+        global_orient=(fig.params["global_orient"] if fig is not None else np.zeros(3, np.float32)),
+        body_pose=(fig.params["body_pose"] if fig is not None else np.zeros(63, np.float32)),
+        betas=(fig.params["betas"] if fig is not None else np.zeros(10, np.float32)),
+        pose_kind=(fig.params["pose_kind"] if fig is not None else "primitive"),
+        view_R=R.astype(np.float32))
+
+
 def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p: float,
                    styles: str = "default"):
     """Whole drawings with their 3D truth, for the end-to-end evaluation
@@ -722,27 +758,98 @@ def export_testset(out: Path, n: int, seed: int, split: str, views: str, mesh_p:
         k = len(rows)
         name = f"{k:05d}.png"
         cv2.imwrite(str(out / "images" / name), smp["canvas"])
-        fig, R = smp["figure"], smp["view_R"]
-        fwd = R @ np.array([0.0, 0.0, 1.0])
-        c3 = np.zeros((MAX_CONTACTS, 3), np.float32)
-        nc = 0
-        if fig is not None and len(fig.contacts3d):
-            cc = fig.contacts3d[:MAX_CONTACTS] @ R.T
-            nc = len(cc)
-            c3[:nc] = cc
-        rows.append(dict(
-            name=name, keypoints=smp["canvas_kps"], joints3d=smp["joints3d_view"],
-            facing_z=smp["facing_z"], yaw_deg=np.float32(np.degrees(np.arctan2(fwd[0], fwd[2]))),
-            style=STYLES[smp["style"]], mesh=smp["mesh"], cartoon=smp["cartoon"],
-            hand_gap=(fig.hand_gap if fig is not None else np.full(2, np.nan, np.float32)),
-            contacts3d=c3, ncontacts=np.int32(nc),
-            global_orient=(fig.params["global_orient"] if fig is not None else np.zeros(3, np.float32)),
-            body_pose=(fig.params["body_pose"] if fig is not None else np.zeros(63, np.float32)),
-            betas=(fig.params["betas"] if fig is not None else np.zeros(10, np.float32)),
-            pose_kind=(fig.params["pose_kind"] if fig is not None else "primitive"),
-            view_R=R.astype(np.float32)))
+        rows.append(_export_row(smp, name))
         if (k + 1) % 50 == 0:
             print(f"{time.strftime('%H:%M:%S')} {k + 1}/{n}", flush=True)
+    arrs = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
+    np.savez(out / "labels.npz", **arrs)
+
+
+def clip_frames(clip: np.ndarray, frame: np.ndarray, rng, n_frames: int, gap=(8, 15),
+                clips=None):
+    """Pose indices of ``n_frames`` frames of one clip, each ``gap`` (min, max) clip frames
+    after the one before (the nearest stored frame to a gap drawn in that range; a frame
+    stored further on where none lies in it), from a random start (one whose gaps all lie in
+    range where 20 tries find one); ``clips``: the clips to
+    try, in order (default: all, shuffled). Returns (clip name, indices) or None when no
+    clip is long enough."""
+    names = list(np.unique(clip[frame >= 0])) if clips is None else list(clips)
+    if clips is None:
+        rng.shuffle(names)
+    lo, hi = gap
+    for name in names:
+        idx = np.flatnonzero((clip == name) & (frame >= 0))
+        idx = idx[np.argsort(frame[idx], kind="stable")]
+        f = frame[idx]
+        if len(idx) < n_frames or f[-1] - f[0] < (n_frames - 1) * lo:
+            continue
+        for attempt in range(20):       # a start whose gaps all lie in range, if there is one
+            start = int(rng.integers(0, max(1, len(idx) - n_frames + 1)))
+            chosen = [start]
+            while len(chosen) < n_frames:
+                now = f[chosen[-1]]
+                target = now + rng.uniform(lo, hi)
+                ahead = np.flatnonzero(f >= now + lo)
+                if not len(ahead):
+                    break
+                inside = ahead[f[ahead] <= now + hi]
+                pool = inside if len(inside) else ahead[:1]
+                chosen.append(int(pool[np.argmin(np.abs(f[pool] - target))]))
+            if len(chosen) == n_frames and (attempt == 19 or np.diff(f[chosen]).max() <= hi):
+                return str(name), idx[chosen]
+    return None
+
+
+def sequence_shot(gen: Generator, rng, index: int) -> dict:
+    """A sequence's fixed choices: one character (shape, head), one drawing style (from the
+    generator's style mix) and one view (its view mix) for every frame."""
+    cartoon = bool(rng.random() < 0.2)
+    return {"index": int(index), "cartoon": cartoon,
+            "build": gen.mesh.random_build(rng, cartoon),
+            "style": STYLES[rng.choice(len(STYLES), p=gen.style_p)],
+            "view_R": view_rotation(rng, gen.views)}
+
+
+def export_sequences(out: Path, n_sequences: int, n_frames: int, seed: int, split: str,
+                     views: str, styles: str = "default", gap=(8, 15)):
+    """Sequences of whole drawings with their 3D truth (``tests/bench/bench_sequence.py``):
+    each ``n_frames`` frames of one mocap clip of ``split``, ``gap`` clip frames apart
+    (``clip_frames``), drawn as one character in one style from one fixed view; every frame
+    drawn afresh (paper, strokes and framing vary as between thumbnails). Writes
+    ``out/images/sSS_FF.png`` and ``out/labels.npz``: ``export_testset``'s rows in sequence
+    order, plus sequence (N,) and frame (N,) (the clip frame) and clip (N,) (its name).
+    Mesh figures only (the poses must be the clip's own)."""
+    from models.synth.mesh import load_smplx_poses
+    out = Path(out)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    gen = Generator(split=split, seed=seed, neg_p=0.0, views=views, mesh_p=1.0,
+                    style_p=style_mix(styles))
+    gen.keep_canvas = True
+    _, _, clip, frame = load_smplx_poses(split, frames=True)
+    rng = np.random.default_rng(seed + 7919)
+    clips = list(np.unique(clip[frame >= 0]))
+    rng.shuffle(clips)
+    rows = []
+    for s in range(n_sequences):
+        # one clip after the other (each clip once before any twice)
+        order = clips[s % len(clips):] + clips[:s % len(clips)]
+        picked = clip_frames(clip, frame, rng, n_frames, gap, clips=order)
+        if picked is None:
+            raise ValueError(f"no clip of the {split!r} split has {n_frames} frames "
+                             f"{gap[0]} or more apart")
+        name, indices = picked
+        shot = sequence_shot(gen, rng, indices[0])
+        for k, i in enumerate(indices):
+            gen.shot = dict(shot, index=int(i))
+            smp = gen.sample()
+            fname = f"s{s:02d}_{k:02d}.png"
+            cv2.imwrite(str(out / "images" / fname), smp["canvas"])
+            row = _export_row(smp, fname)
+            row.update(sequence=np.int32(s), frame=np.int32(frame[i]), clip=name)
+            rows.append(row)
+        print(f"{time.strftime('%H:%M:%S')} sequence {s + 1}/{n_sequences}: {name} frames "
+              f"{', '.join(str(int(frame[i])) for i in indices)} ({shot['style']})", flush=True)
+    gen.shot = None
     arrs = {key: np.stack([r[key] for r in rows]) for key in rows[0]}
     np.savez(out / "labels.npz", **arrs)
 
@@ -769,6 +876,12 @@ def main(argv=None):
                     "shaded), or shares 'name=p,...' (the others keep their proportions)")
     ap.add_argument("--export-dir", type=Path,
                     help="write --n whole drawings with their 3D truth (end-to-end test set)")
+    ap.add_argument("--sequences", type=int, metavar="S",
+                    help="with --export-dir: S sequences of --frames consecutive frames of one "
+                    "clip each (mesh figures; one character, style and view per sequence)")
+    ap.add_argument("--frames", type=int, default=8, help="frames per sequence (default 8)")
+    ap.add_argument("--gap", default="8,15", metavar="MIN,MAX",
+                    help="clip frames between a sequence's frames (default 8,15)")
     a = ap.parse_args(argv)
     cv2.setNumThreads(1)
     if a.preview:
@@ -782,7 +895,11 @@ def main(argv=None):
             gen.sample()
         dt = time.time() - t0
         print(f"{a.bench} samples in {dt:.2f}s: {a.bench / dt:.1f} samples/s (1 process)")
-    if a.export_dir:
+    if a.export_dir and a.sequences:
+        gap = tuple(float(v) for v in a.gap.split(","))
+        export_sequences(a.export_dir, a.sequences, a.frames, a.seed, a.split, a.views,
+                         a.styles, gap)
+    elif a.export_dir:
         export_testset(a.export_dir, a.n, a.seed, a.split, a.views, a.mesh_p, a.styles)
     if a.out:
         write_shards(a.out, a.split, a.seed, a.shard_size, a.max_shards, a.neg_p, a.keep, a.views,

@@ -67,8 +67,10 @@ def generator_heldout_clips() -> set:
     return held
 
 
-def load_smplx_poses(split: str):
-    """(global_orient (N,3), body_pose (N,63), clip (N,)) of the retargeted poses.
+def load_smplx_poses(split: str, frames: bool = False):
+    """(global_orient (N,3), body_pose (N,63), clip (N,)) of the retargeted poses; ``frames``:
+    also each pose's frame in its clip (N,) (the file's ``frame_index``; -1 for the poses of
+    the augmentation, which belong to no clip's frames: ``kind`` other than "cmu").
 
     "train": clips held out by neither the pose lifter / prior (``heldout`` in the file) nor
     the primitive generator; the lifter's held-out clips (never seen by the lifter or the
@@ -86,6 +88,9 @@ def load_smplx_poses(split: str):
         sel = np.isin(clip, val)
     else:
         raise ValueError(f"split must be 'train', 'val' or 'heldout', not {split!r}")
+    if frames:
+        frame = np.where(d["kind"] == "cmu", d["frame_index"], -1)
+        return d["global_orient"][sel], d["body_pose"][sel], clip[sel], frame[sel]
     return d["global_orient"][sel], d["body_pose"][sel], clip[sel]
 
 
@@ -217,17 +222,33 @@ class MeshBody:
             opt.step()
         return (bp0 + (var * free).reshape(1, 63)).detach()[0].numpy().astype(np.float32), str(kind)
 
+    def random_build(self, rng, cartoon: bool = False) -> dict:
+        """A random shape: ``betas`` (10,) and the drawn head's scale ``head_s``."""
+        betas = np.zeros(10, np.float32)
+        betas[:] = rng.normal(0, 1.0, 10) * rng.uniform(0.5, 1.8)
+        return {"betas": betas, "head_s": float(rng.uniform(1.0, 1.25) if not cartoon
+                                                else rng.uniform(1.2, 1.7))}
+
     def sample_figure(self, rng, cartoon: bool = False, contact_p: float = 0.3, index=None,
-                      contact_kind=None):
+                      contact_kind=None, build=None):
+        """One posed figure: pose ``index`` (default: a random one), its shape ``build``
+        (``random_build``'s; default: a fresh random one, so the figures of a sequence keep
+        one character by passing the same)."""
         i = int(rng.integers(len(self.go))) if index is None else int(index)
         go, bp = self.go[i].astype(np.float32), self.bp[i].astype(np.float32).copy()
         betas = np.zeros(10, np.float32)
-        betas[:] = rng.normal(0, 1.0, 10) * rng.uniform(0.5, 1.8)
+        if build is None:
+            betas[:] = rng.normal(0, 1.0, 10) * rng.uniform(0.5, 1.8)
+        else:
+            betas[:] = build["betas"]
         betas = torch.as_tensor(betas)[None]
         pose_kind = "mocap"
         if contact_kind is not None or rng.random() < contact_p:
             bp, pose_kind = self._solve_contact(go, bp, betas, rng, contact_kind)
-        head_s = float(rng.uniform(1.0, 1.25) if not cartoon else rng.uniform(1.2, 1.7))
+        if build is None:
+            head_s = float(rng.uniform(1.0, 1.25) if not cartoon else rng.uniform(1.2, 1.7))
+        else:
+            head_s = float(build["head_s"])
         with torch.no_grad():
             v, jts, A = self._forward(torch.as_tensor(go)[None], torch.as_tensor(bp)[None], betas, head_s)
         v, jts, A = v.numpy().astype(np.float64), jts.numpy().astype(np.float64), A.numpy()
