@@ -10,6 +10,14 @@ the reference image, and the retargeted rig when ``--rig`` is given), ``DIR/<ste
 ``--preview`` picture). The fit options and the output names (``_`` appended to a stem taken
 by an earlier image) are the command line's. A bad image is reported on stderr and the others
 go on; the exit code is 0 when every image was posed, 1 otherwise, 2 for bad usage.
+
+``--sequence [--frame-start 1] [--frame-step 4]``: the images, in the order given, are one
+sequence: ``DIR/sequence.blend`` holds one action on the rig (or on the SMPL-X armature
+without ``--rig``) with image i keyed at ``frame_start + i * frame_step``, each image read
+with its neighbours' help where its own reading is unsure (``core.sequence``;
+``--no-neighbours``: as each image alone), plus ``DIR/sequence.bvh`` and ``DIR/sequence.fbx``
+(Blender's own exporters) and each image's ``<stem>.json`` / ``.npz``. One image that cannot be
+posed fails the sequence (exit code 1, named on stderr).
 """
 from __future__ import annotations
 
@@ -43,10 +51,23 @@ def parse_args(argv):
     ap.add_argument("--rig-object", metavar="NAME", help="the armature object in --rig")
     ap.add_argument("--body", metavar="SMPLX_NEUTRAL.npz", help="a user's SMPL-X model file")
     ap.add_argument("--no-preview", action="store_true")
+    ap.add_argument("--sequence", action="store_true",
+                    help="the images are a sequence, in the order given: one DIR/sequence.blend "
+                         "with one key per image (on the rig, or on the SMPL-X armature), and "
+                         "DIR/sequence.bvh / .fbx")
+    ap.add_argument("--frame-start", type=int, default=1, metavar="F",
+                    help="--sequence: the first image's frame (default 1)")
+    ap.add_argument("--frame-step", type=int, default=4, metavar="N",
+                    help="--sequence: frames from one image's key to the next (default 4)")
+    ap.add_argument("--no-neighbours", action="store_true",
+                    help="--sequence: every image keeps its own reading (by default an unsure "
+                         "facing or depth is read as its neighbours' poses suggest)")
     args = ap.parse_args(argv)
     cli.check_fit_arguments(ap, args)
     if bool(args.rig) != bool(args.rig_object):
         ap.error("--rig and --rig-object go together")
+    if args.frame_step < 1:
+        ap.error("--frame-step must be at least 1")
     return args
 
 
@@ -155,6 +176,87 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     return blend
 
 
+def pose_sequence(args, out_dir: Path) -> Path:
+    """The images as one sequence: each fitted as ``pose_one`` fits it, the unsure readings
+    settled by the neighbours (``core.sequence``), one key per image on the rig (or the SMPL-X
+    armature) at ``frame_start + i * frame_step``; writes DIR/sequence.blend, .bvh and .fbx
+    and each image's result (``<stem>.json`` / ``.npz``, the reading keyed). Raises
+    InputError naming the image that could not be posed."""
+    from . import keys
+    from .core import sequence
+    from .core.errors import Cancelled
+    bpy.ops.wm.read_homefile(use_empty=True)
+    context = bpy.context
+    settings = context.scene.sketch2pose
+    settings.image_source = "FILE"
+    settings.image_path = os.path.abspath(args.images[0])
+    rig = _load_rig(args.rig, args.rig_object) if args.rig else None
+    if args.body:
+        os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
+    request = operators.make_request(context)        # the panel's reading (the body file)
+    options = cli.fit_options(args, body_path=request.body_path)
+    torch.set_num_threads(args.threads)
+    n = len(args.images)
+    results = []
+    for i, image in enumerate(args.images):
+        t0 = time.perf_counter()
+        kp_file = cli.joints_file_of(args, i)
+        try:
+            results.append(cli.fit_one(image, kp_file, cli.with_file_choices(
+                options, kp_file, args), args))
+        except InputError as e:
+            raise InputError(f"{image} (image {i + 1} of {n}): {_one_line(e)}") from None
+        print(f"{image}: fitted ({time.perf_counter() - t0:.1f} s)", flush=True)
+    t0 = time.perf_counter()
+    try:
+        results = sequence.settle(results, options, neighbours=not args.no_neighbours)
+    except Cancelled:
+        raise InputError("cancelled") from None
+    changed = [f"{Path(args.images[i]).name}: {r.extras['sequence']['reading']}"
+               for i, r in enumerate(results) if r.extras["sequence"]["reading"] != "own"]
+    print(f"neighbours: {len(changed)} of {n} readings changed"
+          + (f" ({', '.join(changed)})" if changed else "")
+          + f" ({time.perf_counter() - t0:.1f} s)", flush=True)
+    for result, stem in zip(results, cli.output_stems(args.images)):
+        result.image_path = str(Path(result.image_path).resolve())
+        try:
+            result.write(out_dir, stem)
+        except OSError as e:
+            raise InputError(f"cannot write {out_dir / stem}.json ({e.strerror or e})") from None
+    frames = sequence.key_frames(n, args.frame_start, args.frame_step)
+    rest = operators.rest_body(request.body_path, results[0].smplx.get("betas"))
+    for _ in keys.key_sequence_steps(context, settings, results, frames, rest, rig):
+        pass
+    if rig is not None:
+        print(f"  keyed {n} poses on {rig.name!r} at frames {frames[0]}-{frames[-1]}",
+              flush=True)
+    ref = settings.reference
+    if ref is not None and ref.data is not None and not ref.data.packed_file:
+        ref.data.pack()
+    blend = out_dir / "sequence.blend"
+    target = rig if rig is not None else settings.armature
+    meshes = [o for o in context.scene.objects if o.type == "MESH" and (
+        o.parent is target or any(m.type == "ARMATURE" and m.object is target
+                                  for m in o.modifiers))]
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
+        with operators._selection(context, [target]):
+            with context.temp_override(active_object=target, object=target,
+                                       selected_objects=[target]):
+                bpy.ops.export_anim.bvh(filepath=str(out_dir / "sequence.bvh"),
+                                        frame_start=frames[0], frame_end=frames[-1],
+                                        rotate_mode="NATIVE", root_transform_only=True)
+        with operators._selection(context, [target] + meshes):
+            bpy.ops.export_scene.fbx(filepath=str(out_dir / "sequence.fbx"),
+                                     use_selection=True, object_types={"ARMATURE", "MESH"},
+                                     add_leaf_bones=False, bake_anim=True,
+                                     bake_anim_use_all_actions=False,
+                                     bake_anim_use_nla_strips=False)
+    except RuntimeError as e:
+        raise InputError(f"cannot write the sequence to {out_dir} ({_one_line(e)})") from None
+    return blend
+
+
 def _one_line(exc) -> str:
     return " ".join(str(exc).replace("Error: ", "").split()) or type(exc).__name__
 
@@ -178,6 +280,16 @@ def main(argv=None) -> int:
         print(f"sketch2pose batch: the output folder {out_dir} is not writable",
               file=sys.stderr, flush=True)
         return 1
+    if args.sequence:
+        t0 = time.perf_counter()
+        try:
+            blend = pose_sequence(args, out_dir)
+        except InputError as e:
+            print(f"sequence: FAILED: {_one_line(e)}", file=sys.stderr, flush=True)
+            return 1
+        print(f"{len(args.images)} sketches keyed: {blend}, sequence.bvh, sequence.fbx "
+              f"({time.perf_counter() - t0:.1f} s)", flush=True)
+        return 0
     failed = []
     for i, (image, stem) in enumerate(zip(args.images, cli.output_stems(args.images))):
         t0 = time.perf_counter()

@@ -168,28 +168,37 @@ def output_stems(images) -> list[str]:
     return stems
 
 
-def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, preview: bool,
-            stem: str, args=None):
+def fit_one(image_path: str, kp_file: str | None, options, args=None, progress=None,
+            cancel=None):
+    """One image's result as the command line fits it: the networks, or the joints file
+    ``kp_file`` with the choices it records (``with_file_choices``). Raises InputError."""
     from .core import pipeline
     from .core.image_io import load_image
     from .core.joints_file import joints_for_image
     if kp_file is None:
-        result = pipeline.pose_from_image(image_path, options)
-        image = load_image(image_path) if preview else None
-    else:
-        t0 = time.perf_counter()
-        image = load_image(image_path)
-        h, w = image.shape[:2]
-        kp = joints_for_image(kp_file, (w, h))
-        options = with_file_choices(options, kp_file, args)
-        t_load = time.perf_counter() - t0
-        result = pipeline.pose_from_keypoints(kp, (w, h), options, image_path=image_path,
-                                              timings={"load": t_load, "keypoints": 0.0})
-        result.timings_s["total"] = time.perf_counter() - t0
+        return pipeline.pose_from_image(image_path, options, progress=progress, cancel=cancel)
+    t0 = time.perf_counter()
+    image = load_image(image_path)
+    h, w = image.shape[:2]
+    kp = joints_for_image(kp_file, (w, h))
+    options = with_file_choices(options, kp_file, args)
+    t_load = time.perf_counter() - t0
+    result = pipeline.pose_from_keypoints(kp, (w, h), options, image_path=image_path,
+                                          timings={"load": t_load, "keypoints": 0.0},
+                                          progress=progress, cancel=cancel)
+    result.timings_s["total"] = time.perf_counter() - t0
+    return result
+
+
+def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, preview: bool,
+            stem: str, args=None):
+    from .core import pipeline
+    result = fit_one(image_path, kp_file, options, args)
     json_path, _ = result.write(out_dir, stem)
     if preview:
+        from .core.image_io import load_image
         from .core.preview import write_preview
-        write_preview(result, out_dir / f"{stem}_preview.png", image=image,
+        write_preview(result, out_dir / f"{stem}_preview.png", image=load_image(image_path),
                       body=pipeline.get_body(options.body_path))
     return json_path
 
