@@ -47,6 +47,9 @@ def parse_args(argv):
     cli.check_fit_arguments(ap, args)
     if bool(args.rig) != bool(args.rig_object):
         ap.error("--rig and --rig-object go together")
+    if args.figures == "all":
+        ap.error("--figures all is not available in the batch yet: pose the sheet with "
+                 "python -m sketch2pose_addon.cli --figures all")
     return args
 
 

@@ -4,10 +4,12 @@
         [--mode reprojection] [--preview] [--no-contacts | --all-contacts] [--lambda-f X]
         [--quality fast|paper]
         [--depth JOINT=toward|away ...] [--facing toward|away|auto] [--swap arms|legs ...]
-        [--touch HAND:PART ...]
+        [--touch HAND:PART ...] [--figures one|all]
 
 Writes DIR/<stem>.json and DIR/<stem>.npz per image (``interfaces.md``); exits 0 when every
 image produced a result, 1 when any failed (each failure: one line on stderr), 2 on bad usage.
+``--figures all`` poses every human figure of a page in reading order as DIR/<stem>_<k>.json
+and .npz (one figure found: the plain names), each drawing skipped named on stderr.
 """
 from __future__ import annotations
 
@@ -63,6 +65,11 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
                     help="read the drawn arms (elbows, wrists) or legs (knees, ankles, toes) "
                          "with left and right exchanged, the torso as read: for a side view "
                          "whose near and far limbs came out the wrong way round; repeatable")
+    ap.add_argument("--figures", choices=("one", "all"), default="one",
+                    help="one: the drawing is one figure (default); all: pose every human "
+                         "figure of the page (a sheet of thumbnails) in reading order, rows top "
+                         "to bottom then left to right, as <stem>_1, <stem>_2, ...; drawings "
+                         "that are not a human figure are skipped and named")
     ap.add_argument("--threads", type=int, default=2, help="CPU threads (default 2)")
     return ap
 
@@ -88,6 +95,9 @@ def check_fit_arguments(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--lambda-f must be a non-negative number")
     if args.threads < 1:
         ap.error("--threads must be at least 1")
+    if getattr(args, "figures", "one") == "all" and args.keypoints:
+        ap.error("--figures all reads every figure from the drawing; a joints file "
+                 "(--keypoints) holds one figure: leave one of them out")
     from .core.corrections import parse_depth
     try:
         parse_depth(args.depth)
@@ -168,6 +178,34 @@ def output_stems(images) -> list[str]:
     return stems
 
 
+def figure_stems(stem: str, n: int) -> list[str]:
+    """Output names of the n figures of one page: ``<stem>_1`` ... (one figure: ``<stem>``)."""
+    return [stem] if n == 1 else [f"{stem}_{k}" for k in range(1, n + 1)]
+
+
+def run_sheet(image_path: str, out_dir: Path, options, preview: bool, stem: str,
+              warn=None) -> list[Path]:
+    """Every human figure of a page posed and written (``--figures all``); each drawing
+    skipped is passed to ``warn`` as one line. Returns the JSON paths, reading order."""
+    from .core import figures, pipeline
+    from .core.image_io import load_image
+    image = load_image(image_path)
+    sheet = figures.pose_figures(image_path, options, image=image)
+    for skip in sheet.skipped:
+        (warn or print)(skip.message(Path(image_path).name))
+    paths = []
+    for result, name in zip(sheet.results, figure_stems(stem, len(sheet.results))):
+        json_path, _ = result.write(out_dir, name)
+        if preview:
+            from .core.preview import write_preview
+            write_preview(result, out_dir / f"{name}_preview.png", image=image,
+                          body=pipeline.get_body(options.body_path))
+        paths.append(json_path)
+    if preview:
+        figures.write_sheet_picture(out_dir / f"{stem}_figures.png", image, sheet)
+    return paths
+
+
 def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, preview: bool,
             stem: str, args=None):
     from .core import pipeline
@@ -209,12 +247,18 @@ def main(argv=None) -> int:
     failures = 0
     for i, (image, stem) in enumerate(zip(args.images, output_stems(args.images))):
         try:
-            path = run_one(image, joints_file_of(args, i), out_dir, options, args.preview,
-                           stem, args)
-            print(f"{image}: wrote {path}")
-            for note in (facing_note(path), suggestions_note(path)):
-                if note:
-                    print(f"{image}: {note}")
+            if args.figures == "all":
+                paths = run_sheet(image, out_dir, options, args.preview, stem,
+                                  warn=lambda line: print(f"{PROG}: {line}", file=sys.stderr))
+            else:
+                paths = [run_one(image, joints_file_of(args, i), out_dir, options,
+                                 args.preview, stem, args)]
+            for k, path in enumerate(paths, 1):
+                label = f"{image} (figure {k})" if len(paths) > 1 else f"{image}"
+                print(f"{label}: wrote {path}")
+                for note in (facing_note(path), suggestions_note(path), sheet_note(path)):
+                    if note:
+                        print(f"{label}: {note}")
         except InputError as exc:
             failures += 1
             msg = _one_line(exc)
@@ -236,6 +280,15 @@ def facing_note(json_path) -> str:
     return (f"facing unsure ({100 * float(facing.get('confidence') or 0.5):.0f} %, read as "
             f"{facing.get('value')}): if the figure faces {other}, run again with "
             f"--facing {other}")
+
+
+def sheet_note(json_path) -> str:
+    """A line for a page posed as one figure that holds several (``extras.figures_on_page``)."""
+    n = (json.loads(Path(json_path).read_text()).get("extras") or {}).get("figures_on_page")
+    if not n:
+        return ""
+    return (f"the page holds {n} human figures and only one was posed: --figures all poses "
+            f"each of them")
 
 
 def suggestions_note(json_path) -> str:

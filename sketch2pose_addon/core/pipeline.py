@@ -441,7 +441,10 @@ def _choose_reading(kp, rough_kp, run_rough, options: FitOptions):
 def pose_from_image(image_path, options: FitOptions | None = None, progress=None,
                     cancel=None, networks=None) -> PoseResult:
     """Detect the joints and self-contacts of the drawn figure, then fit the pose.
-    ``networks``: a ``keypoints.SketchNetworks`` other than the installed model's."""
+    ``networks``: a ``keypoints.SketchNetworks`` other than the installed model's. A page of
+    several drawings that is not one figure is refused with a message that says how to pose
+    each of them (``figures``); one that is gets ``extras["figures_on_page"]``."""
+    from . import figures
     from .image_io import load_image
     from .keypoints import SketchNetworks, require_figure
     options = (options or FitOptions()).check()
@@ -454,19 +457,40 @@ def pose_from_image(image_path, options: FitOptions | None = None, progress=None
         raise Cancelled()
     report("keypoints", 0.02)
     t0 = time.perf_counter()
-    det = require_figure((networks or SketchNetworks.shared()).detect(image),
-                         Path(image_path).name)
+    nets = networks or SketchNetworks.shared()
+    det = nets.detect(image)
+    name = Path(image_path).name
+    if not det.is_figure:
+        n, drawings = figures.count_figures(image, nets)
+        if n >= 1:
+            raise InputError(figures.several_figures_message(name, n, drawings))
+        require_figure(det, name)
+    on_page = figures.count_figures(image, nets, min_size=figures.FIGURE_SIZED)[0]
     t_kp = time.perf_counter() - t0
     h, w = image.shape[:2]
+    result = pose_from_detection(det, (w, h), options, image_path=str(image_path),
+                                 progress=progress, cancel=cancel,
+                                 timings={"load": t_load, "keypoints": t_kp})
+    result.timings_s["total"] = time.perf_counter() - t_start
+    if on_page >= 2:
+        result.extras["figures_on_page"] = on_page
+    return result
+
+
+def pose_from_detection(det, image_size, options: FitOptions | None = None, image_path="",
+                        progress=None, cancel=None, timings: dict | None = None) -> PoseResult:
+    """Fit the pose to a ``keypoints.Detection`` of one figure (its joints, contact heatmap and
+    facing) in an image of ``image_size`` (w, h)."""
+    options = (options or FitOptions()).check()
+    report = progress or (lambda stage, fraction: None)
     heatmap = det.contact_heatmap if options.use_contacts else None
     if options.keypoint_noise is None:
         options = dataclasses.replace(options, keypoint_noise=DETECTION_NOISE)
     if getattr(det, "facing", None) is not None and options.facing_prob is None:
         options = dataclasses.replace(options, facing_prob=float(det.facing))
     result = pose_from_keypoints(
-        det.keypoints, (w, h), options, contacts_heatmap=heatmap,
+        det.keypoints, tuple(image_size), options, contacts_heatmap=heatmap,
         progress=lambda s, f: report(s, 0.1 + 0.9 * f), cancel=cancel,
-        image_path=str(image_path), timings={"load": t_load, "keypoints": t_kp})
-    result.timings_s["total"] = time.perf_counter() - t_start
+        image_path=str(image_path), timings=timings)
     result.extras["figure_confidence"] = float(det.figure_confidence)
     return result
