@@ -158,7 +158,7 @@ def test_specks_and_empty_pages_are_not_drawings():
 
 # ----------------------------------------------------------------------------- posing
 @pytest.fixture(scope="module")
-def sheet_and_alone(four):
+def sheet_and_alone(four, tmp_path_factory):
     """The 2x2 sheet of the four figures at a quarter size each (half width and height) posed
     with pose_figures, and each figure's cell posed alone with pose_from_image."""
     from sketch2pose_addon.core import pipeline
@@ -166,16 +166,13 @@ def sheet_and_alone(four):
     cells = cells_of(four)
     page = grid(cells)
     nets = SketchNetworks.shared(threads=1)
-    tmp = Path(__file__).parent / "data"
+    tmp = tmp_path_factory.mktemp("cells")
     sheet = figures.pose_figures("sheet.png", image=page, networks=nets)
     alone = []
     for k, c in enumerate(cells):
-        path = tmp / f"_sheet_cell_{k}.png"
+        path = tmp / f"cell_{k}.png"
         cv2.imwrite(str(path), c)
-        try:
-            alone.append(pipeline.pose_from_image(str(path), networks=nets))
-        finally:
-            path.unlink()
+        alone.append(pipeline.pose_from_image(str(path), networks=nets))
     return sheet, alone, cells
 
 
