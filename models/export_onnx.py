@@ -21,7 +21,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import ExportWrapper, SketchNet  # noqa: E402
+from models.sketchnet import ExportWrapper, net_from_checkpoint  # noqa: E402
 
 WORK = ROOT / "models" / "work" / "sketchnet_v2"
 
@@ -35,8 +35,7 @@ def pick_checkpoint(which: str) -> Path:
 
 def export(ckpt: Path, out: Path, weights: str = "ema") -> dict:
     ck = torch.load(ckpt, map_location="cpu", weights_only=False)
-    net = SketchNet(ck.get("width", 1.0), contact_refiner=ck.get("contact_refiner", False),
-                    hires=ck.get("hires", False), facing=ck.get("facing", False))
+    net = net_from_checkpoint(ck)
     net.load_state_dict(ck[weights])
     net.eval()
     h, w = ck.get("net_h", 160), ck.get("net_w", 128)

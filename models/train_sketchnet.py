@@ -39,7 +39,7 @@ import torch.nn.functional as F  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import SketchNet  # noqa: E402
+from models.sketchnet import ENCODER_WEIGHTS, SketchNet, SketchNetV3  # noqa: E402
 from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, mirror_name  # noqa: E402
 from sketch2pose_addon.core.keypoints import NET_H, NET_W, STRIDE, decode_heatmaps  # noqa: E402
 
@@ -201,7 +201,8 @@ def pck(pred, kps, thr):
 
 def set_train(net, freeze_bn: bool):
     """Training mode; with ``freeze_bn`` the BatchNorm layers keep their running statistics
-    (a network recovered from ONNX has folded BatchNorms without batch statistics)."""
+    (a network recovered from ONNX has folded BatchNorms without batch statistics). Version
+    3's frozen first blocks keep theirs too (``SketchNetV3.train``)."""
     net.train()
     if freeze_bn:
         for m in net.modules():
@@ -338,6 +339,12 @@ def main(argv=None):
     ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU)")
     ap.add_argument("--v2", action="store_true", help="version 2: 1/2-resolution heatmaps + facing "
                     "logit (and the contact refiner)")
+    ap.add_argument("--v3", choices=sorted(ENCODER_WEIGHTS), help="version 3 on this "
+                    "ImageNet-pretrained EfficientNet-Lite encoder (implies the version-2 outputs)")
+    ap.add_argument("--encoder-lr-scale", type=float, default=0.25, help="with --v3: the "
+                    "pretrained encoder's learning rate as a share of --lr")
+    ap.add_argument("--freeze-blocks", type=int, default=0, help="with --v3: keep the stem and "
+                    "the first N encoder blocks fixed (weights and BatchNorm statistics)")
     ap.add_argument("--init", type=Path, help="start from this checkpoint's EMA weights (new heads "
                     "initialised fresh; e.g. the output of models/recover_from_onnx.py)")
     ap.add_argument("--freeze-bn", action="store_true", help="keep BatchNorm running statistics "
@@ -352,6 +359,8 @@ def main(argv=None):
                     "what export_onnx.py needs) to DIR/snap_sNNNNN.pt every --snapshot-min "
                     "minutes and at the end (the device machine's $OUT)")
     ap.add_argument("--snapshot-min", type=float, default=2.0)
+    ap.add_argument("--elapsed-s", type=float, help="on resume, the run's wall time so far "
+                    "(default: the checkpoint's elapsed_s; learning curves read it)")
     a = ap.parse_args(argv)
 
     torch.set_num_threads(a.threads)
@@ -367,9 +376,18 @@ def main(argv=None):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, stop)
 
-    arch = dict(contact_refiner=True, hires=True, facing=True) if a.v2 else {}
-    net = SketchNet(a.width, **arch).to(device)
-    ema = SketchNet(a.width, **arch).to(device)
+    a.v2 = a.v2 or bool(a.v3)
+    if a.v3:
+        arch = dict(v3=a.v3, hires=True, facing=True)
+        # ImageNet weights from their wheel, unless a checkpoint gives every weight anyway
+        fresh = a.init is None and not (a.resume and (work / "sketchnet_last.pt").exists())
+        net = SketchNetV3(a.v3, NET_H, NET_W, pretrained=fresh).to(device)
+        ema = SketchNetV3(a.v3, NET_H, NET_W, pretrained=False).to(device)
+        net.freeze_first(a.freeze_blocks)
+    else:
+        arch = dict(contact_refiner=True, hires=True, facing=True) if a.v2 else {}
+        net = SketchNet(a.width, **arch).to(device)
+        ema = SketchNet(a.width, **arch).to(device)
     if a.init is not None:
         ck0 = torch.load(a.init, map_location=device, weights_only=False)
         res = net.load_state_dict(ck0["ema"], strict=False)
@@ -381,11 +399,15 @@ def main(argv=None):
     for p in ema.parameters():
         p.requires_grad_(False)
     init_keys = set(ck0["ema"]) if a.init is not None else set()
-    named = list(net.named_parameters())
+    named = [(n, p) for n, p in net.named_parameters() if p.requires_grad]
+    if a.v3:      # the pretrained encoder learns slower than the decoder and heads, always
+        enc = {id(p) for p in net.encoder_parameters()}
+        init_keys = {n for n, p in named if id(p) in enc}
+        a.lr_init_scale = a.encoder_lr_scale
     groups = [dict(params=[p for n, p in named if n in init_keys], scale=a.lr_init_scale),
               dict(params=[p for n, p in named if n not in init_keys], scale=1.0)]
     opt = torch.optim.AdamW([g for g in groups if g["params"]], lr=a.lr, weight_decay=1e-4)
-    step, best, seen = 0, -1.0, 0
+    step, best, seen, elapsed0 = 0, -1.0, 0, 0.0
     last = work / "sketchnet_last.pt"
     if a.resume and last.exists():
         ck = torch.load(last, map_location=device, weights_only=False)
@@ -393,11 +415,20 @@ def main(argv=None):
         ema.load_state_dict(ck["ema"])
         opt.load_state_dict(ck["opt"])
         step, best, seen = ck["step"], ck.get("best", -1.0), ck.get("seen", 0)
+        elapsed0 = ck.get("elapsed_s", 0.0)
         if a.reset_best:
             best = -1.0
         log(f"resumed from {last} at step {step} ({seen} images seen, best {best:.3f})")
     log(f"params {sum(p.numel() for p in net.parameters()) / 1e6:.2f} M, device {device}, "
         f"threads {a.threads}, batch {a.batch}")
+
+    if a.elapsed_s is not None:
+        elapsed0 = a.elapsed_s
+    t_run = time.time()
+
+    def elapsed():
+        """Wall time of the run, over all its resumes."""
+        return elapsed0 + time.time() - t_run
 
     val = load_folder(a.val or (work / "val"))
     if val is None:
@@ -412,6 +443,7 @@ def main(argv=None):
     def save(path, extra=None):
         ck = dict(model=net.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(), step=step,
                   best=best, seen=seen, width=a.width, net_h=NET_H, net_w=NET_W, time=time.time(),
+                  elapsed_s=elapsed(),
                   init=str(a.init) if a.init else None, **arch)
         if extra:
             ck.update(extra)
@@ -426,6 +458,7 @@ def main(argv=None):
         path = a.snapshots / f"snap_s{step:05d}.pt"
         torch.save(dict(ema={k: v.detach().cpu() for k, v in ema.state_dict().items()},
                         step=step, seen=seen, width=a.width, net_h=NET_H, net_w=NET_W,
+                        elapsed_s=elapsed(),
                         init=str(a.init) if a.init else None, **arch), str(path) + ".tmp")
         os.replace(str(path) + ".tmp", path)
         log(f"snapshot {path}")
