@@ -68,6 +68,9 @@ def parse_args(argv):
         ap.error("--rig and --rig-object go together")
     if args.frame_step < 1:
         ap.error("--frame-step must be at least 1")
+    if args.figures == "all":
+        ap.error("--figures all is not available in the batch yet: pose the sheet with "
+                 "python -m sketch2pose_addon.cli --figures all")
     return args
 
 
