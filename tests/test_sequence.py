@@ -25,7 +25,8 @@ def _joints(go, bp):
 def _result(go, bp, facing=None):
     smplx = {"global_orient": np.asarray(go, np.float32), "body_pose": np.asarray(bp, np.float32)}
     extras = {"facing": facing} if facing else {}
-    return PoseResult("", (100, 100), np.zeros((18, 3)), smplx, _joints(go, bp), extras=extras)
+    kp = np.ones((18, 3))                  # every joint drawn
+    return PoseResult("", (100, 100), kp, smplx, _joints(go, bp), extras=extras)
 
 
 def _walk(n):
@@ -133,3 +134,21 @@ def test_an_unsure_drawing_lists_its_mirrored_facing_and_depth_alternatives():
     for r in depth:
         assert r.energy <= rs[0].energy + sequence.DEPTH_CLOSE
         assert r.flipped and corrections.depth_reading(r.result) != corrections.depth_reading(res)
+
+
+def test_a_limb_flipped_against_both_neighbours_is_proposed_for_flipping():
+    body = pipeline.get_body()
+    poses = _walk(5)
+    own = [_result(go, bp) for go, bp in poses]
+    go, bp = corrections.flip_bone(body, *poses[2], "left_wrist")
+    seq = own[:2] + [_result(go, bp)] + own[3:]
+    assert sequence.neighbour_flips(seq, 2) == ["left_wrist"]
+    # its neighbours each have one neighbour that disagrees and one that agrees: not them
+    assert "left_wrist" not in sequence.neighbour_flips(seq, 1)
+    assert "left_wrist" not in sequence.neighbour_flips(seq, 3)
+    # at the end of the sequence the one neighbour decides
+    seq = own[:4] + [seq[2]]
+    assert sequence.neighbour_flips(seq, 4) == ["left_wrist"]
+    # a joint not drawn is no reading of the drawing
+    seq[4].keypoints[KEYPOINT_NAMES.index("left_wrist"), 2] = 0
+    assert sequence.neighbour_flips(seq, 4) == []

@@ -12,6 +12,12 @@ then:
   facing is below ``corrections.FACING_UNSURE`` (``extras.facing.unsure``), and the depth
   readings ``corrections.alternatives`` lists (what Next Solution cycles through) whose
   energy is within ``DEPTH_CLOSE`` of the drawing's own reading;
+* **the neighbours' flips** (``neighbour_flips``, ``flipped_readings``): a limb whose depth
+  sign (out of the screen by at least ``corrections.DEPTH_MARGIN``) is the other one in every
+  neighbouring drawing that shows it clearly is unsure too, even where the drawing alone did
+  not list it (a limb 10-15 degrees out of the screen, or past the four most foreshortened):
+  the drawing re-solved with that limb flipped (``corrections.flip_depth``) is one more
+  reading while its energy is within ``DEPTH_CLOSE`` of its own;
 * **choice** (``choose``): over the whole sequence at once (a chain: Viterbi), the readings
   that move least from each drawing to the next (``pose_distance``: the mean angle between
   the sketch bones' directions and the turn of the torso's forward direction), an
@@ -34,10 +40,11 @@ from . import corrections
 from .errors import Cancelled, InputError
 from .joint_names import KEYPOINT_INDEX, SKETCH_BONES, SMPLX_INDEX
 
-# a depth alternative is a reading of the drawing while its energy is within this share of
-# the drawing's own reading's (the alternatives farther above it are other poses, not an
-# ambiguity of the strokes); tests/bench/README.md, "A sequence"
-DEPTH_CLOSE = 0.25
+# a depth alternative is a reading of the drawing while its energy (``reading_energy``: the
+# fit's terms, which may be negative) is at most this much above the drawing's own reading's
+# (the alternatives farther above it are other poses, not an ambiguity of the strokes);
+# tests/bench/README.md, "A sequence"
+DEPTH_CLOSE = 0.02
 # what choosing an alternative costs against the drawing's own reading, in pose_distance's
 # degrees: a neighbour has to be this much closer to one of the other readings to change it
 ALTERNATIVE_COST = 3.0
@@ -108,7 +115,8 @@ def facing_unsure(result) -> bool:
 def readings(result, options=None, k: int = 4, close: float = DEPTH_CLOSE,
              cancel=None) -> list:
     """The readings of one drawing's ``result``: its own first, then the mirrored facing when
-    its facing is unsure, then the depth alternatives within ``close`` of its own energy."""
+    its facing is unsure, then the depth alternatives whose energy is at most ``close`` above
+    its own (None: every alternative ``corrections.alternatives`` lists)."""
     own = Reading(result)
     out = [own]
     if facing_unsure(result):
@@ -124,12 +132,66 @@ def readings(result, options=None, k: int = 4, close: float = DEPTH_CLOSE,
             if r is base:
                 continue
             e = float(r.extras["reading_energy"])
-            if e <= e_own + close * abs(e_own):
+            if close is None or e <= e_own + close:
                 theirs = dict(corrections.depth_reading(r))
                 flipped = tuple(j for j in theirs if mine.get(j, theirs[j]) != theirs[j])
                 out.append(Reading(r, "depth", flipped, e))
     if cancel is not None and cancel.is_set():
         raise Cancelled()
+    return out
+
+
+def _signs(result) -> dict:
+    """{limb joint: +1 | -1} of the limbs clearly out of the screen (``DEPTH_MARGIN``)."""
+    z = corrections.bone_depths(result.joints_3d)
+    return {j: (1 if z[corrections.BONE_INDEX[j]] > 0 else -1) for j in corrections.LIMB_JOINTS
+            if abs(z[corrections.BONE_INDEX[j]]) >= corrections.DEPTH_MARGIN}
+
+
+def neighbour_flips(results: list, i: int) -> list:
+    """The limbs of drawing ``i`` whose depth sign every neighbour (``i - 1``, ``i + 1``) that
+    shows the limb clearly out of the screen has the other way round (at least one does)."""
+    mine = _signs(results[i])
+    kp = np.asarray(results[i].keypoints, float)
+    near = [_signs(results[k]) for k in (i - 1, i + 1) if 0 <= k < len(results)]
+    out = []
+    for j, sign in mine.items():
+        a = SKETCH_BONES[corrections.BONE_INDEX[j]][0]
+        if kp[KEYPOINT_INDEX[j], 2] <= 0 or kp[KEYPOINT_INDEX[a], 2] <= 0:
+            continue
+        theirs = [n[j] for n in near if j in n]
+        if theirs and all(t != sign for t in theirs):
+            out.append(j)
+    return out
+
+
+def flipped_readings(own: Reading, limbs, options=None, close: float | None = DEPTH_CLOSE,
+                     have=(), cancel=None) -> list:
+    """Readings of ``own``'s drawing with each of ``limbs`` flipped in depth (a re-solve,
+    the other limbs held: ``corrections.flip_depth``), kept while the energy is at most
+    ``close`` above the drawing's own; ``have``: readings already listed (a limb one of them
+    already flips is not flipped again)."""
+    result = own.result
+    if own.energy is None and limbs:
+        own.energy = float(corrections.reading_energy(corrections.resolve(
+            result, options, cancel=cancel)))
+    mine = _signs(result)
+    done = set()
+    for r in have:
+        theirs = _signs(r.result)
+        done |= {j for j in mine if theirs.get(j, mine[j]) != mine[j]}
+    out = []
+    for j in limbs:
+        if j in done:
+            continue
+        alt = corrections.flip_depth(result, j, options, cancel=cancel)
+        e = float(corrections.reading_energy(alt))
+        theirs = _signs(alt)
+        if theirs.get(j, mine[j]) == mine[j]:
+            continue                   # the re-solve went back: not another reading
+        if close is None or e <= own.energy + close:
+            alt.extras["reading_energy"] = e
+            out.append(Reading(alt, "depth", (j,), e))
     return out
 
 
@@ -166,9 +228,15 @@ def settle(results: list, options=None, neighbours: bool = True, progress=None,
     report = progress or (lambda stage, fraction: None)
     if neighbours and len(results) > 1:
         candidates = []
+        n = len(results)
         for i, r in enumerate(results):
-            report("readings", i / len(results))
+            report("readings", i / (2 * n))
             candidates.append(readings(r, _options_of(r, options), cancel=cancel))
+        for i, r in enumerate(results):
+            report("readings", 0.5 + i / (2 * n))
+            candidates[i] += flipped_readings(candidates[i][0], neighbour_flips(results, i),
+                                              _options_of(r, options), have=candidates[i],
+                                              cancel=cancel)
         pick = choose(candidates)
     else:
         candidates = [[Reading(r)] for r in results]

@@ -26,7 +26,9 @@ bones (``bench_fit.bone_angles``, viewer frame, as ``bench_end_to_end.py``); **f
 drawings whose facing is the wrong one (truth's |facing_z| >= 0.35: not a profile);
 **depth flips**: limb bones (the 8 of ``corrections.LIMB_JOINTS``) pointing toward the viewer
 where the truth points away or the reverse, counted where the truth's bone leaves the screen
-by at least 15 degrees and the facing is right; **turns**: consecutive keys whose torso turns
+by at least 15 degrees, the fitted one by at least ``corrections.DEPTH_MARGIN`` (10 degrees:
+what ``corrections.depth_reading`` takes as a bone's depth sign, so a bone fitted in the
+screen plane is too flat, not flipped) and the facing is right; **turns**: consecutive keys whose torso turns
 by more than 90 degrees, against the truth's own such turns.
 """
 from __future__ import annotations
@@ -55,7 +57,6 @@ FACING_MIN = 0.35                      # |facing_z| below this: a profile, facin
 DEPTH_MIN = np.sin(np.radians(15.0))   # a bone this far out of the screen has a depth sign
 LIMBS = corrections.LIMB_JOINTS
 LIMB_BONES = [corrections.BONE_INDEX[j] for j in LIMBS]
-CACHE_CLOSE = 1.0                      # readings kept in the cache: within 100 % of the own
 
 
 def fit_all(data: Path, out: Path, threads: int):
@@ -64,7 +65,14 @@ def fit_all(data: Path, out: Path, threads: int):
     lab = np.load(data / "labels.npz", allow_pickle=True)
     names = [str(n) for n in lab["name"]]
     path = out / "readings.jsonl"
-    done = {json.loads(line)["name"] for line in path.open()} if path.exists() else set()
+    cached = {}
+    if path.exists():
+        for line in path.open():
+            r = json.loads(line)
+            cached[r["name"]] = r
+    # rows listing every alternative (``readings(close=None)``); an older row's own fit is
+    # taken again, its readings listed afresh
+    done = {n for n, r in cached.items() if r.get("all_alternatives") or "error" in r}
     args = cli.parse_args([str(data / "images" / names[0]), "--out", str(out),
                            "--threads", str(threads)])
     options = cli.fit_options(args)
@@ -73,10 +81,16 @@ def fit_all(data: Path, out: Path, threads: int):
     print(f"{len(todo)} drawings to fit ({len(done)} in {path})", flush=True)
     for m, name in enumerate(todo):
         t0 = time.perf_counter()
-        row = {"name": name}
+        row = {"name": name, "all_alternatives": True}
         try:
-            res = pipeline.pose_from_image(str(data / "images" / name), options)
-            rs = sequence.readings(res, sequence._options_of(res, options), close=CACHE_CLOSE)
+            old = cached.get(name, {}).get("readings")
+            if old:
+                res = result_from_text(old[0]["result"])
+                row["fit_seconds"] = cached[name].get("fit_seconds")
+            else:
+                res = pipeline.pose_from_image(str(data / "images" / name), options)
+                row["fit_seconds"] = time.perf_counter() - t0
+            rs = sequence.readings(res, sequence._options_of(res, options), close=None)
             row["readings"] = [{"kind": r.kind, "flipped": list(r.flipped), "energy": r.energy,
                                 "result": result_to_text(r.result)} for r in rs]
         except InputError as e:
@@ -87,6 +101,35 @@ def fit_all(data: Path, out: Path, threads: int):
         el = time.perf_counter() - t_all
         print(f"  {m + 1}/{len(todo)} {name}: {len(row.get('readings', []))} readings, "
               f"{row['seconds']:.1f} s ({el:.0f} s in all)", flush=True)
+    neighbour_pass(lab, out, options)
+
+
+def neighbour_pass(lab, out: Path, options):
+    """The neighbours' flips of every drawing (``sequence.neighbour_flips`` from the own
+    readings of its neighbours), every energy kept, in ``DIR/flips.jsonl``."""
+    seqs, cands, _ = load_cache(out, lab, flips=False)
+    path = out / "flips.jsonl"
+    done = {json.loads(line)["name"] for line in path.open()} if path.exists() else set()
+    for s, idx in sorted(seqs.items()):
+        own = [cands[i][0].result for i in idx]
+        for k, i in enumerate(idx):
+            name = str(lab["name"][i])
+            if name in done:
+                continue
+            t0 = time.perf_counter()
+            limbs = sequence.neighbour_flips(own, k)
+            res = own[k]
+            rs = sequence.flipped_readings(cands[i][0], limbs,
+                                           sequence._options_of(res, options), close=None,
+                                           have=cands[i])
+            row = {"name": name, "limbs": limbs, "own_energy": cands[i][0].energy,
+                   "readings": [{"kind": r.kind, "flipped": list(r.flipped), "energy": r.energy,
+                                 "result": result_to_text(r.result)} for r in rs],
+                   "seconds": time.perf_counter() - t0}
+            with path.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            print(f"  flips {name}: {limbs} -> {len(rs)} readings "
+                  f"({row['seconds']:.1f} s)", flush=True)
 
 
 # ----------------------------------------------------------------------------- scoring
@@ -106,12 +149,15 @@ def score(joints: np.ndarray, lab, i: int) -> dict:
     depth = 0
     if not facing_wrong:
         for k in LIMB_BONES:
-            if abs(z_true[k]) >= DEPTH_MIN and np.sign(z_pred[k]) != np.sign(z_true[k]):
+            if abs(z_true[k]) >= DEPTH_MIN and abs(z_pred[k]) >= corrections.DEPTH_MARGIN \
+                    and np.sign(z_pred[k]) != np.sign(z_true[k]):
                 depth += 1
     return {"error": err, "facing_wrong": int(facing_wrong), "depth_flips": depth}
 
 
-def load_cache(out: Path, lab):
+def load_cache(out: Path, lab, flips: bool = True):
+    """(sequence -> drawing indices, drawing -> its readings, drawing name -> cached row);
+    ``flips``: the neighbours' flips added to the readings (``DIR/flips.jsonl``)."""
     names = [str(n) for n in lab["name"]]
     rows = {}
     for line in (out / "readings.jsonl").open():
@@ -127,6 +173,17 @@ def load_cache(out: Path, lab):
             cands[i] = [sequence.Reading(result_from_text(r["result"]), r["kind"],
                                          tuple(r["flipped"]), r["energy"])
                         for r in rows[n]["readings"]]
+    if flips and (out / "flips.jsonl").exists():
+        index = {n: i for i, n in enumerate(names)}
+        for line in (out / "flips.jsonl").open():
+            r = json.loads(line)
+            i = index[r["name"]]
+            if i in cands and r["own_energy"] is not None:
+                cands[i][0].energy = r["own_energy"]
+            if i in cands:
+                cands[i] += [sequence.Reading(result_from_text(x["result"]), x["kind"],
+                                              tuple(x["flipped"]), x["energy"])
+                             for x in r["readings"]]
     return seqs, cands, rows
 
 
@@ -134,7 +191,7 @@ def filtered(cands: list, close: float) -> list:
     own = cands[0]
     out = [own]
     for r in cands[1:]:
-        if r.kind == "depth" and not (r.energy <= own.energy + close * abs(own.energy)):
+        if r.kind == "depth" and close is not None and not (r.energy <= own.energy + close):
             continue
         out.append(r)
     return out
@@ -195,12 +252,13 @@ def table(data: Path, out: Path, sweep: bool) -> str:
     runs = [("alone", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST),
             ("neighbours", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST)]
     if sweep:
-        runs += [("neighbours", c, k) for c in (0.1, 0.25, 0.5, 1.0) for k in (0.0, 3.0, 6.0)
+        runs += [("neighbours", c, k) for c in (0.01, 0.02, 0.04, 0.08, None)
+                 for k in (0.0, 1.5, 3.0, 6.0)
                  if (c, k) != (sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST)]
     runs.append(("oracle", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST))
     for mode, close, cost in runs:
         t = evaluate(lab, seqs, cands, close, cost, mode)
-        lines.append(f"| {mode} | {close:g} | {cost:g} | {t['error']:.2f} | {t['facing_wrong']} | "
+        lines.append(f"| {mode} | {'all' if close is None else f'{close:g}'} | {cost:g} | {t['error']:.2f} | {t['facing_wrong']} | "
                      f"{t['depth_flips']} | {t['facing_wrong'] + t['depth_flips']} | "
                      f"{t['changed']} of {t['unsure']} unsure | {t['turns']} ({t['true_turns']}) |")
     return "\n".join(lines)
