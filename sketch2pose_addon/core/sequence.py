@@ -21,7 +21,8 @@ then:
 * **choice** (``choose``): over the whole sequence at once (a chain: Viterbi), the readings
   that move least from each drawing to the next (``pose_distance``: the mean angle between
   the sketch bones' directions and the turn of the torso's forward direction), an
-  alternative paying ``ALTERNATIVE_COST`` against the drawing's own reading. A drawing with
+  alternative paying ``reading_cost`` against the drawing's own reading (more for a facing
+  the network was nearly sure of). A drawing with
   one reading keeps it, so a sure drawing both stays as it is and anchors its neighbours; a
   turn the drawings show (sure facings) is kept.
 
@@ -48,6 +49,10 @@ DEPTH_CLOSE = 0.02
 # what choosing an alternative costs against the drawing's own reading, in pose_distance's
 # degrees: a neighbour has to be this much closer to one of the other readings to change it
 ALTERNATIVE_COST = 3.0
+# the mirrored facing's cost grows with the network's confidence in the drawing's own facing:
+# this many degrees per unit of its log-odds (0.6: 4 deg, 0.75: 11 deg, 0.84: 17 deg), so a
+# facing the network is nearly sure of takes a clear disagreement of the neighbours to turn
+FACING_WEIGHT = 10.0
 # weight of the torso's turn (degrees between its forward directions) in pose_distance
 ROOT_WEIGHT = 0.5
 
@@ -195,15 +200,32 @@ def flipped_readings(own: Reading, limbs, options=None, close: float | None = DE
     return out
 
 
-def choose(candidates: list, alternative_cost: float = ALTERNATIVE_COST) -> list:
+def reading_cost(reading: Reading, own: Reading, alternative_cost: float = ALTERNATIVE_COST,
+                 facing_weight: float = FACING_WEIGHT) -> float:
+    """What keeping ``reading`` instead of the drawing's own reading ``own`` costs (degrees of
+    ``pose_distance``): 0 for the own reading; for the mirrored facing ``alternative_cost``
+    plus ``facing_weight`` x the log-odds of the network's confidence in the own facing; for
+    a depth alternative ``alternative_cost``."""
+    if reading is own or reading.kind == "own":
+        return 0.0
+    if reading.kind == "facing":
+        p = ((own.result.extras or {}).get("facing") or {}).get("confidence")
+        p = min(max(float(p if p is not None else 0.5), 0.5), 0.999)
+        return alternative_cost + facing_weight * float(np.log(p / (1.0 - p)))
+    return alternative_cost
+
+
+def choose(candidates: list, alternative_cost: float = ALTERNATIVE_COST,
+           facing_weight: float = FACING_WEIGHT) -> list:
     """Per drawing, the index of the reading to keep (``candidates``: per drawing its
     ``Reading`` list, own first): the chain of readings of least total ``pose_distance``
-    between neighbours, each alternative costing ``alternative_cost`` (Viterbi)."""
+    between neighbours plus each kept alternative's ``reading_cost`` (Viterbi)."""
     n = len(candidates)
     if n == 0:
         return []
     joints = [[np.asarray(r.result.joints_3d, float) for r in c] for c in candidates]
-    unary = [np.array([0.0] + [alternative_cost] * (len(c) - 1)) for c in candidates]
+    unary = [np.array([reading_cost(r, c[0], alternative_cost, facing_weight) for r in c])
+             for c in candidates]
     cost = unary[0].copy()
     back = []
     for i in range(1, n):

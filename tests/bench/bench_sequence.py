@@ -197,7 +197,8 @@ def filtered(cands: list, close: float) -> list:
     return out
 
 
-def evaluate(lab, seqs, cands, close, cost, mode: str) -> dict:
+def evaluate(lab, seqs, cands, close, cost, mode: str,
+             facing_weight: float = sequence.FACING_WEIGHT) -> dict:
     """Totals over every sequence for one way of choosing (alone | neighbours | oracle)."""
     tot = {"n": 0, "error": 0.0, "facing_wrong": 0, "depth_flips": 0, "changed": 0,
            "turns": 0, "true_turns": 0, "unsure": 0}
@@ -206,7 +207,7 @@ def evaluate(lab, seqs, cands, close, cost, mode: str) -> dict:
         if mode == "alone":
             pick = [0] * len(idx)
         elif mode == "neighbours":
-            pick = sequence.choose(c, cost)
+            pick = sequence.choose(c, cost, facing_weight)
         else:
             pick = [int(np.argmin([score(np.asarray(r.result.joints_3d, float), lab, i)["error"]
                                    for r in ci])) for i, ci in zip(idx, c)]
@@ -246,19 +247,20 @@ def table(data: Path, out: Path, sweep: bool) -> str:
     secs = [r["seconds"] for r in rows.values() if "seconds" in r]
     lines = [f"{data.name}: {n_seq} sequences, {n} drawings (style {lab['style'][0]}), "
              f"{np.mean(secs):.1f} s per drawing for the fit and its readings", "",
-             "| choice | DEPTH_CLOSE | ALTERNATIVE_COST | bone error (deg) | facing flips | "
-             "depth flips | flips in all | readings changed | turns (truth) |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    runs = [("alone", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST),
-            ("neighbours", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST)]
+             "| choice | DEPTH_CLOSE | ALTERNATIVE_COST | FACING_WEIGHT | bone error (deg) | "
+             "facing flips | depth flips | flips in all | readings changed | turns (truth) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    c0, k0, w0 = sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST, sequence.FACING_WEIGHT
+    runs = [("alone", c0, k0, w0), ("neighbours", c0, k0, w0)]
     if sweep:
-        runs += [("neighbours", c, k) for c in (0.01, 0.02, 0.04, 0.08, None)
-                 for k in (0.0, 1.5, 3.0, 6.0)
-                 if (c, k) != (sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST)]
-    runs.append(("oracle", sequence.DEPTH_CLOSE, sequence.ALTERNATIVE_COST))
-    for mode, close, cost in runs:
-        t = evaluate(lab, seqs, cands, close, cost, mode)
-        lines.append(f"| {mode} | {'all' if close is None else f'{close:g}'} | {cost:g} | {t['error']:.2f} | {t['facing_wrong']} | "
+        runs += [("neighbours", c, k, w) for c in (0.01, 0.02, 0.04, None)
+                 for k in (1.5, 3.0, 6.0) for w in (0.0, 5.0, 10.0, 20.0)
+                 if (c, k, w) != (c0, k0, w0)]
+    runs.append(("oracle", c0, k0, w0))
+    for mode, close, cost, weight in runs:
+        t = evaluate(lab, seqs, cands, close, cost, mode, weight)
+        lines.append(f"| {mode} | {'all' if close is None else f'{close:g}'} | {cost:g} | "
+                     f"{weight:g} | {t['error']:.2f} | {t['facing_wrong']} | "
                      f"{t['depth_flips']} | {t['facing_wrong'] + t['depth_flips']} | "
                      f"{t['changed']} of {t['unsure']} unsure | {t['turns']} ({t['true_turns']}) |")
     return "\n".join(lines)
