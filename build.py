@@ -479,8 +479,8 @@ def addon_imports() -> list[str]:
                 found.update(a.name for a in node.names)
             elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
                 found.add(node.module)
-    # module names in strings that are imported by name (operators' warm-up list)
-    text = (ROOT / "sketch2pose_addon" / "operators.py").read_text()
+    # module names in strings that are imported by name (the worker's warm-up list)
+    text = (ROOT / "sketch2pose_addon" / "worker.py").read_text()
     found.update(re.findall(r'"((?:scipy|trimesh|cv2|onnxruntime)(?:\.\w+)*)"', text))
     skip = set(sys.stdlib_module_names) | set(BLENDER_MODULES) | set(OPTIONAL_IMPORTS)
     return sorted(m for m in found if m.split(".")[0] not in skip)

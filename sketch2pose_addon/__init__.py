@@ -1,8 +1,9 @@
 """Sketch2Pose for Blender: pose a 3D character from a bitmap sketch.
 
-The Blender layer (operators, properties, ui, scene, preferences, batch) imports ``bpy`` and is
-loaded only by ``register()``; ``sketch2pose_addon.core`` is pure Python and imports without
-Blender.
+The Blender layer (the ``*_operators`` modules, ``jobs``, ``properties``, ``ui``, ``scene``,
+``preferences``, ``batch`` ...) imports ``bpy`` and is loaded only by ``register()``;
+``sketch2pose_addon.core`` and the worker side (``worker``, ``calls``) are pure Python and
+import without Blender.
 
 Loaded two ways:
 - as a Blender 4.2+ extension (``blender_manifest.toml``; the zip from ``build.py package``
@@ -42,27 +43,13 @@ def _add_checkout_venv():
         sys.path.append(str(checkout))
 
 
-def _retarget_ui():
-    try:
-        from . import retarget as rt      # bundled inside the extension
-    except ImportError:
-        try:
-            import retarget as rt         # a checkout: the repo's retarget/
-        except ImportError:
-            return None
-    try:
-        from importlib import import_module
-        ui = import_module(rt.__name__ + ".blender_ui")
-    except ImportError:
-        return None
-    return ui if hasattr(ui, "register") else None
-
-
 def register():
     _add_checkout_venv()
-    from . import correct, operators, preferences, properties, ui
-    modules = [preferences, properties, operators, correct, ui]
-    rt = _retarget_ui()
+    from . import (correction_operators, export_operators, pose_operators, preferences,
+                   properties, retarget_link, ui)
+    modules = [preferences, properties, pose_operators, correction_operators, export_operators,
+               ui]
+    rt = retarget_link.ui_module()
     if rt is not None:
         modules.append(rt)
     for m in modules:

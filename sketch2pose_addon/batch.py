@@ -30,7 +30,7 @@ if __package__ in (None, ""):            # run as a script by ``blender --python
 import bpy  # noqa: E402
 import torch  # noqa: E402
 
-from . import cli, operators  # noqa: E402
+from . import cli, pose_operators, properties, retarget_link  # noqa: E402
 from .core.errors import InputError  # noqa: E402
 
 
@@ -91,10 +91,9 @@ def _load_rig(path, name):
 
 def _retarget(source, target):
     """Pose ``target`` from the SMPL-X armature with the retarget package (detected map)."""
-    try:
-        from . import retarget as rt           # bundled inside the extension
-    except ImportError:
-        import retarget as rt                  # a checkout: the repo's retarget/
+    rt = retarget_link.package()
+    if rt is None:
+        raise InputError("the retarget package is not installed beside the add-on")
     try:
         report = rt.retarget_pose(source, target)
     except rt.RetargetError as e:
@@ -120,14 +119,14 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
-    request = operators.make_request(context)        # the panel's reading of the inputs
+    request = pose_operators.make_request(context)        # the panel's reading of the inputs
     request.options = cli.fit_options(args, body_path=request.body_path)   # the CLI's fit
     request.options = cli.with_file_choices(request.options, keypoints, args)
     torch.set_num_threads(args.threads)
-    job = operators.PoseJob(request, context.scene.name)
+    job = pose_operators.PoseJob(request, context.scene.name)
     if not job.run_blocking():
         raise InputError(job.message)
-    result = operators.current_result(context)
+    result = properties.current_result(context)
     result.image_path = str(Path(image).resolve())
     result.timings_s = job.result.timings_s
     result.extras = job.result.extras

@@ -1,12 +1,15 @@
-"""The add-on's state: one PropertyGroup on the scene (options, live sliders, the result's
-objects) and one on the window manager (the running job's progress, never saved)."""
+"""The add-on's state: a PropertyGroup on the scene (options, live sliders, the result's
+objects), the corrections' one beside it (the joints mesh, the Touch box), the pose bones' pin
+flag, one on the window manager (the running job's progress, never saved), and what the
+operators read of them: the fit options, the result armature and its pose."""
 import math
 
 import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, PointerProperty,
                        StringProperty)
 
-from . import scene
+from . import preferences, scene
+from .core.joint_names import TOUCH_PARTS
 
 _HAND_ITEMS = [
     ("FITTED", "As Fitted", "Keep the hand pose of the result (the fit does not infer hands)"),
@@ -120,6 +123,26 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
     joints_2d: PointerProperty(name="2D Joints", type=bpy.types.Object)
 
 
+HAND_ITEMS = [("left", "Left Hand", "The character's left hand"),
+              ("right", "Right Hand", "The character's right hand")]
+PART_ITEMS = [(k, v, f"Put the hand on the {v.lower()}") for k, v in TOUCH_PARTS.items()]
+
+
+class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
+    """The corrections' state (``correction_operators``, ``joints_mesh``)."""
+    joints: PointerProperty(name="Joints", type=bpy.types.Object,
+                            description="The editable drawn joints over the sketch")
+    auto_refit: BoolProperty(name="Refit After Edit", default=True,
+                             description="Refit when leaving the joints' Edit Mode, while a "
+                                         "re-solve takes under a second")
+    touch_hand: EnumProperty(name="Hand", items=HAND_ITEMS,
+                             description="The hand the Contacts box's Touch puts on the body")
+    touch_part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis",
+                             description="Where the Contacts box's Touch puts the hand")
+    last_solve_s: FloatProperty(name="Last Re-solve", default=0.0, unit="TIME_ABSOLUTE",
+                                description="Seconds the last correction took")
+
+
 class Sketch2PoseJobStatus(bpy.types.PropertyGroup):
     """Progress of the running job (window manager: not saved, not undone)."""
     running: BoolProperty(default=False)
@@ -129,18 +152,64 @@ class Sketch2PoseJobStatus(bpy.types.PropertyGroup):
     message_is_error: BoolProperty(default=False)
 
 
-CLASSES = (Sketch2PoseSettings, Sketch2PoseJobStatus)
+# ---------------------------------------------------------------------------------- reading
+def fit_options(context) -> dict:
+    """The panel's fit settings as ``FitOptions`` fields (``calls.fit_options`` makes the
+    core's FitOptions): every operator's one reading of them."""
+    settings = context.scene.sketch2pose
+    return dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
+                use_contacts=settings.use_contacts, quality=settings.quality.lower(),
+                contact_sure=0.0 if settings.close_unsure_contacts else None,
+                body_path=preferences.body_path(context))
+
+
+def result_armature(context):
+    """The armature of the last result in this scene, or None (nothing posed yet)."""
+    arm = context.scene.sketch2pose.armature
+    if arm is not None and arm.get(scene.PROP_RESULT):
+        return arm
+    return None
+
+
+def current_result(context):
+    """The shown pose as a PoseResult: the fit with the live hand/head edits, joints from the
+    armature (viewer frame)."""
+    arm = result_armature(context)
+    res = scene.result_from_prop(arm)
+    res.smplx = scene.effective_smplx(arm, context.scene.sketch2pose, res.smplx)
+    res.joints_3d = scene.from_blender(scene.joints_world(arm))
+    return res
+
+
+class NeedsResult:
+    """An operator on the posed result: available once a sketch is posed."""
+
+    @classmethod
+    def poll(cls, context):
+        if result_armature(context) is None:
+            cls.poll_message_set("Pose a sketch first")
+            return False
+        return True
+
+
+CLASSES = (Sketch2PoseSettings, Sketch2PoseCorrectSettings, Sketch2PoseJobStatus)
 
 
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.Scene.sketch2pose = PointerProperty(type=Sketch2PoseSettings)
+    bpy.types.Scene.sketch2pose_correct = PointerProperty(type=Sketch2PoseCorrectSettings)
+    bpy.types.PoseBone.sketch2pose_pinned = BoolProperty(
+        name="Pin", default=False,
+        description="Keep this bone's rotation when the pose is re-solved (Sketch2Pose)")
     bpy.types.WindowManager.sketch2pose_job = PointerProperty(type=Sketch2PoseJobStatus)
 
 
 def unregister():
     del bpy.types.WindowManager.sketch2pose_job
+    del bpy.types.PoseBone.sketch2pose_pinned
+    del bpy.types.Scene.sketch2pose_correct
     del bpy.types.Scene.sketch2pose
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

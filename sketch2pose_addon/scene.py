@@ -32,7 +32,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from . import worker
+from . import calls
 from .core import hands
 from .core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
                                SKETCH_BONES, SMPLX_INDEX, SMPLX_JOINT_NAMES, SMPLX_PARENTS)
@@ -79,7 +79,7 @@ def from_blender(points) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- body
-RestBody = worker.RestBody      # what the scene needs of a body, plain numpy (made in the job)
+RestBody = calls.RestBody      # what the scene needs of a body, plain numpy (made in the job)
 
 
 # ---------------------------------------------------------------------------------- objects

@@ -1,19 +1,19 @@
 """The 3D View sidebar tab "Sketch2Pose" (the status-bar progress is set by the job)."""
 import bpy
 
-from . import operators
+from . import correction_operators, jobs, joints_mesh, overlay, preferences, properties, \
+    retarget_link, windows
 
 
 def _retarget_box():
     """The retarget package's panel box, when it is installed beside the add-on."""
-    from . import _retarget_ui
-    ui = _retarget_ui()
+    ui = retarget_link.ui_module()
     return getattr(ui, "draw_retarget_box", None) if ui is not None else None
 
 
 def draw_progress(layout, status, text=None):
     if text is None:
-        text = status.stage if status.stage == operators.LOADING else \
+        text = status.stage if status.stage == windows.LOADING else \
             f"{status.stage} {status.progress * 100:.0f}%"
     if hasattr(layout, "progress"):           # Blender 4.0+
         layout.progress(factor=status.progress, type="BAR", text=text)
@@ -32,7 +32,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
         layout = self.layout
         settings = context.scene.sketch2pose
         status = context.window_manager.sketch2pose_job
-        operators.prewarm()        # the tab is open: load the core before the first press
+        jobs.prewarm()             # the tab is open: load the core before the first press
 
         col = layout.column(align=True)
         col.row(align=True).prop(settings, "image_source", expand=True)
@@ -44,7 +44,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
 
         row = layout.row(align=True)
         row.scale_y = 1.5
-        if operators.current_job() is not None:
+        if jobs.current_job() is not None:
             draw_progress(row, status)
             row.operator("sketch2pose.cancel", text="", icon="CANCEL")
         else:
@@ -53,7 +53,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
         # (a panel that grows or shrinks has the next sub-panel's header drawn over it until
         # Blender has moved it)
         box = layout.box()
-        if operators.current_job() is not None:
+        if jobs.current_job() is not None:
             box.label(text="Posing in the background", icon="TIME")
         elif status.message:
             box.label(text=status.message, icon="ERROR" if status.message_is_error else "INFO")
@@ -73,7 +73,7 @@ class _ResultSubPanel(_SubPanel):
     """A box of the Sketch2Pose tab shown once a result is in the scene."""
     @classmethod
     def poll(cls, context):
-        return operators._result_armature(context) is not None
+        return properties.result_armature(context) is not None
 
 
 class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
@@ -87,7 +87,6 @@ class SKETCH2POSE_PT_contacts(_ResultSubPanel, bpy.types.Panel):
         self.layout.prop(context.scene.sketch2pose, "show_contacts", text="")
 
     def draw(self, context):
-        from . import overlay
         arm = overlay.result_armature(context)
         result = overlay.stored_result(arm) if arm is not None else None
         contacts = result.contacts if result is not None else []
@@ -134,7 +133,6 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
         sub.active = settings.use_contacts
         sub.prop(settings, "close_unsure_contacts")
         layout.prop(settings, "quality")
-        from . import preferences
         prefs = preferences.get(context)
         body = "Free body" if prefs is None or prefs.body == "FREE" else "SMPL-X model file"
         layout.label(text=f"Body: {body} (add-on preferences)", icon="OUTLINER_OB_ARMATURE")
@@ -143,28 +141,26 @@ class SKETCH2POSE_PT_options(_SubPanel, bpy.types.Panel):
 def _result_extras(arm) -> dict:
     """``extras`` of the result stored on the armature ({} when there is none); the result as
     the overlay parsed it, once per change (panels draw often)."""
-    from . import overlay
     result = overlay.stored_result(arm)
     return (result.extras or {}) if result is not None else {}
 
 
 class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
     """Depth flips, facing, swapped limbs, alternatives, edited joints and pins
-    (``correct.py``)."""
+    (``correction_operators``)."""
     bl_label = "Correct the Pose"
 
     def draw(self, context):
-        from . import correct
         layout = self.layout
         layout.operator_context = "INVOKE_DEFAULT"   # modal re-solves: the panel goes on
-        job = operators.current_job()
+        job = jobs.current_job()
         if job is not None and job.request is None:  # a correction runs
             layout.label(text="Re-solving: Esc cancels", icon="TIME")
-        arm = operators._result_armature(context)
+        arm = properties.result_armature(context)
         pb = context.active_pose_bone
         if pb is not None and pb.id_data == arm:
             row = layout.row(align=True)
-            joint = correct.keypoint_of_bone(pb.name)
+            joint = correction_operators.keypoint_of_bone(pb.name)
             sub = row.row(align=True)
             sub.enabled = joint is not None
             op = sub.operator("sketch2pose.flip_depth", icon="ARROW_LEFTRIGHT",
@@ -175,7 +171,7 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
                      icon="PINNED" if pb.sketch2pose_pinned else "UNPINNED")
         col = layout.column(align=True)
         col.label(text="Flip Depth:", icon="ARROW_LEFTRIGHT")
-        for label, part in correct.LIMB_BUTTONS:
+        for label, part in correction_operators.LIMB_BUTTONS:
             split = col.split(factor=0.36, align=True)
             split.label(text=label)
             row = split.row(align=True)
@@ -203,7 +199,7 @@ class SKETCH2POSE_PT_correct(_ResultSubPanel, bpy.types.Panel):
                          icon="UV_SYNC_SELECT", depress=limbs in swapped).limbs = limbs
         col.operator("sketch2pose.next_solution", icon="FILE_REFRESH")
         correct_settings = context.scene.sketch2pose_correct
-        joints = correct.joints_object(context)
+        joints = joints_mesh.joints_object(context)
         row = layout.row(align=True)
         if joints is not None and context.edit_object == joints:
             row.operator("sketch2pose.mark_joints", text="Not Drawn").drawn = False
@@ -269,7 +265,6 @@ CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_contacts, SKETCH2POSE_PT_options,
 
 
 def register():
-    from . import overlay
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     bpy.types.VIEW3D_MT_object.append(draw_object_menu)
@@ -277,7 +272,6 @@ def register():
 
 
 def unregister():
-    from . import overlay
     overlay.unregister()
     bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
     for cls in reversed(CLASSES):

@@ -1,4 +1,4 @@
-"""The Blender-free side of the panel's jobs: the pose request, the worker process, the calls.
+"""The worker process: where the panel's jobs run their core calls (``calls.py``), no bpy.
 
 Blender's main thread runs the UI and every Python callback; a core run on a thread of the same
 process would share its interpreter lock, and importing torch, onnxruntime, OpenCV and scipy
@@ -7,9 +7,9 @@ process: ``python -m <add-on>.worker`` with the checkout's ``.venv`` Python when
 in a checkout that has one (the environment the tests and the command line use; Debian's
 Blender keeps its own older numpy first on its path, which today's scipy refuses), otherwise
 Blender's own Python with Blender's ``sys.path``. It imports and warms up the core once, then
-serves calls: each call is a bpy-free function named relative to the add-on package (``worker.
-run_pose``, ``core.corrections.resolve`` ...) with keyword arguments, called with ``progress``
-and ``cancel``; its progress, result or one-line error come back as messages.
+serves calls: each call is a bpy-free function of ``calls`` (``calls.run_pose``,
+``calls.flip_depth`` ...), sent by its name with keyword arguments and called with
+``progress`` and ``cancel``; its progress, result or one-line error come back as messages.
 
 Messages are length-prefixed pickles both ways (stdin / a private copy of stdout; what the
 core prints goes to stderr, forwarded to Blender's console). NumPy arrays travel as raw bytes,
@@ -21,7 +21,6 @@ This module imports only the standard library and numpy at its top: Blender impo
 """
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import inspect
 import io
@@ -44,175 +43,11 @@ PROGRESS_EVERY_S = 0.05      # the worker sends at most one progress message thi
 READY_TIMEOUT_S = 600        # a worker that neither starts nor fails in this time is stopped
 
 
-# ---------------------------------------------------------------------------------- request
-@dataclasses.dataclass
-class PoseRequest:
-    """What a pose job needs, as plain values read from the panel on Blender's main thread.
-
-    The image is ``image_path`` or, for a Blender image with no file of its own (packed,
-    edited, generated), ``image_pixels`` (H, W, C float RGBA, top row first). ``options`` is a
-    dict of ``pipeline.FitOptions`` fields (or a FitOptions). The image and the joints file
-    are read in the job (``run_pose``); ``image_size`` and ``keypoints`` are filled there.
-    """
-    image_path: str
-    options: object
-    body_path: str | None
-    keypoints_path: str | None = None
-    image_name: str | None = None      # the Blender image used as the sketch, if any
-    image_pixels: np.ndarray | None = None
-    threads: int = 0                   # torch threads for the run (0 = leave as it is)
-    image_size: tuple | None = None
-    keypoints: np.ndarray | None = None
-
-    def parts(self) -> dict:
-        """Which parts of the core the run uses (for the in-process warm-up)."""
-        opts = self.options if isinstance(self.options, dict) else dataclasses.asdict(
-            self.options)
-        networks = not self.keypoints_path and self.keypoints is None
-        return {"networks": networks,
-                "contacts": networks and bool(opts.get("use_contacts", True))
-                and opts.get("mode", "sketch2pose") == "sketch2pose"}
-
-
-def fit_options(options):
-    """A ``pipeline.FitOptions`` from a request's options (a dict, or one already)."""
-    from .core import pipeline
-    if isinstance(options, pipeline.FitOptions):
-        return options
-    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
-    return pipeline.FitOptions(**{k: v for k, v in dict(options).items() if k in names})
-
-
-def _pixels_to_file(pixels: np.ndarray) -> str:
-    """A temporary PNG of a Blender image's pixels (float RGBA, top row first)."""
-    import tempfile
-
-    import cv2
-    px = np.asarray(pixels, np.float32)
-    img = np.clip(px * 255 + 0.5, 0, 255).astype(np.uint8)
-    if img.shape[2] >= 3:
-        img[..., :3] = img[..., 2::-1][..., :3]            # RGB(A) -> BGR(A)
-    fd, tmp = tempfile.mkstemp(prefix="sketch2pose_", suffix=".png")
-    os.close(fd)
-    cv2.imwrite(tmp, img)
-    return tmp
-
-
-# ---------------------------------------------------------------------------------- rest body
-class RestBody:
-    """What the scene needs of a body, as plain numpy (made in the job, used by ``scene``).
-
-    ``vertices`` (V,3) and ``joints`` (55,3) are the rest (zero-pose) shape in the body frame,
-    ``faces`` (F,3), ``lbs_weights`` (V,55), ``key`` names the body and shape, ``body_key``
-    the body alone (its topology and skinning weights do not depend on the shape).
-    """
-
-    def __init__(self, vertices, faces, joints, lbs_weights, key, body_key=None):
-        self.vertices = np.asarray(vertices, np.float64)
-        self.faces = np.asarray(faces, np.int64)
-        self.joints = np.asarray(joints, np.float64)
-        self.lbs_weights = np.asarray(lbs_weights, np.float32)
-        self.key = key
-        self.body_key = body_key or key.split(":")[0]
-
-    @classmethod
-    def from_body(cls, body, betas=None, key="free"):
-        """Rest geometry of a ``core.body_model.BodyModel`` for ``betas`` (None = mean)."""
-        import torch
-        with torch.no_grad():
-            if betas is not None and getattr(body, "shapedirs", None) is not None:
-                v, j = body.shaped(torch.as_tensor(np.asarray(betas, np.float32))[None], 1)
-                v, j = v[0], j[0]
-            else:
-                v, j = body.v_template, body.joints_rest
-        body_key = key
-        if betas is not None and np.any(np.asarray(betas) != 0):
-            key = key + ":" + ",".join(f"{b:.4f}" for b in np.asarray(betas).ravel())
-        return cls(v.numpy(), body.faces.numpy(), j.numpy(), body.lbs_weights.numpy(), key,
-                   body_key)
-
-
-_REST_CACHE = {}            # (body, rounded betas) -> RestBody
-
-
-def rest_body(body_path, betas) -> RestBody:
-    """The rest geometry for the scene (cached per body and shape)."""
-    from .core import pipeline
-    key = (body_path or "free", tuple(np.round(np.asarray(betas, float).ravel(), 5))
-           if betas is not None else ())
-    if key not in _REST_CACHE:
-        body = pipeline.get_body(body_path)        # the fit's own (cached) body
-        _REST_CACHE[key] = RestBody.from_body(body, betas, key=body_path or "free")
-    return _REST_CACHE[key]
-
-
-def pose_payload(result, body_path) -> dict:
-    """What the scene update takes: the result and the rest body of its shape. A call whose
-    result goes into the scene like a pose (a re-fit, another reading) returns this."""
-    return {"result": result, "rest": rest_body(body_path, result.smplx.get("betas"))}
-
-
 # ---------------------------------------------------------------------------------- calls
-def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dict:
-    """The panel's pose job: read the sketch (and the joints file), fit, and the rest body.
-
-    ``emit("rest", RestBody)`` first sends the body's mean shape, so that the scene can build
-    the skinned mesh while the fit runs. Raises InputError for bad input and Cancelled when
-    ``cancel`` is set."""
-    from .core import image_io, pipeline
-    from .core.errors import Cancelled
-    report = progress or (lambda stage, fraction: None)
-    report("load", 0.0)
-    body_path = request.body_path
-    if emit is not None:
-        try:
-            emit("rest", rest_body(body_path, None))
-        except Exception:   # a broken body file: the fit names it
-            pass
-    path = request.image_path
-    if request.image_pixels is not None:
-        path = _pixels_to_file(request.image_pixels)
-    img = image_io.load_image(path)           # refuses missing/corrupt/empty/huge images
-    request.image_size = (img.shape[1], img.shape[0])
-    if request.keypoints_path:
-        from .core.joints_file import joints_for_image     # the CLI's and batch's reader
-        request.keypoints = joints_for_image(request.keypoints_path, request.image_size)
-    if request.keypoints_path and isinstance(request.options, dict):
-        # the panel's request: a result file as the joints file fits again with the depth and
-        # facing choices it recorded, as on the command line (batch applies them itself)
-        from types import SimpleNamespace
-
-        from .cli import with_file_choices
-        options = with_file_choices(fit_options(request.options), request.keypoints_path,
-                                    SimpleNamespace(facing=None))
-    else:
-        options = fit_options(request.options)
-    if request.threads > 0:
-        import torch
-        torch.set_num_threads(request.threads)
-    if request.keypoints is not None:
-        result = pipeline.pose_from_keypoints(
-            request.keypoints, request.image_size, options=options, progress=report,
-            cancel=cancel, image_path=path)
-    else:
-        result = pipeline.pose_from_image(path, options=options, progress=report,
-                                          cancel=cancel)
-    if cancel is not None and cancel.is_set():
-        raise Cancelled()
-    report("scene", 0.99)
-    return pose_payload(result, options.body_path)
-
-
-def resolve(name: str):
-    """The function ``name`` (``module.function``, relative to the add-on package)."""
-    module, _, attr = name.rpartition(".")
-    return getattr(importlib.import_module(f"{PACKAGE}.{module}"), attr)
-
-
-def call(name: str, kwargs: dict, progress=None, cancel=None, emit=None):
-    """Run one job's core function (in this process). A function with an ``emit`` parameter
-    also gets ``emit(kind, value)``, which sends an event to the job before the result."""
-    fn = resolve(name)
+def call(fn, kwargs: dict, progress=None, cancel=None, emit=None):
+    """Run one job's core function ``fn`` (a function of ``calls``) in this process. A
+    function with an ``emit`` parameter also gets ``emit(kind, value)``, which sends an event
+    to the job before the result."""
     if emit is not None and "emit" in inspect.signature(fn).parameters:
         kwargs = dict(kwargs, emit=emit)
     return fn(**kwargs, progress=progress, cancel=cancel)
@@ -246,7 +81,8 @@ def warm_up(part: str) -> None:
 def _warm_worker() -> dict:
     """The worker's start: everything a run needs, loaded before the first request."""
     t0 = time.perf_counter()
-    sys.modules.setdefault("triton", None)     # see operators.import_core
+    sys.modules.setdefault("triton", None)     # see jobs.import_core
+    from . import calls
     try:
         import torch  # noqa: F401
     except ImportError:
@@ -262,7 +98,7 @@ def _warm_worker() -> dict:
     for get in (pipeline.get_lifter, pipeline.get_prior):
         get()
     try:
-        rest_body(os.environ.get("SKETCH2POSE_BODY") or None, None)
+        calls.rest_body(os.environ.get("SKETCH2POSE_BODY") or None, None)
     except Exception:   # a broken user body file is reported by the first run
         pass
     return {"warm_up_s": round(time.perf_counter() - t0, 2), "pid": os.getpid(),
@@ -372,7 +208,7 @@ def serve(parent_package: str) -> None:
         msg = jobs.get()
         if msg is None:
             break
-        _, job_id, name, kwargs = msg
+        _, job_id, fn, kwargs = msg
         cancel = cancels[job_id]
         if "fatal" in info:
             chan.send(("fatal", job_id, info["fatal"]))
@@ -390,7 +226,7 @@ def serve(parent_package: str) -> None:
         def emit(kind, value, job_id=job_id):
             chan.send((kind, job_id, value))
         try:
-            value = call(name, kwargs, progress, cancel, emit)
+            value = call(fn, kwargs, progress, cancel, emit)
             if cancel.is_set():
                 raise Cancelled()
             chan.send(("result", job_id, value))
@@ -459,7 +295,9 @@ class WorkerProcess:
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None and self.exit_message is None
 
-    def submit(self, name: str, kwargs: dict, sink: queue.Queue) -> int:
+    def submit(self, fn, kwargs: dict, sink: queue.Queue) -> int:
+        """Send the call ``fn(**kwargs)`` (a function of ``calls``, pickled by its name);
+        its events go to ``sink``."""
         with self.lock:
             self._next_id += 1
             job_id = self._next_id
@@ -468,7 +306,7 @@ class WorkerProcess:
                 return job_id
             self.sinks[job_id] = sink
         try:
-            self.chan.send(("run", job_id, name, kwargs))
+            self.chan.send(("run", job_id, fn, kwargs))
         except (OSError, ValueError):
             self._fail(self._exit_text())
         return job_id

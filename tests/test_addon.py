@@ -1,7 +1,7 @@
 """The Blender add-on, driven through the bpy module (background mode).
 
 In background mode timers never fire, so the threaded job is exercised by pumping it here the
-way the timer would (``operators.pump_job``); the plain operator call runs the job to the end.
+way the timer would (``jobs.pump_job``); the plain operator call runs the job to the end.
 """
 import json
 from pathlib import Path
@@ -45,9 +45,19 @@ def _use_sketch(joints_file, path=SKETCH):
 
 
 @pytest.fixture(scope="module")
-def posed(registered, joints_file):
+def posed_once(registered, joints_file):
     s = _use_sketch(joints_file)
     assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+
+
+@pytest.fixture
+def posed(posed_once, joints_file):
+    """The posed scene's settings, looked up afresh for each test: an undo replaces every
+    data-block, so no test keeps a reference another test made (any order runs)."""
+    s = bpy.context.scene.sketch2pose
+    if s.armature is None:
+        s = _use_sketch(joints_file)
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
     return s
 
 
@@ -77,7 +87,19 @@ def _descendants(name):
 
 
 # ------------------------------------------------------------------------------ registration
-def test_register_unregister_twice():
+@pytest.fixture
+def unregistered():
+    """The add-on not registered for this test (as before the module's first posed test),
+    and registered again afterwards when it was (a later test's posed scene comes back)."""
+    was = hasattr(bpy.types.Scene, "sketch2pose")
+    if was:
+        addon.unregister()
+    yield
+    if was:
+        addon.register()
+
+
+def test_register_unregister_twice(unregistered):
     for _ in range(2):
         addon.register()
         assert hasattr(bpy.types.Scene, "sketch2pose")
@@ -88,7 +110,7 @@ def test_register_unregister_twice():
         assert "SKETCH2POSE_PT_main" not in dir(bpy.types)
 
 
-def test_contact_overlay_handlers_go_with_unregister():
+def test_contact_overlay_handlers_go_with_unregister(unregistered):
     """The viewport's contact overlay: no draw handler in background mode; handlers added
     (as in a window) are all removed by unregister."""
     from sketch2pose_addon import overlay
@@ -361,31 +383,31 @@ def test_hand_and_head_sliders_need_no_torch():
 
 # ------------------------------------------------------------------------------ the job
 def test_cancel_mid_run_leaves_the_scene_as_it_was(posed):
-    from sketch2pose_addon import operators
+    from sketch2pose_addon import jobs
     before = _scene_snapshot()
     assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
-    job = operators.current_job()
+    job = jobs.current_job()
     assert job is not None and not bpy.ops.sketch2pose.pose_from_sketch.poll()
     status = bpy.context.window_manager.sketch2pose_job
     # pump as the timer would until the fit reports progress, then cancel
     while job.thread.is_alive() and status.progress <= 0.0:
-        assert operators.pump_job() is not None
+        assert jobs.pump_job() is not None
         job.thread.join(0.02)
     assert bpy.ops.sketch2pose.cancel() == {"FINISHED"}
-    while operators.pump_job() is not None:
+    while jobs.pump_job() is not None:
         job.thread.join(0.02)
     assert job.outcome == "cancelled", job.message
-    assert operators.current_job() is None and not status.running
+    assert jobs.current_job() is None and not status.running
     assert _scene_snapshot() == before
 
 
 def test_threaded_job_applies_result_in_slices(posed):
-    from sketch2pose_addon import operators, scene
+    from sketch2pose_addon import jobs, scene
     posed.mode = "REPROJECTION"
     try:
         assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
-        job = operators.current_job()
-        while operators.pump_job() is not None:
+        job = jobs.current_job()
+        while jobs.pump_job() is not None:
             job.thread.join(0.01)
     finally:
         posed.mode = "SKETCH2POSE"
@@ -514,11 +536,6 @@ def test_exports(posed, tmp_path):
     assert np.allclose(res.smplx["left_hand_pose"], hands.hand_pose("fist", 1, "left"))
     npz = np.load(tmp_path / "pose.npz")
     assert npz["body_pose"].shape == (1, 63) and str(npz["gender"]) == "neutral"
-    assert bpy.ops.sketch2pose.export_bvh(filepath=str(tmp_path / "pose.bvh")) == {"FINISHED"}
-    text = (tmp_path / "pose.bvh").read_text()
-    assert "ROOT pelvis" in text and "JOINT left_index1" in text
-    assert bpy.ops.sketch2pose.export_fbx(filepath=str(tmp_path / "pose.fbx")) == {"FINISHED"}
-    assert (tmp_path / "pose.fbx").stat().st_size > 100_000
     assert bpy.ops.sketch2pose.keyframe_pose() == {"FINISHED"}
     action = posed.armature.animation_data.action
     curves = getattr(action, "fcurves", None)
@@ -528,18 +545,102 @@ def test_exports(posed, tmp_path):
     assert len(curves) == 55 * 4 + 3
 
 
-# ------------------------------------------------------------------------------ undo (last:
-# undo reloads the scene, so the module's data-block references end here)
+def _world_bones(arm) -> dict:
+    """Each pose bone's head and unit direction in world space (metres)."""
+    m = arm.matrix_world
+    out = {}
+    for pb in arm.pose.bones:
+        head, tail = np.array(m @ pb.head), np.array(m @ pb.tail)
+        out[pb.name] = (head, (tail - head) / np.linalg.norm(tail - head))
+    return out
+
+
+def _read_back(importer, path, frame):
+    """Import ``path`` with Blender's own ``importer`` into a fresh scene and give the
+    imported armature's bones (``_world_bones``) at ``frame`` and its meshes' vertex counts
+    with their armature; the scene and all it imported are removed again."""
+    win, home = bpy.context.window, bpy.context.scene
+    known = {id(o) for o in bpy.data.objects}
+    counts = {k: len(getattr(bpy.data, k)) for k in ("armatures", "meshes", "actions")}
+    sc = bpy.data.scenes.new("Read Back")
+    win.scene = sc
+    try:
+        assert importer(filepath=str(path)) == {"FINISHED"}
+        new = [o for o in bpy.data.objects if id(o) not in known]
+        arms = [o for o in new if o.type == "ARMATURE"]
+        assert len(arms) == 1, [o.name for o in new]
+        sc.frame_set(frame)
+        bones = _world_bones(arms[0])
+        meshes = [(len(o.data.vertices), {m.object.name for m in o.modifiers
+                                          if m.type == "ARMATURE"} == {arms[0].name})
+                  for o in new if o.type == "MESH"]
+    finally:
+        win.scene = home
+        for o in [o for o in bpy.data.objects if id(o) not in known]:
+            bpy.data.objects.remove(o)
+        bpy.data.scenes.remove(sc)
+        for kind in counts:                       # the orphaned data the import made
+            for block in [b for b in getattr(bpy.data, kind) if b.users == 0]:
+                getattr(bpy.data, kind).remove(block)
+    assert {k: len(getattr(bpy.data, k)) for k in counts} == counts
+    return bones, meshes
+
+
+def _moved_from_rest(arm) -> float:
+    """How far the posed bones' heads are from their rest positions at most (metres): a
+    comparison with the pose is no comparison with the rest pose."""
+    m = arm.matrix_world
+    return max((m @ pb.head - m @ pb.bone.head_local).length for pb in arm.pose.bones)
+
+
+def test_bvh_export_reads_back_as_the_same_pose(posed, tmp_path):
+    """The BVH file, read back with Blender's BVH importer into a fresh scene: the same 55
+    bones, each joint where the posed armature has it (to 0.1 mm)."""
+    arm = posed.armature
+    frame = bpy.context.scene.frame_current
+    assert bpy.ops.sketch2pose.export_bvh(filepath=str(tmp_path / "pose.bvh")) == {"FINISHED"}
+    bpy.context.view_layer.update()
+    want = _world_bones(arm)
+    assert _moved_from_rest(arm) > 0.05
+    # the exporter writes Blender's axes (Z up); read them back as they are
+    bones, meshes = _read_back(lambda **kw: bpy.ops.import_anim.bvh(
+        **kw, axis_forward="Y", axis_up="Z", rotate_mode="NATIVE", frame_start=frame),
+        tmp_path / "pose.bvh", frame)
+    assert set(bones) == set(want) == set(SMPLX_JOINT_NAMES) and meshes == []
+    err = {n: np.linalg.norm(bones[n][0] - want[n][0]) for n in want}
+    assert max(err.values()) < 1e-4, sorted(err.items(), key=lambda kv: -kv[1])[:3]
+
+
+def test_fbx_export_reads_back_as_the_same_posed_armature_and_body(posed, tmp_path):
+    """The FBX file, read back with Blender's FBX importer into a fresh scene: the same 55
+    bones, each where the posed armature has it (head to 0.1 mm, direction to 0.1 degree),
+    and the body mesh skinned to that armature."""
+    arm = posed.armature
+    assert bpy.ops.sketch2pose.export_fbx(filepath=str(tmp_path / "pose.fbx")) == {"FINISHED"}
+    bpy.context.view_layer.update()
+    want = _world_bones(arm)
+    assert _moved_from_rest(arm) > 0.05
+    bones, meshes = _read_back(bpy.ops.import_scene.fbx, tmp_path / "pose.fbx",
+                               bpy.context.scene.frame_current)
+    assert set(bones) == set(want) == set(SMPLX_JOINT_NAMES)
+    err = {n: np.linalg.norm(bones[n][0] - want[n][0]) for n in want}
+    assert max(err.values()) < 1e-4, sorted(err.items(), key=lambda kv: -kv[1])[:3]
+    turn = {n: np.degrees(np.arccos(np.clip(bones[n][1] @ want[n][1], -1, 1))) for n in want}
+    assert max(turn.values()) < 0.1, sorted(turn.items(), key=lambda kv: -kv[1])[:3]
+    assert meshes == [(len(posed.body.data.vertices), True)]
+
+
+# ------------------------------------------------------------------------------ undo
 def test_one_undo_step_removes_the_whole_result_and_redo_brings_it_back(posed, joints_file):
     """The threaded job (as in the UI) pushes one undo step when the result is in: one undo
     gives back the scene as it was before the press, one redo the new pose."""
-    from sketch2pose_addon import operators
+    from sketch2pose_addon import jobs
     posed.mode = "REPROJECTION"
     bpy.ops.ed.undo_push(message="before the press")
     before = _scene_snapshot()
     assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
-    job = operators.current_job()
-    while operators.pump_job() is not None:
+    job = jobs.current_job()
+    while jobs.pump_job() is not None:
         job.thread.join(0.01)
     assert job.outcome == "finished", job.message
     after = _scene_snapshot()
@@ -549,6 +650,7 @@ def test_one_undo_step_removes_the_whole_result_and_redo_brings_it_back(posed, j
     assert bpy.context.scene.sketch2pose.mode == "REPROJECTION"
     bpy.ops.ed.redo()
     assert _scene_snapshot() == after
+    bpy.context.scene.sketch2pose.mode = "SKETCH2POSE"     # as the other tests expect it
 
 
 def test_every_panel_draws_with_names_this_blender_knows(posed):

@@ -317,22 +317,22 @@ def test_retarget_onto_something_that_is_not_an_armature(posed):
 
 
 def _start_thread_job():
-    from sketch2pose_addon import operators
+    from sketch2pose_addon import jobs
     assert bpy.ops.sketch2pose.pose_from_sketch(execution="THREAD") == {"FINISHED"}
-    job = operators.current_job()
+    job = jobs.current_job()
     assert job is not None
-    return operators, job
+    return jobs, job
 
 
-def _pump_until(operators, job, predicate, timeout=120):
+def _pump_until(jobs, job, predicate, timeout=120):
     import time
     t0 = time.perf_counter()
     while not predicate():
         assert time.perf_counter() - t0 < timeout, "the job did not get there"
-        if operators.pump_job() is None:
+        if jobs.pump_job() is None:
             # the timer returned None: Blender would drop it (background mode fires no timers)
-            if bpy.app.timers.is_registered(operators.pump_job):
-                bpy.app.timers.unregister(operators.pump_job)
+            if bpy.app.timers.is_registered(jobs.pump_job):
+                bpy.app.timers.unregister(jobs.pump_job)
             return False
         if job.thread is not None:
             job.thread.join(0.01)
@@ -342,26 +342,26 @@ def _pump_until(operators, job, predicate, timeout=120):
 def test_two_jobs_at_once(posed):
     """A second press while a sketch is being posed is refused and the first job goes on."""
     s, _ = posed
-    operators, job = _start_thread_job()
+    jobs, job = _start_thread_job()
     try:
         assert not bpy.ops.sketch2pose.pose_from_sketch.poll()
         with pytest.raises(RuntimeError, match="being posed"):
             bpy.ops.sketch2pose.pose_from_sketch()
-        assert operators.current_job() is job
+        assert jobs.current_job() is job
     finally:
-        _pump_until(operators, job, lambda: False)
+        _pump_until(jobs, job, lambda: False)
     assert job.outcome == "finished", job.message
 
 
 def test_cancel_after_the_fit_before_the_result_is_in(posed):
     """Cancel pressed when the fit is done but its result is not yet in the scene: the result
     is dropped, the message says the scene was not changed, and it was not."""
-    operators, job = _start_thread_job()
+    jobs, job = _start_thread_job()
     before = snapshot()
     job.thread.join(120)                       # the worker is done; nothing pumped yet
     assert not job.thread.is_alive()
     assert bpy.ops.sketch2pose.cancel() == {"FINISHED"}
-    _pump_until(operators, job, lambda: False)
+    _pump_until(jobs, job, lambda: False)
     assert job.outcome == "cancelled", job.message
     assert "not changed" in job.message.lower()
     assert snapshot() == before
@@ -371,12 +371,12 @@ def test_cancel_while_the_result_is_applied(posed):
     """Cancel pressed while the result goes into the scene (between two timer slices): the
     scene is never left half-changed -- either as it was (cancelled) or the whole result."""
     s, _ = posed
-    operators, job = _start_thread_job()
+    jobs, job = _start_thread_job()
     before = snapshot()
-    _pump_until(operators, job, lambda: job.steps is not None or job.outcome)
+    _pump_until(jobs, job, lambda: job.steps is not None or job.outcome)
     if job.outcome is None:
         bpy.ops.sketch2pose.cancel()
-    _pump_until(operators, job, lambda: False)
+    _pump_until(jobs, job, lambda: False)
     if job.outcome == "cancelled":
         assert "not changed" in job.message.lower() and snapshot() == before
     else:
@@ -393,15 +393,15 @@ def test_unregistering_mid_job(posed):
     """Disabling the add-on while a job runs: no error, the job stops, the scene keeps its
     state, and the add-on registers again."""
     s, joints = posed
-    operators, job = _start_thread_job()
+    jobs, job = _start_thread_job()
     before = snapshot()
     addon.unregister()
     try:
         if job.thread is not None:
             job.thread.join(60)
             assert not job.thread.is_alive()
-        assert operators.current_job() is None
-        assert not bpy.app.timers.is_registered(operators.pump_job)
+        assert jobs.current_job() is None
+        assert not bpy.app.timers.is_registered(jobs.pump_job)
         assert snapshot() == before
     finally:
         addon.register()

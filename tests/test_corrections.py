@@ -421,9 +421,9 @@ def _run(op, **kw):
 
 
 def _op_class(op):
-    from sketch2pose_addon import correct
+    from sketch2pose_addon import correction_operators
     name = op.idname_py().split(".")[1]
-    return next(c for c in correct.CLASSES if getattr(c, "bl_idname", "") == f"sketch2pose.{name}")
+    return next(c for c in correction_operators.CLASSES if getattr(c, "bl_idname", "") == f"sketch2pose.{name}")
 
 
 def _undo_restores(before):
@@ -463,7 +463,7 @@ def test_flip_depth_operator_flips_one_bone_and_undoes(posed):
     assert res.extras["depth"]["left_wrist"] == C.depth_of(j1, "left_wrist")
     # the shown pose is the stored result
     assert np.abs(j1 - res.joints_3d).max() < 1e-3
-    assert bpy.context.scene.sketch2pose_correct.last_solve_s < 5.0
+    assert bpy.context.scene.sketch2pose_correct.last_solve_s > 0   # its time: tests/bench
     _undo_restores(before)
 
 
@@ -524,10 +524,10 @@ def test_swap_sides_operator_relabels_the_arms_and_undoes(posed):
 
 
 def test_dragged_joint_refits_and_is_recorded(posed):
-    from sketch2pose_addon import correct, scene
+    from sketch2pose_addon import joints_mesh, scene
     arm = _arm()
     assert bpy.ops.sketch2pose.edit_joints() == {"FINISHED"}
-    obj = correct.joints_object(bpy.context)
+    obj = joints_mesh.joints_object(bpy.context)
     assert obj is not None and obj.mode == "EDIT" and len(obj.data.vertices) == 18
     bpy.ops.object.mode_set(mode="OBJECT")
     bpy.ops.ed.undo_push(message="before drag")
@@ -536,9 +536,9 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     # drag the left wrist 60 px down on the sketch, mark the left ankle not drawn
     i, k = KEYPOINT_INDEX["left_wrist"], KEYPOINT_INDEX["left_ankle"]
     target = res.keypoints[i, :2] + [0.0, 60.0]
-    obj.data.vertices[i].co = correct._pixels_to_blender(res, target[None])[0]
-    obj.vertex_groups[correct.NOT_DRAWN_GROUP].add([k], 1.0, "REPLACE")
-    assert correct.joints_edited(obj)
+    obj.data.vertices[i].co = joints_mesh.pixels_to_blender(res, target[None])[0]
+    obj.vertex_groups[joints_mesh.NOT_DRAWN_GROUP].add([k], 1.0, "REPLACE")
+    assert joints_mesh.joints_edited(obj)
     _run(bpy.ops.sketch2pose.refit)
     out = scene.result_from_prop(arm)
     assert np.allclose(out.keypoints[i, :2], target, atol=0.5)
@@ -550,7 +550,7 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     drawn = out.keypoints[i, :2] - out.keypoints[e, :2]
     want = np.degrees(np.arctan2(-drawn[1], drawn[0]))
     assert angle_change(want, C.screen_directions(j)[C.BONE_INDEX["left_wrist"]]) < 8.0
-    assert not correct.joints_edited(obj)       # the joints object moved with the new fit
+    assert not joints_mesh.joints_edited(obj)       # the joints object moved with the new fit
     _undo_restores(before)
 
 
@@ -602,9 +602,9 @@ def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
     """Mark a joint Not Drawn in Edit Mode; leaving Edit Mode refits by itself (the
     depsgraph handler's timer, called here as the UI's timer would); an undo is not an edit."""
     import bmesh
-    from sketch2pose_addon import correct, scene
+    from sketch2pose_addon import joints_mesh, scene
     assert bpy.ops.sketch2pose.edit_joints() == {"FINISHED"}
-    obj = correct.joints_object(bpy.context)
+    obj = joints_mesh.joints_object(bpy.context)
     k = KEYPOINT_INDEX["right_ankle"]
     undrawn = [i for i, c in enumerate(scene.result_from_prop(_arm()).keypoints[:, 2]) if c <= 0]
     assert k not in undrawn
@@ -614,25 +614,25 @@ def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
         v.select_set(v.index == k)
     assert bpy.ops.sketch2pose.mark_joints(drawn=False) == {"FINISHED"}
     bpy.ops.object.mode_set(mode="OBJECT")
-    obj = correct.joints_object(bpy.context)
+    obj = joints_mesh.joints_object(bpy.context)
     assert [v.index for v in obj.data.vertices
             if any(g.weight > 0.5 for g in v.groups)] == sorted(undrawn + [k])
     bpy.context.scene.sketch2pose_correct.last_solve_s = 0.5
     bpy.ops.ed.undo_push(message="marked")
     before = _state(_arm())
-    correct._on_depsgraph_update(bpy.context.scene, None)
-    assert bpy.app.timers.is_registered(correct._auto_refit)
-    bpy.app.timers.unregister(correct._auto_refit)
-    correct._auto_refit()
+    joints_mesh._on_depsgraph_update(bpy.context.scene, None)
+    assert bpy.app.timers.is_registered(joints_mesh._auto_refit)
+    bpy.app.timers.unregister(joints_mesh._auto_refit)
+    joints_mesh._auto_refit()
     out = scene.result_from_prop(_arm())
     assert out.keypoints[k, 2] == 0 and "right_ankle" in out.extras["edited_joints"]
-    assert not correct.joints_edited(correct.joints_object(bpy.context))
+    assert not joints_mesh.joints_edited(joints_mesh.joints_object(bpy.context))
     _undo_restores(before)
     # back at the edited joints after an undo: no refit is started
     bpy.ops.ed.undo()
-    correct._on_undo(bpy.context.scene)
-    correct._on_depsgraph_update(bpy.context.scene, None)
-    assert not bpy.app.timers.is_registered(correct._auto_refit)
+    joints_mesh._on_undo(bpy.context.scene)
+    joints_mesh._on_depsgraph_update(bpy.context.scene, None)
+    assert not bpy.app.timers.is_registered(joints_mesh._auto_refit)
     bpy.ops.ed.redo()
 
 
@@ -640,18 +640,18 @@ def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose
     """While a correction's job runs (pumped by its caller, as the modal operator does) a
     second press is refused with the reason; cancelling it leaves the pose as it was."""
     import time
-    from sketch2pose_addon import correct, operators
+    from sketch2pose_addon import calls, correction_operators, jobs, properties
     arm = _arm()
     before = _state(arm)
-    kwargs = dict(text=before[1], joint="left_knee", options=correct.fit_options(bpy.context),
-                  pins=correct.pins_of(arm))
-    job = operators.PoseJob(None, bpy.context.scene.name, call="correct_calls.flip_depth",
-                            kwargs=kwargs, apply=correct._apply,
-                            message=lambda j: j.value["message"], undo_message=None)
-    assert operators.start_job(job, "THREAD", timer=False) is False
+    kwargs = dict(text=before[1], joint="left_knee", options=properties.fit_options(bpy.context),
+                  pins=correction_operators.pins_of(arm))
+    job = jobs.Job(bpy.context.scene.name, calls.flip_depth, kwargs,
+                   apply=correction_operators._apply, message=lambda j: j.value["message"],
+                   undo_message=None)
+    assert jobs.start_job(job, "THREAD", timer=False) is False
     try:
-        assert operators.current_job() is job
-        assert not bpy.app.timers.is_registered(operators.pump_job)
+        assert jobs.current_job() is job
+        assert not bpy.app.timers.is_registered(jobs.pump_job)
         assert not bpy.ops.sketch2pose.flip_depth.poll()
         with pytest.raises(RuntimeError, match="being re-solved.*Esc"):
             bpy.ops.sketch2pose.flip_depth(joint="left_knee")
@@ -660,9 +660,9 @@ def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose
         job.cancel()
     finally:
         t0 = time.perf_counter()
-        while operators.pump_job() is not None and time.perf_counter() - t0 < 60:
+        while jobs.pump_job() is not None and time.perf_counter() - t0 < 60:
             job.wait(0.02)
-    assert job.outcome == "cancelled" and operators.current_job() is None
+    assert job.outcome == "cancelled" and jobs.current_job() is None
     assert _same_state(_state(_arm()), before)
     assert bpy.ops.sketch2pose.flip_depth.poll()
 
@@ -727,7 +727,7 @@ def test_accept_contact_operator_closes_a_suggestion_and_undoes(posed):
     before = _state(_arm())
     from types import SimpleNamespace
 
-    from sketch2pose_addon.correct import SKETCH2POSE_OT_accept_contact as accept
+    from sketch2pose_addon.correction_operators import SKETCH2POSE_OT_accept_contact as accept
     tip = accept.description(bpy.context, SimpleNamespace(index=0))
     assert tip.startswith("Close this suggested self-contact") and \
         tip.endswith("sketch bones right_wrist, right_hip, heatmap peak 60 %"), tip

@@ -56,7 +56,7 @@ import sketch2pose_addon as addon
 import torch
 torch.set_num_threads(int(sys.argv[3]))
 addon.register()
-from sketch2pose_addon import operators
+from sketch2pose_addon import jobs
 s = bpy.context.scene.sketch2pose
 s.image_path, s.keypoints_path = sys.argv[1], sys.argv[2]
 out = {}
@@ -73,10 +73,10 @@ for run in ("first", "second"):
     c0 = time.thread_time()
     bpy.ops.sketch2pose.pose_from_sketch(execution=sys.argv[4])
     t_press = time.perf_counter() - t0          # main thread: imports + request (first run)
-    job = operators.current_job()
+    job = jobs.current_job()
     last, gaps = time.perf_counter(), []
-    while operators.current_job() is not None:
-        operators.pump_job()
+    while jobs.current_job() is not None:
+        jobs.pump_job()
         time.sleep(0.01)
         now = time.perf_counter()
         gaps.append(now - last - 0.01)
@@ -114,7 +114,6 @@ import sketch2pose_addon as addon
 addon.register()
 s = bpy.context.scene.sketch2pose
 s.image_path, s.keypoints_path = sys.argv[1], sys.argv[2]
-import sketch2pose_addon.operators as ops
 t0 = time.perf_counter()
 assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
 wall = time.perf_counter() - t0

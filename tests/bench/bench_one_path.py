@@ -26,7 +26,7 @@ import bpy, torch
 torch.set_num_threads(1)
 import sketch2pose_addon as addon
 addon.register()
-from sketch2pose_addon import operators, scene
+from sketch2pose_addon import scene
 s = bpy.context.scene.sketch2pose
 s.image_source, s.image_path, s.keypoints_path = "FILE", sys.argv[1], sys.argv[2]
 assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}

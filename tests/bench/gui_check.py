@@ -115,11 +115,11 @@ class Check:
     def wrap_pump(self):
         """Time every call of the add-on's timer callback (what the add-on does on the main
         thread while a job runs)."""
-        from sketch2pose_addon import operators
-        inner = operators.pump_job
+        from sketch2pose_addon import jobs
+        inner = jobs.pump_job
 
         def pump_job():
-            job = operators.current_job()
+            job = jobs.current_job()
             phase = "apply" if job is not None and getattr(job, "steps", None) is not None \
                 else "wait"
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -131,7 +131,7 @@ class Check:
                     phase = "apply"          # the result arrived in this call
                 self.calls.append((t0, t1, time.thread_time() - c0, phase))
         pump_job.__wrapped__ = inner
-        operators.pump_job = pump_job
+        jobs.pump_job = pump_job
 
     def step(self):
         try:
@@ -147,7 +147,7 @@ class Check:
         return [(a, b) for a, b in zip(ticks, ticks[1:])]
 
     def _step(self):
-        from sketch2pose_addon import operators
+        from sketch2pose_addon import jobs
         win, area, region = view3d()
         s = bpy.context.scene.sketch2pose
         status = bpy.context.window_manager.sketch2pose_job
@@ -204,7 +204,7 @@ class Check:
             p["press_s"] = round(time.perf_counter() - t0, 3)
             p["operator"] = sorted(r)
             p["stage_after_press"] = status.stage
-            job = operators.current_job()
+            job = jobs.current_job()
             worker = getattr(job, "worker", None) if job is not None else None
             self.worker_pid = getattr(getattr(worker, "proc", None), "pid", None)
             self.worker_cpu0 = cpu_of(self.worker_pid) if self.worker_pid else None
@@ -216,7 +216,7 @@ class Check:
             return 0.05
         if self.state == "running":
             p = self.press
-            job = operators.current_job()
+            job = jobs.current_job()
             if job is not None:
                 if status.stage and status.stage != p["stages"][-1]:
                     p["stages"].append(status.stage)
@@ -278,7 +278,7 @@ class Check:
                                        if d[0] == "view"][:20]
             p["sidebar_draws"] = sum(1 for d in self.draws if d[0] == "sidebar")
             if self.worker_pid:
-                job_worker = getattr(operators, "_WORKER", None)
+                job_worker = getattr(jobs, "_WORKER", None)
                 p["worker_info"] = getattr(job_worker, "info", None)
             report["presses"].append(p)
             self.shot_after = screenshot(f"gui_result_{self.n}.png")

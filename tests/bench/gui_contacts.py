@@ -115,7 +115,7 @@ class Check:
             return None
 
     def _step(self):
-        from sketch2pose_addon import operators
+        from sketch2pose_addon import jobs
         win, area, region = view3d()
         if self.state == "settle":
             if time.perf_counter() - self.t0 < 12:
@@ -133,7 +133,7 @@ class Check:
             self.state = "posing"
             return 0.5
         if self.state == "posing":
-            if operators.current_job() is not None:
+            if jobs.current_job() is not None:
                 return 0.2
             report["pose_message"] = bpy.context.window_manager.sketch2pose_job.message
             res = stored()
@@ -161,7 +161,7 @@ class Check:
             self.state = "accepting"
             return 0.05
         if self.state == "accepting":
-            if operators.current_job() is not None:
+            if jobs.current_job() is not None:
                 return 0.05
             self.landed("accept", "accept_max_gap_ms", "accept_message")
             res = stored()
@@ -177,7 +177,7 @@ class Check:
             self.state = "releasing"
             return 0.05
         if self.state == "releasing":
-            if operators.current_job() is not None:
+            if jobs.current_job() is not None:
                 return 0.05
             self.landed("release", "max_gap_ms", "message")
             self.after = stored()
@@ -211,7 +211,7 @@ class Check:
             self.state = "touching"
             return 0.05
         if self.state == "touching":
-            if operators.current_job() is not None:
+            if jobs.current_job() is not None:
                 return 0.05
             t = report["touches"][-1]
             t["press_to_posed_s"] = round(time.perf_counter() - self.t_press, 2)

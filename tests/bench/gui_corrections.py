@@ -73,16 +73,16 @@ class Check:
     def probe(self):
         """A 20 ms timer: how late it fires is how long the main thread was held (and whether
         a job runs then)."""
-        from sketch2pose_addon import operators
+        from sketch2pose_addon import jobs
         self.ticks.append(time.perf_counter())
-        self.running.append(operators.current_job() is not None)
+        self.running.append(jobs.current_job() is not None)
         return PROBE_S
 
     def watch(self):
         """Time every call of the add-on's pump (what the add-on does on the main thread while
         a job runs), and the 3D viewport's draws and the sidebar's (draw handlers)."""
-        from sketch2pose_addon import operators
-        inner = operators.pump_job
+        from sketch2pose_addon import jobs
+        inner = jobs.pump_job
         self.calls, self.draws = [], []
 
         def pump_job():
@@ -92,7 +92,7 @@ class Check:
             finally:
                 self.calls.append((t0, time.perf_counter()))
         pump_job.__wrapped__ = inner
-        operators.pump_job = pump_job
+        jobs.pump_job = pump_job
 
         watch_draws(self.draws)
 
@@ -143,8 +143,8 @@ class Check:
             self.state = "posing"
             return 0.2
         if self.state == "posing":
-            from sketch2pose_addon import operators
-            if operators.current_job() is not None:
+            from sketch2pose_addon import jobs
+            if jobs.current_job() is not None:
                 return 0.2
             s = bpy.context.scene.sketch2pose
             report["pose_message"] = bpy.context.window_manager.sketch2pose_job.message
@@ -180,7 +180,7 @@ class Check:
             self.state = "flip"
             return 0.1
         if self.state == "flip":
-            from sketch2pose_addon import operators
+            from sketch2pose_addon import jobs
             self.watch()
             self.before = pose_state()
             with bpy.context.temp_override(window=win, area=area, region=region):
@@ -189,7 +189,7 @@ class Check:
                 r = bpy.ops.sketch2pose.flip_depth("INVOKE_DEFAULT", True, joint="left_wrist")
                 report["flip_press_s"] = round(time.perf_counter() - self.t_press, 3)
                 report["flip"] = sorted(r)
-                self.job = operators.current_job()
+                self.job = jobs.current_job()
                 if self.job is not None:
                     # a second press while the re-solve runs is refused, and says why
                     try:
@@ -201,8 +201,8 @@ class Check:
             self.state = "flipping"
             return 0.05
         if self.state == "flipping":
-            from sketch2pose_addon import operators
-            if operators.current_job() is not None:
+            from sketch2pose_addon import jobs
+            if jobs.current_job() is not None:
                 return 0.05
             # the end: the press's return (blocking), or the probe's first tick without the job
             t_end = self.t_press + report["flip_press_s"] if self.job is None else \
@@ -245,14 +245,14 @@ class Check:
             self.state = "shot"
             return 1.5
         if self.state == "esc":
-            from sketch2pose_addon import operators
+            from sketch2pose_addon import jobs
             if self.job is None:             # a blocking operator: nothing to press Esc in
                 report["esc"] = "n/a (the press blocks)"
                 self.state = "undo"
                 return 0.1
             with bpy.context.temp_override(window=win, area=area, region=region):
                 r = bpy.ops.sketch2pose.flip_depth("INVOKE_DEFAULT", True, joint="right_wrist")
-            self.esc_job = operators.current_job()
+            self.esc_job = jobs.current_job()
             report["esc_press"] = sorted(r)
             self.state = "esc_press"
             return 0.05     # a flip takes 0.2-0.5 s: Esc while it runs
@@ -265,8 +265,8 @@ class Check:
             self.state = "esc_wait"
             return 0.05
         if self.state == "esc_wait":
-            from sketch2pose_addon import operators
-            if operators.current_job() is not None:
+            from sketch2pose_addon import jobs
+            if jobs.current_job() is not None:
                 if time.perf_counter() - self.t_esc > 20:
                     raise RuntimeError("Esc did not end the job")
                 return 0.05
@@ -291,18 +291,18 @@ class Check:
             self.state = "swap"
             return 0.5
         if self.state == "swap":
-            from sketch2pose_addon import operators
+            from sketch2pose_addon import jobs
             with bpy.context.temp_override(window=win, area=area, region=region):
                 self.t_swap = time.perf_counter()
                 r = bpy.ops.sketch2pose.swap_sides("INVOKE_DEFAULT", True, limbs="arms")
                 report["swap_press_s"] = round(time.perf_counter() - self.t_swap, 3)
                 report["swap"] = sorted(r)
-            self.swap_job = operators.current_job()
+            self.swap_job = jobs.current_job()
             self.state = "swapping"
             return 0.05
         if self.state == "swapping":
-            from sketch2pose_addon import operators, scene
-            if operators.current_job() is not None:
+            from sketch2pose_addon import jobs, scene
+            if jobs.current_job() is not None:
                 return 0.05
             t_end = (self.t_swap + report["swap_press_s"] if self.swap_job is None else
                      self.job_end(self.t_swap))

@@ -1,4 +1,4 @@
-"""Correcting the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
+"""The correction operators: re-solving the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
 
 Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 ``sketch2pose.flip_facing``, ``sketch2pose.swap_sides(limbs="arms" | "legs")`` (the drawn arms
@@ -11,18 +11,14 @@ helpers ``sketch2pose.edit_joints`` (the drawn joints as an editable mesh on the
 ``sketch2pose.mark_joints`` (selected joints drawn / not drawn) and ``sketch2pose.pin_bones``.
 
 Each re-solve is warm-started from the shown pose (``core.corrections``) and is a job
-(``operators.PoseJob`` calling ``correct_calls``). Pressed in the UI the operator is modal: the
+(``jobs.Job`` calling its function of ``calls``). Pressed in the UI the operator is modal: the
 job runs in the warm worker process and a window timer pumps it, so the panel goes on (no
 main-thread block over a few milliseconds, tests/bench/README.md); Esc cancels. From a script or
 in background mode it waits for the job (in-process in the bpy module). Either way the
 operator's own undo step covers the change. The result goes into the scene
 through ``scene.apply_result_steps``, as a fit does. A bone is pinned by its
 ``sketch2pose_pinned`` flag (Pose Mode, the panel's Pin): a re-solve keeps its rotation as the
-artist set it.
-
-The joints object is a mesh of the 18 keypoints (vertex i = ``KEYPOINT_NAMES[i]``) on the
-sketch; joints in its "Not Drawn" vertex group are fitted as not drawn. Leaving its Edit Mode
-refits at once when "Refit After Edit" is on and the last re-solve took under a second.
+artist set it. The joints mesh and the refit after its edit are ``joints_mesh``.
 """
 from __future__ import annotations
 
@@ -31,19 +27,17 @@ import time
 
 import bpy
 import numpy as np
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, PointerProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from . import operators, preferences, scene
+from . import calls, jobs, joints_mesh, properties, scene
 from .core.errors import InputError
-from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_INDEX, KEYPOINT_NAMES,
-                               SKETCH_BONES, SMPLX_JOINT_NAMES, TOUCH_PARTS,
-                               own_arm)
+from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_NAMES,
+                               SMPLX_JOINT_NAMES, TOUCH_PARTS, own_arm)
 from .core.result import suggested_contacts
+from .joints_mesh import NOT_DRAWN_GROUP, ensure_joints_edit, joints_object, read_joints_edit
+from .properties import HAND_ITEMS, PART_ITEMS
 
-JOINTS_EDIT_NAME = "Sketch2Pose Joints"
-NOT_DRAWN_GROUP = "Not Drawn"
 PROP_ALTERNATIVES = "sketch2pose_alternatives"   # on the armature: JSON list of result texts
-AUTO_REFIT_MAX_S = 1.0       # refit after an edit automatically while a re-solve is this fast
 MODAL_PUMP_S = 0.02          # the window timer that pumps a correction's job in the UI
 LIMB_BUTTONS = (("Upper Arm", "elbow"), ("Forearm", "wrist"), ("Thigh", "knee"),
                 ("Shin", "ankle"))
@@ -71,15 +65,6 @@ def pins_of(arm) -> dict:
     return pins
 
 
-def fit_options(context) -> dict:
-    """The panel's fit settings (``worker.fit_options`` makes the core's FitOptions)."""
-    settings = context.scene.sketch2pose
-    return dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
-                use_contacts=settings.use_contacts, quality=settings.quality.lower(),
-                contact_sure=0.0 if settings.close_unsure_contacts else None,
-                body_path=preferences.body_path(context))
-
-
 def keypoint_of_bone(bone_name: str) -> str | None:
     """The sketch bone a Blender (SMPL-X) bone turns, by the keypoint it ends at: the bone
     ``left_elbow`` (elbow to wrist) is the forearm, ``left_wrist``."""
@@ -87,122 +72,6 @@ def keypoint_of_bone(bone_name: str) -> str | None:
         if rotated_by == bone_name:
             return joint
     return None
-
-
-# ---------------------------------------------------------------------------------- joints
-def joints_object(context):
-    """The editable joints mesh of this scene, or None (never made, or deleted)."""
-    obj = context.scene.sketch2pose_correct.joints
-    if obj is None or obj.name not in context.scene.objects or obj.type != "MESH":
-        return None
-    return obj
-
-
-def _pixels_to_blender(result, kp) -> np.ndarray:
-    s, bx, by = scene.image_similarity(result)
-    z = scene._image_plane_depth(result) + 0.02
-    kp = np.asarray(kp, float)
-    viewer = np.stack([s * kp[:, 0] + bx, -s * kp[:, 1] + by, np.full(len(kp), z)], 1)
-    return scene.to_blender(viewer)
-
-
-def _blender_to_pixels(result, co) -> np.ndarray:
-    s, bx, by = scene.image_similarity(result)
-    v = scene.from_blender(co)
-    return np.stack([(v[:, 0] - bx) / s, (by - v[:, 1]) / s], 1)
-
-
-def _joint_positions(result) -> np.ndarray:
-    """Pixels of each keypoint: the drawn ones where drawn, the others where the fit put them."""
-    from .core.corrections import keypoint_joints
-    kp = np.asarray(result.keypoints, float)
-    s, bx, by = scene.image_similarity(result)
-    fitted = keypoint_joints(result.joints_3d)
-    px = np.stack([(fitted[:, 0] - bx) / s, (by - fitted[:, 1]) / s], 1)
-    return np.where(kp[:, 2:3] > 0, kp[:, :2], px)
-
-
-def ensure_joints_edit(context, result, obj=None):
-    """The editable joints mesh over the sketch, placed from ``result`` (kept in Edit Mode)."""
-    co = _pixels_to_blender(result, _joint_positions(result))
-    drawn = np.asarray(result.keypoints, float)[:, 2] > 0
-    if obj is not None and (obj.name not in bpy.data.objects or obj.type != "MESH"
-                            or len(obj.data.vertices) != len(KEYPOINT_NAMES)):
-        obj = None
-    if obj is None:
-        mesh = bpy.data.meshes.new(JOINTS_EDIT_NAME)
-        mesh.from_pydata(co.tolist(), [(KEYPOINT_INDEX[a], KEYPOINT_INDEX[b])
-                                       for a, b in SKETCH_BONES], [])
-        mesh.update()
-        obj = bpy.data.objects.new(JOINTS_EDIT_NAME, mesh)
-        scene.ensure_collection(context.scene).objects.link(obj)
-        obj.show_in_front = True
-        obj.display_type = "WIRE"
-        obj.color = (0.1, 0.8, 1.0, 1.0)
-        obj.vertex_groups.new(name=NOT_DRAWN_GROUP)
-    group = obj.vertex_groups.get(NOT_DRAWN_GROUP) or obj.vertex_groups.new(name=NOT_DRAWN_GROUP)
-    if obj.mode == "EDIT":
-        import bmesh
-        bm = bmesh.from_edit_mesh(obj.data)
-        bm.verts.ensure_lookup_table()
-        deform = bm.verts.layers.deform.verify()
-        for v, c, d in zip(bm.verts, co, drawn):
-            v.co = c
-            if d:
-                v[deform].pop(group.index, None)
-            else:
-                v[deform][group.index] = 1.0
-        bmesh.update_edit_mesh(obj.data)
-    else:
-        obj.data.vertices.foreach_set("co", co.astype(np.float32).ravel())
-        obj.data.update()
-        group.remove(list(range(len(KEYPOINT_NAMES))))
-        undrawn = [i for i in range(len(KEYPOINT_NAMES)) if not drawn[i]]
-        if undrawn:
-            group.add(undrawn, 1.0, "REPLACE")
-    obj["sketch2pose_fitted"] = _joints_signature(co, drawn)
-    return obj
-
-
-def _joints_signature(co, drawn) -> str:
-    return json.dumps([np.round(np.asarray(co, float), 4).tolist(), [bool(d) for d in drawn]])
-
-
-def read_joints_edit(obj, result) -> np.ndarray:
-    """The artist's joints (18, 3): pixels and confidence (0 for "Not Drawn"; a joint the
-    artist marked drawn again gets confidence 1)."""
-    if obj.mode == "EDIT":
-        obj.update_from_editmode()
-    n = len(KEYPOINT_NAMES)
-    co = np.empty(n * 3, np.float32)
-    obj.data.vertices.foreach_get("co", co)
-    co = co.reshape(n, 3) @ np.array(obj.matrix_world.to_3x3()).T + np.array(
-        obj.matrix_world.translation)
-    group = obj.vertex_groups.get(NOT_DRAWN_GROUP)
-    undrawn = np.zeros(n, bool)
-    if group is not None:
-        for v in obj.data.vertices:
-            undrawn[v.index] = any(g.group == group.index and g.weight > 0.5 for g in v.groups)
-    kp = np.asarray(result.keypoints, float).copy()
-    was_drawn = kp[:, 2] > 0
-    px = _blender_to_pixels(result, co)
-    moved = ~undrawn & (~was_drawn | (np.linalg.norm(px - kp[:, :2], axis=1) > 0.5))
-    kp[moved, :2] = px[moved]
-    kp[:, 2] = np.where(undrawn, 0.0, np.where(was_drawn, kp[:, 2], 1.0))
-    return kp
-
-
-def joints_edited(obj) -> bool:
-    """Whether the joints mesh differs from where the last fit put it."""
-    if obj is None or obj.name not in bpy.data.objects:
-        return False
-    n = len(obj.data.vertices)
-    co = np.empty(n * 3, np.float32)
-    obj.data.vertices.foreach_get("co", co)
-    group = obj.vertex_groups.get(NOT_DRAWN_GROUP)
-    drawn = [not (group is not None and any(g.group == group.index and g.weight > 0.5
-                                            for g in v.groups)) for v in obj.data.vertices]
-    return _joints_signature(co.reshape(n, 3), drawn) != obj.get("sketch2pose_fitted")
 
 
 # ---------------------------------------------------------------------------------- applying
@@ -236,7 +105,7 @@ def busy_message(job) -> str:
 
 
 class _CorrectionOperator:
-    """A correction: the core call (``correct_calls``) as a job, then the result into the
+    """A correction: its core call (``call``, a function of ``calls``) as a job, then the result into the
     scene, as one undo step.
 
     Pressed in the UI (``invoke``) it is a modal operator: the job runs in the worker process
@@ -246,15 +115,15 @@ class _CorrectionOperator:
     pushed. From a script (``execute``, and always in background mode, where timers never
     fire) it waits for the job before returning.
     """
-    call = ""
+    call = None
 
     @classmethod
     def poll(cls, context):
-        job = operators.current_job()
+        job = jobs.current_job()
         if job is not None:
             cls.poll_message_set(busy_message(job))
             return False
-        if operators._result_armature(context) is None:
+        if properties.result_armature(context) is None:
             cls.poll_message_set("Pose a sketch first")
             return False
         return True
@@ -262,22 +131,21 @@ class _CorrectionOperator:
     def _job(self, context):
         """The job of this correction, or None after reporting why it cannot run."""
         status = context.window_manager.sketch2pose_job
-        arm = operators._result_armature(context)
+        arm = properties.result_armature(context)
         try:
             kwargs = self.job_kwargs(context, arm)
         except (InputError, ValueError) as e:
             status.message, status.message_is_error = str(e), True
             self.report({"ERROR"}, str(e))
             return None
-        kwargs.update(text=arm[scene.PROP_RESULT], options=fit_options(context),
+        kwargs.update(text=arm[scene.PROP_RESULT], options=properties.fit_options(context),
                       pins=pins_of(arm))
-        return operators.PoseJob(None, context.scene.name, call=f"correct_calls.{self.call}",
-                                 kwargs=kwargs, apply=_apply,
-                                 message=lambda j: j.value["message"], undo_message=None)
+        return jobs.Job(context.scene.name, self.call, kwargs, apply=_apply,
+                        message=lambda j: j.value["message"], undo_message=None)
 
     def _start(self, context, job, execution) -> bool:
         try:
-            operators.start_job(job, execution, timer=False)
+            jobs.start_job(job, execution, timer=False)
         except (InputError, OSError) as e:
             status = context.window_manager.sketch2pose_job
             status.message, status.message_is_error = str(e), True
@@ -316,8 +184,8 @@ class _CorrectionOperator:
     def modal(self, context, event):
         job = self._pose_job
         if event.type == "TIMER":
-            if operators.current_job() is job:
-                operators.pump_job()          # a few ms: drain events, one slice of the scene
+            if jobs.current_job() is job:
+                jobs.pump_job()          # a few ms: drain events, one slice of the scene
             elif job.outcome is None:         # stopped from outside (the add-on unregistered)
                 job.outcome, job.message = "cancelled", "Cancelled: the scene was not changed"
             if job.outcome is None:
@@ -340,10 +208,10 @@ class _CorrectionOperator:
         self._remove_timer(context)
         if job is not None and job.outcome is None:
             job.cancel()
-            if operators.current_job() is job and \
-                    not bpy.app.timers.is_registered(operators.pump_job):
-                bpy.app.timers.register(operators.pump_job,
-                                        first_interval=operators.PUMP_INTERVAL_S)
+            if jobs.current_job() is job and \
+                    not bpy.app.timers.is_registered(jobs.pump_job):
+                bpy.app.timers.register(jobs.pump_job,
+                                        first_interval=jobs.PUMP_INTERVAL_S)
 
     def _remove_timer(self, context):
         timer = getattr(self, "_timer", None)
@@ -361,7 +229,7 @@ class SKETCH2POSE_OT_flip_depth(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.flip_depth"
     bl_label = "Flip Depth"
     bl_options = {"REGISTER", "UNDO"}
-    call = "flip_depth"
+    call = staticmethod(calls.flip_depth)
 
     joint: EnumProperty(name="Joint", items=DEPTH_ITEMS,
                         description="The keypoint the bone ends at (left_wrist = left forearm)")
@@ -376,7 +244,7 @@ class SKETCH2POSE_OT_flip_facing(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.flip_facing"
     bl_label = "Flip Facing"
     bl_options = {"REGISTER", "UNDO"}
-    call = "flip_facing"
+    call = staticmethod(calls.flip_facing)
 
 
 SWAP_ITEMS = [("arms", "Arms", "The drawn elbows and wrists: the left arm's labelled right "
@@ -392,7 +260,7 @@ class SKETCH2POSE_OT_swap_sides(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.swap_sides"
     bl_label = "Swap Sides"
     bl_options = {"REGISTER", "UNDO"}
-    call = "swap_sides"
+    call = staticmethod(calls.swap_sides)
 
     limbs: EnumProperty(name="Limbs", items=SWAP_ITEMS)
 
@@ -406,7 +274,7 @@ class SKETCH2POSE_OT_refit(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.refit"
     bl_label = "Refit"
     bl_options = {"REGISTER", "UNDO"}
-    call = "refit"
+    call = staticmethod(calls.refit)
 
     def job_kwargs(self, context, arm):
         result = scene.result_from_prop(arm)
@@ -428,7 +296,7 @@ class SKETCH2POSE_OT_release_contact(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.release_contact"
     bl_label = "Release Contact"
     bl_options = {"REGISTER", "UNDO"}
-    call = "release_contact"
+    call = staticmethod(calls.release_contact)
 
     index: IntProperty(name="Contact", min=0, description="The contact's place in the "
                        "result's list (the Contacts box, top first)")
@@ -447,18 +315,18 @@ class SKETCH2POSE_OT_accept_contact(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.accept_contact"
     bl_label = "Close Contact"
     bl_options = {"REGISTER", "UNDO"}
-    call = "accept_contact"
+    call = staticmethod(calls.accept_contact)
 
     index: IntProperty(name="Suggestion", min=0, description="The suggestion's place in the "
                        "result's list (the Contacts box, under the closed ones, top first)")
 
     @classmethod
-    def description(cls, context, properties):
+    def description(cls, context, props):
         """The tooltip names the whole suggestion (the box's label is cut to its width)."""
         doc = " ".join(cls.__doc__.split())
         try:
-            arm = operators._result_armature(context)
-            c = suggested_contacts(scene.result_from_prop(arm))[properties.index]
+            arm = properties.result_armature(context)
+            c = suggested_contacts(scene.result_from_prop(arm))[props.index]
         except (AttributeError, IndexError, KeyError, TypeError, ValueError):
             return doc
         return (f"{doc}. Found on the sketch bones {', '.join(c.bones)}, heatmap peak "
@@ -471,11 +339,6 @@ class SKETCH2POSE_OT_accept_contact(_CorrectionOperator, bpy.types.Operator):
         return {"index": self.index}
 
 
-HAND_ITEMS = [("left", "Left Hand", "The character's left hand"),
-              ("right", "Right Hand", "The character's right hand")]
-PART_ITEMS = [(k, v, f"Put the hand on the {v.lower()}") for k, v in TOUCH_PARTS.items()]
-
-
 class SKETCH2POSE_OT_add_contact(_CorrectionOperator, bpy.types.Operator):
     """Put the hand on this body part (a touch the drawing shows that was not found): the pose
     is fitted again with the hand closed onto it, keeping the facing, the depth choices, the
@@ -483,7 +346,7 @@ class SKETCH2POSE_OT_add_contact(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.add_contact"
     bl_label = "Touch"
     bl_options = {"REGISTER", "UNDO"}
-    call = "add_contact"
+    call = staticmethod(calls.add_contact)
 
     hand: EnumProperty(name="Hand", items=HAND_ITEMS)
     part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis")
@@ -501,13 +364,13 @@ class SKETCH2POSE_OT_next_solution(_CorrectionOperator, bpy.types.Operator):
     bl_idname = "sketch2pose.next_solution"
     bl_label = "Next Solution"
     bl_options = {"REGISTER", "UNDO"}
-    call = "next_solution"
+    call = staticmethod(calls.next_solution)
 
     def job_kwargs(self, context, arm):
         return {"texts": json.loads(arm.get(PROP_ALTERNATIVES) or "[]")}
 
 
-class SKETCH2POSE_OT_edit_joints(operators._ResultOperator, bpy.types.Operator):
+class SKETCH2POSE_OT_edit_joints(properties.NeedsResult, bpy.types.Operator):
     """Show the drawn joints as points on the sketch and edit them (Edit Mode: move them,
     mark them not drawn); then Refit"""
     bl_idname = "sketch2pose.edit_joints"
@@ -516,7 +379,7 @@ class SKETCH2POSE_OT_edit_joints(operators._ResultOperator, bpy.types.Operator):
 
     def execute(self, context):
         correct = context.scene.sketch2pose_correct
-        result = scene.result_from_prop(operators._result_armature(context))
+        result = scene.result_from_prop(properties.result_armature(context))
         if context.mode != "OBJECT":
             bpy.ops.object.mode_set(mode="OBJECT")
         obj = ensure_joints_edit(context, result, joints_object(context))
@@ -565,7 +428,7 @@ class SKETCH2POSE_OT_mark_joints(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class SKETCH2POSE_OT_pin_bones(operators._ResultOperator, bpy.types.Operator):
+class SKETCH2POSE_OT_pin_bones(properties.NeedsResult, bpy.types.Operator):
     """Pin (or unpin) the selected bones: a re-solve keeps their rotations as set by hand"""
     bl_idname = "sketch2pose.pin_bones"
     bl_label = "Pin Bones"
@@ -574,7 +437,7 @@ class SKETCH2POSE_OT_pin_bones(operators._ResultOperator, bpy.types.Operator):
     pin: BoolProperty(name="Pin", default=True)
 
     def execute(self, context):
-        arm = operators._result_armature(context)
+        arm = properties.result_armature(context)
         bones = [pb for pb in arm.pose.bones if pb.bone.select]
         if not bones and context.active_pose_bone is not None:
             bones = [context.active_pose_bone]
@@ -587,80 +450,7 @@ class SKETCH2POSE_OT_pin_bones(operators._ResultOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-# ---------------------------------------------------------------------------------- auto refit
-_SEEN = {"signature": None}   # joints as they were after an undo: not an edit to refit
-
-
-def _joints_now(obj) -> str:
-    n = len(obj.data.vertices)
-    co = np.empty(n * 3, np.float32)
-    obj.data.vertices.foreach_get("co", co)
-    return json.dumps(np.round(co, 4).tolist()) + str(
-        [len(v.groups) for v in obj.data.vertices])
-
-
-def _on_undo(scene_, *args):
-    obj = getattr(getattr(scene_, "sketch2pose_correct", None), "joints", None)
-    if obj is not None and obj.name in bpy.data.objects and obj.type == "MESH":
-        _SEEN["signature"] = _joints_now(obj)
-
-
-def _on_depsgraph_update(scene_, depsgraph):
-    """Leaving the joints' Edit Mode with moved joints refits (when a re-solve is fast)."""
-    correct = getattr(scene_, "sketch2pose_correct", None)
-    if correct is None or not correct.auto_refit or correct.joints is None:
-        return
-    obj = correct.joints
-    if (obj.name not in scene_.objects or obj.type != "MESH" or obj.mode != "OBJECT"
-            or operators.current_job()):
-        return
-    if correct.last_solve_s > AUTO_REFIT_MAX_S or not joints_edited(obj):
-        return
-    if _joints_now(obj) == _SEEN["signature"]:
-        return
-    if not bpy.app.timers.is_registered(_auto_refit):
-        bpy.app.timers.register(_auto_refit, first_interval=0.05)
-
-
-def _auto_refit():
-    ctx = bpy.context
-    if operators._result_armature(ctx) is None or ctx.mode != "OBJECT":
-        return None
-    if joints_object(ctx) is None or not joints_edited(joints_object(ctx)):
-        return None
-    try:
-        win = ctx.window_manager.windows[0] if ctx.window_manager.windows else None
-        kw = {"window": win} if win is not None else {}
-        how = "EXEC_DEFAULT"          # blocking in background mode (no events to invoke with)
-        if win is not None and not bpy.app.background:
-            how = "INVOKE_DEFAULT"    # modal in the UI: the panel goes on while it re-solves
-            area = next((a for a in win.screen.areas if a.type == "VIEW_3D"), None)
-            if area is not None:
-                kw.update(area=area, region=next(r for r in area.regions
-                                                 if r.type == "WINDOW"))
-        with ctx.temp_override(**kw):
-            bpy.ops.sketch2pose.refit(how, True)     # with its undo step
-    except RuntimeError as e:
-        print(f"Sketch2Pose: refit after edit: {e}")
-    return None
-
-
-class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
-    joints: PointerProperty(name="Joints", type=bpy.types.Object,
-                            description="The editable drawn joints over the sketch")
-    auto_refit: BoolProperty(name="Refit After Edit", default=True,
-                             description="Refit when leaving the joints' Edit Mode, while a "
-                                         "re-solve takes under a second")
-    touch_hand: EnumProperty(name="Hand", items=HAND_ITEMS,
-                             description="The hand the Contacts box's Touch puts on the body")
-    touch_part: EnumProperty(name="Body Part", items=PART_ITEMS, default="pelvis",
-                             description="Where the Contacts box's Touch puts the hand")
-    last_solve_s: FloatProperty(name="Last Re-solve", default=0.0, unit="TIME_ABSOLUTE",
-                                description="Seconds the last correction took")
-
-
-CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing,
-           SKETCH2POSE_OT_swap_sides,
+CLASSES = (SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT_flip_facing, SKETCH2POSE_OT_swap_sides,
            SKETCH2POSE_OT_refit, SKETCH2POSE_OT_next_solution, SKETCH2POSE_OT_release_contact,
            SKETCH2POSE_OT_accept_contact, SKETCH2POSE_OT_add_contact, SKETCH2POSE_OT_edit_joints,
            SKETCH2POSE_OT_mark_joints, SKETCH2POSE_OT_pin_bones)
@@ -669,24 +459,10 @@ CLASSES = (Sketch2PoseCorrectSettings, SKETCH2POSE_OT_flip_depth, SKETCH2POSE_OT
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
-    bpy.types.Scene.sketch2pose_correct = PointerProperty(type=Sketch2PoseCorrectSettings)
-    bpy.types.PoseBone.sketch2pose_pinned = BoolProperty(
-        name="Pin", default=False,
-        description="Keep this bone's rotation when the pose is re-solved (Sketch2Pose)")
-    bpy.app.handlers.depsgraph_update_post.append(_on_depsgraph_update)
-    bpy.app.handlers.undo_post.append(_on_undo)
-    bpy.app.handlers.redo_post.append(_on_undo)
+    joints_mesh.register()
 
 
 def unregister():
-    for handlers, fn in ((bpy.app.handlers.depsgraph_update_post, _on_depsgraph_update),
-                         (bpy.app.handlers.undo_post, _on_undo),
-                         (bpy.app.handlers.redo_post, _on_undo)):
-        if fn in handlers:
-            handlers.remove(fn)
-    if bpy.app.timers.is_registered(_auto_refit):
-        bpy.app.timers.unregister(_auto_refit)
-    del bpy.types.PoseBone.sketch2pose_pinned
-    del bpy.types.Scene.sketch2pose_correct
+    joints_mesh.unregister()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -1,0 +1,246 @@
+"""Pose from Sketch: the panel's request, the pose job, and the operators that start it,
+cancel it and keyframe its pose.
+
+The press reads the panel into a ``calls.PoseRequest`` (plain values), and a ``PoseJob``
+(``jobs.Job``) runs ``calls.run_pose`` where the core runs; while the fit runs, the job builds
+the skinned body mesh (its faces and weights do not depend on the fit) and loads the sketch,
+so that putting the result into the scene is quick.
+"""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+from bpy.props import EnumProperty
+
+from . import calls, jobs, preferences, properties, scene, windows
+from .calls import PoseRequest
+from .core.errors import InputError
+
+
+# ---------------------------------------------------------------------------------- request
+def _image_source(image):
+    """(path, pixels) for a Blender image: its own file, or its pixels (float, top row first)
+    when it has no file of its own (packed, edited, generated)."""
+    path = bpy.path.abspath(image.filepath, library=image.library) if image.filepath else ""
+    if path and os.path.isfile(path) and not image.packed_file and not image.is_dirty:
+        return path, None
+    w, h = image.size
+    if w == 0 or h == 0 or image.channels == 0:
+        raise InputError(f"image {image.name!r} has no pixels")
+    px = np.empty(w * h * image.channels, np.float32)
+    image.pixels.foreach_get(px)
+    return image.name, px.reshape(h, w, image.channels)[::-1]   # Blender: bottom row first
+
+
+def make_request(context) -> PoseRequest:
+    """Read the panel's settings into a request (plain values; nothing heavy is imported,
+    the image and the joints file are read by the job). Raises InputError for bad input."""
+    settings = context.scene.sketch2pose
+    pixels = None
+    if settings.image_source == "IMAGE":
+        if settings.image is None:
+            raise InputError("choose a sketch image")
+        path, pixels = _image_source(settings.image)
+    else:
+        if not settings.image_path:
+            raise InputError("choose a sketch file")
+        path = bpy.path.abspath(settings.image_path)
+    arm = settings.armature
+    if arm is not None and arm.name in bpy.data.objects and arm.type != "ARMATURE":
+        raise InputError(f"the result armature slot holds {arm.name!r}, which is not an "
+                         "armature: clear the slot (Pose from Sketch makes its armature)")
+    body_path = preferences.body_path(context)
+    if body_path and not os.path.isfile(body_path):
+        raise InputError(f"SMPL-X model file not found: {body_path} (add-on preferences)")
+    # facing "auto" as on the command line: the keypoint network's facing (for a joints file,
+    # the reading its left/right labels give, or the facing a result file recorded:
+    # calls.run_pose)
+    options = dict(properties.fit_options(context), facing="auto")
+    keypoints_path = bpy.path.abspath(settings.keypoints_path) if settings.keypoints_path \
+        else None
+    return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,
+                       image_name=settings.image.name if settings.image_source == "IMAGE"
+                       else None, image_pixels=pixels, threads=jobs.threads(context))
+
+
+def apply_pose_payload(job, context, value):
+    """The default scene update of a job: ``value`` is ``calls.pose_payload``'s dict."""
+    job.result, job.rest = value["result"], value["rest"]
+    sc = bpy.data.scenes.get(job.scene_name)
+    def steps():
+        if job.prebuild is not None:          # the body mesh started while the core ran
+            yield from job.prebuild
+            job.prebuild = None
+        name = job.request.image_name if job.request is not None else None
+        name = name or job.prebuilt_image
+        yield from scene.apply_result_steps(
+            context, sc.sketch2pose, job.result, job.rest,
+            image=bpy.data.images.get(name) if name else None, body=job.prebuilt_body())
+    return steps()
+
+
+def pose_message(job) -> str:
+    """The finish message of a pose job."""
+    t = job.result.timings_s.get("total")
+    unsure = job.result.extras.get("joints_not_fitted") or []
+    return "Posed" + (f" in {t:.1f} s" if t else "") + (
+        "; not fitted (unsure): " + ", ".join(n.replace("_", " ") for n in unsure)
+        if unsure else "")
+
+
+# ---------------------------------------------------------------------------------- the job
+class PoseJob(jobs.Job):
+    """Pose a sketch: ``calls.run_pose(request)``, its result into the scene as a new pose
+    (``apply_pose_payload``), the body mesh built while the core runs. ``call``, ``kwargs``,
+    ``apply`` and ``message`` as for ``jobs.Job``, for a call whose result goes into the scene
+    like a pose (``calls.pose_payload``)."""
+
+    def __init__(self, request: PoseRequest | None, scene_name: str, call=calls.run_pose,
+                 kwargs=None, apply=None, message=None, undo_message=jobs.UNDO_MESSAGE):
+        super().__init__(scene_name, call, {"request": request} if kwargs is None else kwargs,
+                         apply or apply_pose_payload, message or pose_message, undo_message,
+                         request=request)
+        self.prebuilt = None
+        self.prebuilt_name = None    # the body object built (outside the scene until the result)
+        self.prebuilt_image = None   # the sketch's image, loaded then
+        self.image_is_new = False
+
+    def on_emit(self, kind, value):
+        if kind == "rest":            # the body's mean shape, sent before the fit
+            self._start_prebuild(value)
+
+    def _start_prebuild(self, rest):
+        """Build the skinned body mesh outside the scene while the core runs (its faces and
+        weights do not depend on the fit), when the scene has no body to reuse."""
+        sc = bpy.data.scenes.get(self.scene_name)
+        if self.apply is not apply_pose_payload or sc is None or \
+                scene.existing_body(sc.sketch2pose.body) is not None:
+            return
+        self.prebuilt = scene.body_mesh_steps(None, rest, None)
+        self.prebuild = self._prebuild_steps()
+
+    def _prebuild_steps(self):
+        for obj in self.prebuilt:
+            if obj is not None:
+                self.prebuilt_name = obj.name
+            yield
+        req = self.request
+        if req is not None and req.image_name is None and req.image_pixels is None and \
+                os.path.isfile(req.image_path):          # the sketch, read by Blender
+            yield                                        # the first load sets up colour
+            existing = {im.name for im in bpy.data.images}   # management: a slice of its own
+            image = bpy.data.images.load(req.image_path, check_existing=True)
+            self.prebuilt_image = image.name
+            self.image_is_new = image.name not in existing
+
+    def prebuilt_body(self):
+        """The body object built while the core ran, or None."""
+        if self.prebuild is not None or not self.prebuilt_name:
+            return None
+        obj = bpy.data.objects.get(self.prebuilt_name)
+        return obj if obj is not None and obj.get(scene.PROP_BODY_WEIGHTS) else None
+
+    def discard(self):
+        """Remove a prebuilt body that did not go into the scene (cancel, error)."""
+        obj = bpy.data.objects.get(self.prebuilt_name) if self.prebuilt_name else None
+        if obj is not None and obj.users == 0:
+            mesh = obj.data
+            bpy.data.objects.remove(obj)
+            if mesh is not None and mesh.users == 0:
+                bpy.data.meshes.remove(mesh)
+        self.prebuilt_name = None
+        image = bpy.data.images.get(self.prebuilt_image) if self.prebuilt_image else None
+        if image is not None and self.image_is_new and image.users == 0:
+            bpy.data.images.remove(image)
+        self.prebuilt_image = None
+
+
+# ---------------------------------------------------------------------------------- operators
+class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
+    """Estimate the 3D pose of the character drawn in the sketch and pose the SMPL-X armature"""
+    bl_idname = "sketch2pose.pose_from_sketch"
+    bl_label = "Pose from Sketch"
+    bl_options = {"REGISTER"}      # the undo step is pushed when the result is in the scene
+
+    execution: EnumProperty(
+        name="Execution", options={"HIDDEN", "SKIP_SAVE"},
+        items=[("AUTO", "Auto", "Worker process in the UI, blocking in background mode"),
+               ("PROCESS", "Process", "The worker process (tests pump it themselves)"),
+               ("THREAD", "Thread", "A thread of Blender's Python (tests pump it themselves)"),
+               ("BLOCKING", "Blocking", "Run to the end before returning")],
+        default="AUTO")
+
+    @classmethod
+    def poll(cls, context):
+        if jobs.current_job() is not None:
+            cls.poll_message_set("A sketch is being posed")
+            return False
+        return context.scene is not None
+
+    def execute(self, context):
+        status = windows.job_status()
+        try:
+            request = make_request(context)
+            job = PoseJob(request, context.scene.name)
+            over = jobs.start_job(job, self.execution)
+        except (InputError, ValueError, OSError, ImportError) as e:
+            message = str(e)
+            if isinstance(e, ImportError):
+                message = (f"missing Python package {e.name or ''}: reinstall the extension "
+                           "or see the add-on preferences")
+            status.message, status.message_is_error = message, True
+            self.report({"ERROR"}, message)
+            return {"CANCELLED"}
+        if not over:
+            return {"FINISHED"}
+        if job.outcome == "finished":
+            self.report({"INFO"}, job.message)
+            return {"FINISHED"}
+        self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
+        return {"CANCELLED"}
+
+
+class SKETCH2POSE_OT_cancel(bpy.types.Operator):
+    """Stop posing the sketch; the scene stays as it was"""
+    bl_idname = "sketch2pose.cancel"
+    bl_label = "Cancel"
+    bl_options = {"INTERNAL"}
+
+    @classmethod
+    def poll(cls, context):
+        return jobs.current_job() is not None
+
+    def execute(self, context):
+        jobs.current_job().cancel()
+        return {"FINISHED"}
+
+
+class SKETCH2POSE_OT_keyframe_pose(properties.NeedsResult, bpy.types.Operator):
+    """Insert a keyframe of the SMPL-X armature's pose at the current frame"""
+    bl_idname = "sketch2pose.keyframe_pose"
+    bl_label = "Keyframe Pose"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        arm = properties.result_armature(context)
+        frame = context.scene.frame_current
+        for pb in arm.pose.bones:
+            pb.keyframe_insert("rotation_quaternion", frame=frame, group=pb.name)
+        arm.pose.bones["pelvis"].keyframe_insert("location", frame=frame, group="pelvis")
+        return {"FINISHED"}
+
+
+CLASSES = (SKETCH2POSE_OT_pose_from_sketch, SKETCH2POSE_OT_cancel, SKETCH2POSE_OT_keyframe_pose)
+
+
+def register():
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    jobs.stop_job()
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)
