@@ -42,6 +42,7 @@ APPLY_BUDGET_S = 0.03       # start no new slice after this much main-thread tim
 SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
 REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"
+PREWARM_AFTER_S = 0.2       # the worker starts this long after the add-on is enabled
 
 _JOB = None                 # the one running job (Job) or None
 _WORKER = None              # the worker process (worker.WorkerProcess) or None
@@ -103,20 +104,51 @@ def threads(context) -> int:
 
 def worker_process(context=None, start=True):
     """The worker process for this Blender session (started when ``start``), or None when
-    no Python for it is found. A change of interpreter, package folders or threads restarts
-    it."""
-    global _WORKER
+    no Python for it is found. A change of interpreter or threads restarts it, and so does a
+    package folder of the add-on's own that its path lacks (folders other add-ons put on
+    Blender's path later do not); so does a worker that stopped by itself (it crashed, or was
+    killed), and ``take_restart_note`` then says so."""
+    global _WORKER, _RESTART_NOTE
     preferences.add_site_packages(context)     # Blender's sys.path is the worker's path
     python, path = worker.worker_python()
     if python is None:
         return None
     want = worker.WorkerProcess(python, path, threads(context or bpy.context))
-    if _WORKER is not None and (_WORKER.key != want.key or not _WORKER.alive()):
+    same = _WORKER is not None and (_WORKER.python, _WORKER.threads) == (
+        want.python, want.threads) and set(preferences.package_folders(context)) & set(
+        want.path) <= set(_WORKER.path)
+    if _WORKER is not None and (not same or not _WORKER.alive()):
+        if not _WORKER.alive() and start:
+            code = _WORKER.proc.poll() if _WORKER.proc is not None else None
+            _RESTART_NOTE = ("the worker process had stopped" + (
+                f" (exit code {code})" if code is not None else "") + " and was started again")
         _WORKER.stop(timeout=1.0)
         _WORKER = None
     if _WORKER is None and start:
         _WORKER = want.start()
+        if not _EXIT_HOOKED:
+            _hook_exit()
     return _WORKER
+
+
+_RESTART_NOTE = None        # why the running worker is a new one (the last one had died)
+_EXIT_HOOKED = False
+
+
+def take_restart_note():
+    """The note that the worker had died and was started again, once, or None."""
+    global _RESTART_NOTE
+    note, _RESTART_NOTE = _RESTART_NOTE, None
+    return note
+
+
+def _hook_exit():
+    """Stop the worker when Blender's Python ends, whatever the way Blender quits (at a
+    normal quit Blender disables the add-on first, which stops it too)."""
+    global _EXIT_HOOKED
+    import atexit
+    atexit.register(stop_worker)
+    _EXIT_HOOKED = True
 
 
 def _prewarm():
@@ -129,11 +161,25 @@ def _prewarm():
 
 
 def prewarm() -> None:
-    """Start the worker soon (the panel calls this when it is first drawn), so that the first
-    press finds the core loaded. Never from a draw callback directly: from a timer."""
+    """Start the worker in the background soon (the panel, when it is first drawn), so that
+    the first press finds the core loaded. Never from a draw callback directly: from a timer,
+    which starts the process and returns (the worker loads the core on its own)."""
     if _WORKER is None and not bpy.app.background and \
             not bpy.app.timers.is_registered(_prewarm):
-        bpy.app.timers.register(_prewarm, first_interval=0.5)
+        bpy.app.timers.register(_prewarm, first_interval=PREWARM_AFTER_S, persistent=True)
+
+
+def start_worker() -> None:
+    """Start the worker now, in the background (the add-on is enabled: the process starts and
+    this returns; it loads the core while the artist opens a file and finds the drawing); from
+    a timer when this context cannot start it. None in background mode (the batch, the tests:
+    their jobs start it, or run in-process)."""
+    if _WORKER is not None or bpy.app.background:
+        return
+    try:
+        worker_process()
+    except Exception:     # Blender still starting (a restricted context): a moment later
+        prewarm()
 
 
 def stop_worker() -> None:
@@ -192,6 +238,7 @@ class Job:
         self.arrived = None          # perf_counter when the result arrived
         self.blocking = False        # run_blocking: no undo step of its own
         self.prebuild = None         # generator of scene work done while the core runs
+        self.restart_note = None     # the worker had died and was started for this job
 
     # where the core runs ------------------------------------------------------------
     def work(self):
@@ -327,6 +374,8 @@ class Job:
         """Remove what the job built while the core ran (it did not finish; none here)."""
 
     def _finish(self, outcome, message):
+        if self.restart_note:
+            message = f"{message}; {self.restart_note}"
         self.outcome, self.message = outcome, message
         if outcome != "finished":
             self.prebuild = None
@@ -415,6 +464,9 @@ def start_job(job: Job, execution="AUTO", timer=True) -> bool:
         proc = None if in_process else worker_process()
         if proc is None and execution == "PROCESS":
             execution = "THREAD"                 # no Python for a worker: a thread
+        job.restart_note = take_restart_note()
+        if job.restart_note:
+            print(f"Sketch2Pose: {job.restart_note}")
     try:
         if execution == "BLOCKING":
             job.run_blocking(proc)

@@ -193,6 +193,8 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
             status.message, status.message_is_error = message, True
             self.report({"ERROR"}, message)
             return {"CANCELLED"}
+        if job.restart_note:
+            self.report({"WARNING"}, f"Sketch2Pose: {job.restart_note}")
         if not over:
             return {"FINISHED"}
         if job.outcome == "finished":
@@ -238,6 +240,7 @@ CLASSES = (SKETCH2POSE_OT_pose_from_sketch, SKETCH2POSE_OT_cancel, SKETCH2POSE_O
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    jobs.start_worker()            # it loads the core while the artist finds the drawing
 
 
 def unregister():

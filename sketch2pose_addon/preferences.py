@@ -108,15 +108,21 @@ def body_path(context=None):
     return bpy.path.abspath(prefs.smplx_path)
 
 
-def add_site_packages(context=None) -> None:
-    """Append the user's extra package folder (preferences, or $SKETCH2POSE_SITE_PACKAGES) and
-    the folder torch_install_command() installs into. Appended: Blender's numpy stays first."""
+def package_folders(context=None) -> list:
+    """The package folders the add-on adds to Python's path, those that exist: the user's
+    extra package folder (preferences, or $SKETCH2POSE_SITE_PACKAGES) and the folder
+    torch_install_command() installs into."""
     prefs = get(context)
     folder = (prefs.site_packages if prefs is not None else "") or os.environ.get(
         "SKETCH2POSE_SITE_PACKAGES", "")
     folder = bpy.path.abspath(folder) if folder else ""
-    for f in (folder, torch_folder()):
-        if f and os.path.isdir(f) and f not in sys.path:
+    return [f for f in (folder, torch_folder()) if f and os.path.isdir(f)]
+
+
+def add_site_packages(context=None) -> None:
+    """Append ``package_folders`` to Python's path. Appended: Blender's numpy stays first."""
+    for f in package_folders(context):
+        if f not in sys.path:
             sys.path.append(f)
 
 

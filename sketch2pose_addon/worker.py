@@ -40,6 +40,7 @@ import numpy as np
 PACKAGE = __package__ or "sketch2pose_addon"
 ADDON_DIR = Path(__file__).resolve().parent
 PROGRESS_EVERY_S = 0.05      # the worker sends at most one progress message this often
+WARM_SKETCH = ADDON_DIR / "examples" / "char1.png"   # posed once while the worker warms up
 READY_TIMEOUT_S = 600        # a worker that neither starts nor fails in this time is stopped
 
 
@@ -101,8 +102,27 @@ def _warm_worker() -> dict:
         calls.rest_body(os.environ.get("SKETCH2POSE_BODY") or None, None)
     except Exception:   # a broken user body file is reported by the first run
         pass
-    return {"warm_up_s": round(time.perf_counter() - t0, 2), "pid": os.getpid(),
-            "python": sys.executable}
+    t_fit = time.perf_counter()
+    try:
+        # one whole pose of the bundled drawing: the first run of each network, loss and
+        # optimizer step costs more than the next (allocations, kernel choices), and the
+        # artist's first press should not pay for it
+        pipeline.pose_from_image(str(WARM_SKETCH))
+    except Exception:   # no networks, or no example: the first press pays
+        pass
+    return {"warm_up_s": round(time.perf_counter() - t0, 2),
+            "warm_fit_s": round(time.perf_counter() - t_fit, 2), "pid": os.getpid(),
+            "python": sys.executable, "rss_mb": resident_mb()}
+
+
+def resident_mb(pid="self"):
+    """The resident memory of a process in MB (Linux ``/proc``; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            kb = next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
+    except (OSError, StopIteration, ValueError):
+        return None
+    return round(kb / 1024, 1)
 
 
 # ---------------------------------------------------------------------------------- messages
@@ -185,12 +205,17 @@ def serve(parent_package: str) -> None:
 
     def read():
         while True:
-            msg = chan.recv()
+            try:
+                msg = chan.recv()
+            except Exception:    # a message that does not unpickle: Blender is told the exit
+                traceback.print_exc()
+                sys.stderr.flush()
+                os._exit(1)
             if msg is None or msg[0] == "stop":
-                for ev in list(cancels.values()):
-                    ev.set()
-                jobs.put(None)
-                return
+                # Blender quits, the add-on is disabled, or Blender is gone (the end of the
+                # pipe): end now, even while warming up or in a call (its result is unwanted)
+                sys.stderr.flush()
+                os._exit(0)
             if msg[0] == "run":
                 cancels[msg[1]] = threading.Event()
                 jobs.put(msg)
@@ -206,8 +231,6 @@ def serve(parent_package: str) -> None:
     chan.send(("ready", info))
     while True:
         msg = jobs.get()
-        if msg is None:
-            break
         _, job_id, fn, kwargs = msg
         cancel = cancels[job_id]
         if "fatal" in info:
@@ -264,7 +287,6 @@ class WorkerProcess:
         self.python = python
         self.path = list(path) + [p for p in extra_path if p and p not in path]
         self.threads = threads
-        self.key = (python, tuple(self.path), threads)
         self.proc = None
         self.chan = None
         self.sinks = {}                  # job id -> queue.Queue of the job's events
@@ -318,7 +340,8 @@ class WorkerProcess:
             pass
 
     def stop(self, timeout=2.0) -> None:
-        """Ask the worker to end (it does between calls; a running call is cancelled)."""
+        """Ask the worker to end (it does at once, a running call dropped), and wait for it;
+        kill it when it does not end within ``timeout`` seconds."""
         if self.proc is None:
             return
         try:
