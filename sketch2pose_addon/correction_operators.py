@@ -1,4 +1,5 @@
-"""The correction operators: re-solving the fitted pose in the scene: depth flips, facing, edited joints, pins, alternatives.
+"""The correction operators: the fitted pose re-solved in the scene (depth flips, facing,
+edited joints, pins, alternatives).
 
 Operators (each one undo step): ``sketch2pose.flip_depth(joint=KEYPOINT)``,
 ``sketch2pose.flip_facing``, ``sketch2pose.swap_sides(limbs="arms" | "legs")`` (the drawn arms
@@ -105,8 +106,8 @@ def busy_message(job) -> str:
 
 
 class _CorrectionOperator:
-    """A correction: its core call (``call``, a function of ``calls``) as a job, then the result into the
-    scene, as one undo step.
+    """A correction: its core call (``call``, a function of ``calls``) as a job, then the
+    result into the scene, as one undo step.
 
     Pressed in the UI (``invoke``) it is a modal operator: the job runs in the worker process
     while a window timer pumps it in ``modal`` (each pump a few milliseconds; other events pass

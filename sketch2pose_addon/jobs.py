@@ -11,9 +11,11 @@ step for all of it. The operators make the jobs: ``pose_operators`` (Pose from S
 Where the core runs (``execution``):
 
 - ``PROCESS``: the worker process (``worker.py``), the default in the UI. Nothing heavy is
-  imported into Blender: the press returns at once with "Loading…" while the worker imports
-  torch, onnxruntime, OpenCV and scipy (once per Blender session; opening the Sketch2Pose tab
-  starts it, see ``prewarm``), and the fit never competes with the UI for the interpreter lock.
+  imported into Blender, and the fit never competes with the UI for the interpreter lock. The
+  worker starts when the add-on is enabled (``start_worker``; or when the panel is first
+  drawn, ``prewarm``) and loads the core on its own, so the first press finds it ready; a
+  press before that returns at once with "Loading…". It stops with the add-on and with
+  Blender, and one that died is started again by the next press, which says so.
 - ``THREAD``: a thread of Blender's own Python, after importing the core on the main thread
   (``import_core``); tests pump it themselves.
 - ``BLOCKING``: to the end before the operator returns (background mode: timers never fire
@@ -24,6 +26,7 @@ Where the core runs (``execution``):
 """
 from __future__ import annotations
 
+import atexit
 import os
 import queue
 import sys
@@ -94,14 +97,6 @@ def _warm_up(part):
 
 
 # ---------------------------------------------------------------------------------- worker
-def threads(context) -> int:
-    """Torch threads for a run: the preferences' count, or all cores but one in the UI."""
-    n = preferences.threads(context)
-    if n <= 0 and not bpy.app.background:
-        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
-    return n
-
-
 def worker_process(context=None, start=True):
     """The worker process for this Blender session (started when ``start``), or None when
     no Python for it is found. A change of interpreter or threads restarts it, and so does a
@@ -113,7 +108,8 @@ def worker_process(context=None, start=True):
     python, path = worker.worker_python()
     if python is None:
         return None
-    want = worker.WorkerProcess(python, path, threads(context or bpy.context))
+    want = worker.WorkerProcess(python, path,
+                                preferences.run_threads(context or bpy.context))
     same = _WORKER is not None and (_WORKER.python, _WORKER.threads) == (
         want.python, want.threads) and set(preferences.package_folders(context)) & set(
         want.path) <= set(_WORKER.path)
@@ -126,13 +122,10 @@ def worker_process(context=None, start=True):
         _WORKER = None
     if _WORKER is None and start:
         _WORKER = want.start()
-        if not _EXIT_HOOKED:
-            _hook_exit()
     return _WORKER
 
 
 _RESTART_NOTE = None        # why the running worker is a new one (the last one had died)
-_EXIT_HOOKED = False
 
 
 def take_restart_note():
@@ -140,15 +133,6 @@ def take_restart_note():
     global _RESTART_NOTE
     note, _RESTART_NOTE = _RESTART_NOTE, None
     return note
-
-
-def _hook_exit():
-    """Stop the worker when Blender's Python ends, whatever the way Blender quits (at a
-    normal quit Blender disables the add-on first, which stops it too)."""
-    global _EXIT_HOOKED
-    import atexit
-    atexit.register(stop_worker)
-    _EXIT_HOOKED = True
 
 
 def _prewarm():
@@ -187,6 +171,10 @@ def stop_worker() -> None:
     if _WORKER is not None:
         _WORKER.stop(timeout=2.0)
         _WORKER = None
+
+
+# when Blender's Python ends, however Blender quits (a normal quit disables the add-on first)
+atexit.register(stop_worker)
 
 
 def _same_python(python) -> bool:

@@ -62,7 +62,7 @@ def make_request(context) -> PoseRequest:
         else None
     return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,
                        image_name=settings.image.name if settings.image_source == "IMAGE"
-                       else None, image_pixels=pixels, threads=jobs.threads(context))
+                       else None, image_pixels=pixels, threads=preferences.run_threads(context))
 
 
 def apply_pose_payload(job, context, value):

@@ -131,6 +131,14 @@ def threads(context=None) -> int:
     return prefs.threads if prefs is not None else 0
 
 
+def run_threads(context=None) -> int:
+    """Torch threads for a run: the preferences' count, or all cores but one in the UI."""
+    n = threads(context)
+    if n <= 0 and not bpy.app.background:
+        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
+    return n
+
+
 CLASSES = (CopyTorchCommand, Sketch2PosePreferences)
 
 
