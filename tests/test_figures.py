@@ -160,7 +160,8 @@ def test_specks_and_empty_pages_are_not_drawings():
 @pytest.fixture(scope="module")
 def sheet_and_alone(four, tmp_path_factory):
     """The 2x2 sheet of the four figures at a quarter size each (half width and height) posed
-    with pose_figures, and each figure's cell posed alone with pose_from_image."""
+    with pose_figures, and each figure's cell posed alone with pose_from_image (at the size
+    the sheet reads a thumbnail: ``working_picture``)."""
     from sketch2pose_addon.core import pipeline
     from sketch2pose_addon.core.keypoints import SketchNetworks
     cells = cells_of(four)
@@ -171,8 +172,9 @@ def sheet_and_alone(four, tmp_path_factory):
     alone = []
     for k, c in enumerate(cells):
         path = tmp / f"cell_{k}.png"
-        cv2.imwrite(str(path), c)
-        alone.append(pipeline.pose_from_image(str(path), networks=nets))
+        own, f = figures.working_picture(c)
+        cv2.imwrite(str(path), own)
+        alone.append((pipeline.pose_from_image(str(path), networks=nets), f))
     return sheet, alone, cells
 
 
@@ -181,17 +183,18 @@ def test_four_figures_in_reading_order_each_as_posed_alone(sheet_and_alone):
     assert len(sheet.results) == 4 and not sheet.skipped
     ch, cw = cells[0].shape[:2]
     worst = []
-    for k, (r, a) in enumerate(zip(sheet.results, alone)):
+    for k, (r, (a, f)) in enumerate(zip(sheet.results, alone)):
         row, col = divmod(k, 2)
         assert r.extras["figure"]["index"] == k + 1
-        # its joints on the page: the alone joints moved by its cell's corner
+        assert f > 1.0 and r.extras["figure"]["enlarged"] == pytest.approx(f, abs=1e-3)
+        # its joints on the page: the alone joints scaled back and moved by its cell's corner
         drawn = r.keypoints[:, 2] > 0
         offset = np.array([col * cw, row * ch])
-        assert np.abs(r.keypoints[drawn, :2] - a.keypoints[drawn, :2] - offset).max() < 1.0
+        assert np.abs(r.keypoints[drawn, :2] - a.keypoints[drawn, :2] / f - offset).max() < 1.0
         assert tuple(r.image_size) == (2 * cw, 2 * ch)
         # the fitted body projects onto its own drawing on the page
         proj = figures.projected_joints(r)
-        proj_alone = figures.projected_joints(a) + offset
+        proj_alone = figures.projected_joints(a) / f + offset
         assert np.abs(proj - proj_alone).max() < 1.0
         worst.append(float(bone_angles(r, a).max()))
     assert max(worst) <= 3.0, worst

@@ -30,6 +30,7 @@ GROWTH = 1.6              # ... it would make the drawing this many times bigger
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
 FIGURE_SIZED = 0.5        # a posed page is checked for more figures when it holds drawings this big
+WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
 GRID_SLACK = 0.02         # a drawing may cross its grid cell's edge by this share of the cell
 FRAME_BAND = 0.08         # a frame's ink lies within this share of its box's side of its edges
 FRAME_INSIDE = 0.1        # ... with at most this share of its ink further in
@@ -330,26 +331,46 @@ def own_picture(image_bgr: np.ndarray, drawing: Drawing, others) -> tuple[np.nda
 
 
 # ----------------------------------------------------------------------------- posing
-def _on_page(result, offset, page_size, page_path: str):
-    """A result fitted on a figure's own picture, moved onto the page: pixels shifted by
-    ``offset``, the camera's origin at the page's centre (as a fit of the page has it), the
-    body moved so that this camera still puts each joint on its drawn place."""
+def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
+    """A figure's own picture at a size the networks read as well as an ordinary drawing:
+    a thumbnail smaller than ``WORKING_SIDE`` (its longer side) is enlarged to it (the ink
+    mask that frames a figure loses one-pixel strokes on a small picture). Returns (picture,
+    enlargement)."""
+    f = WORKING_SIDE / max(picture.shape[:2])
+    if f <= 1.0:
+        return picture, 1.0
+    h, w = picture.shape[:2]
+    size = (max(1, int(round(w * f))), max(1, int(round(h * f))))
+    f = size[0] / w                       # the enlargement of the whole pixels kept
+    return _cv2().resize(picture, size, interpolation=_cv2().INTER_CUBIC), f
+
+
+def _on_page(result, offset, page_size, page_path: str, scale: float = 1.0):
+    """A result fitted on a figure's own picture (enlarged ``scale`` times), moved onto the
+    page: pixels scaled and shifted by ``offset``, the camera's origin at the page's centre
+    (as a fit of the page has it), the body moved so that this camera still puts each joint
+    on its drawn place."""
     ox, oy = (float(v) for v in offset)
+    k = 1.0 / float(scale)
+
+    def to_page(points):
+        return np.asarray(points, float).reshape(-1, 2) * k + (ox, oy)
     result.keypoints = np.asarray(result.keypoints, np.float64).copy()
-    result.keypoints[:, 0] += ox
-    result.keypoints[:, 1] += oy
+    result.keypoints[:, :2] = to_page(result.keypoints[:, :2])
     for c in result.contacts:
-        c.points = np.asarray(c.points, float) + (ox, oy)
+        c.points = to_page(c.points)
     extras = result.extras
     for c in extras.get("contacts_suggested") or ():
-        c["points"] = (np.asarray(c["points"], float).reshape(-1, 2) + (ox, oy)).round(2).tolist()
+        c["points"] = to_page(c["points"]).round(2).tolist()
     cam = extras.get("camera") or {}
     W, H = page_size
     if cam.get("metres_per_pixel") and cam.get("origin_px") is not None:
-        s = float(cam["metres_per_pixel"])
-        cx, cy = (float(v) for v in cam["origin_px"])
-        # viewer x = s (u - cx), y = s (cy - v) on the own picture; on the page u' = u + ox
+        # viewer x = s (u - cx), y = s (cy - v) on the own picture; on the page
+        # u' = u k + ox, so s' = s / k and the origin (cx, cy) lies at cx k + ox
+        s = float(cam["metres_per_pixel"]) / k
+        cx, cy = (float(v) * k for v in cam["origin_px"])
         shift = np.array([s * (cx + ox - W / 2.0), -s * (cy + oy - H / 2.0), 0.0])
+        cam["metres_per_pixel"] = s
         cam["origin_px"] = [W / 2.0, H / 2.0]
         t = np.asarray(result.smplx["transl"], np.float32).reshape(3) + shift.astype(np.float32)
         result.smplx["transl"] = t
@@ -388,6 +409,7 @@ def pose_figures(image_path, options=None, progress=None, cancel=None, networks=
         report(f"figure {k + 1} of {n}", lo)
         t0 = time.perf_counter()
         picture, offset = own_picture(image, d, drawings)
+        picture, scale = working_picture(picture)
         det = nets.detect(picture)
         if not det.is_figure:
             skipped.append(Skip(d, "not a human figure", float(det.figure_confidence)))
@@ -397,9 +419,11 @@ def pose_figures(image_path, options=None, progress=None, cancel=None, networks=
             progress=lambda s, f, lo=lo, hi=hi: report(s, lo + (hi - lo) * f), cancel=cancel,
             timings={"load": t_load if not results else 0.0,
                      "keypoints": time.perf_counter() - t0})
-        result = _on_page(result, offset, (w, h), str(image_path))
+        result = _on_page(result, offset, (w, h), str(image_path), scale)
         result.extras["figure"] = {"index": len(results) + 1, "drawing": d.order,
-                                   "box": [round(float(v), 1) for v in d.box]}
+                                   "box": [round(float(v), 1) for v in d.box],
+                                   "cell": [round(float(v), 1) for v in d.cell],
+                                   "enlarged": round(float(scale), 4)}
         results.append(result)
     report("done", 1.0)
     if not results:
@@ -427,7 +451,7 @@ def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -
     nets = networks or SketchNetworks.shared()
     n = 0
     for d in drawings:
-        picture, _ = own_picture(image_bgr, d, everything)
+        picture = working_picture(own_picture(image_bgr, d, everything)[0])[0]
         n += bool(nets.detect(picture).is_figure)
     return n, len(drawings)
 
