@@ -7,7 +7,9 @@
 Per image ``<stem>``: ``DIR/<stem>.blend`` (SMPL-X armature, skinned body, the sketch packed as
 the reference image, and the retargeted rig when ``--rig`` is given), ``DIR/<stem>.json`` and
 ``DIR/<stem>.npz`` (interfaces.md) and ``DIR/<stem>_preview.png`` (the command line's
-``--preview`` picture). The fit options and the output names (``_`` appended to a stem taken
+``--preview`` picture). With ``--figures all`` the .blend holds one armature per figure of the
+sheet, placed where it stands, and each figure k writes ``DIR/<stem>_<k>.json`` / ``.npz`` /
+``_preview.png`` (one figure found: the plain names) plus ``DIR/<stem>_figures.png``. The fit options and the output names (``_`` appended to a stem taken
 by an earlier image) are the command line's. A bad image is reported on stderr and the others
 go on; the exit code is 0 when every image was posed, 1 otherwise, 2 for bad usage.
 """
@@ -47,9 +49,9 @@ def parse_args(argv):
     cli.check_fit_arguments(ap, args)
     if bool(args.rig) != bool(args.rig_object):
         ap.error("--rig and --rig-object go together")
-    if args.figures == "all":
-        ap.error("--figures all is not available in the batch yet: pose the sheet with "
-                 "python -m sketch2pose_addon.cli --figures all")
+    if args.figures == "all" and args.rig:
+        ap.error("--figures all gives each figure its own SMPL-X armature; --rig retargets "
+                 "one figure onto one rig: leave one of them out")
     return args
 
 
@@ -119,6 +121,7 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     settings.lambda_f = args.lambda_f
     settings.use_contacts = not args.no_contacts
     settings.close_unsure_contacts = args.all_contacts
+    settings.figures = args.figures.upper()
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
@@ -134,18 +137,30 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     result.timings_s = job.result.timings_s
     result.extras = job.result.extras
     result.contacts = job.result.contacts
-    try:
-        result.write(out_dir, stem)
-    except OSError as e:
-        raise InputError(f"cannot write {out_dir / stem}.json ({e.strerror or e})") from None
+    results = [result] + [r for r, _ in getattr(job, "others", None) or ()]
+    for line in getattr(job, "skipped", None) or ():
+        print(f"{image}: {line}", file=sys.stderr, flush=True)
+    names = cli.figure_stems(stem, len(results)) if args.figures == "all" else [stem]
+    for r, name in zip(results, names):
+        r.image_path = str(Path(image).resolve())
+        try:
+            r.write(out_dir, name)
+        except OSError as e:
+            raise InputError(f"cannot write {out_dir / name}.json ({e.strerror or e})") from None
     if rig is not None:
         _retarget(settings.armature, rig)
     if not args.no_preview:
         from .core.image_io import load_image
         from .core.pipeline import get_body
         from .core.preview import write_preview
-        write_preview(result, out_dir / f"{stem}_preview.png", image=load_image(image),
-                      body=get_body(request.options.body_path))
+        picture = load_image(image)
+        for r, name in zip(results, names):
+            write_preview(r, out_dir / f"{name}_preview.png", image=picture,
+                          body=get_body(request.options.body_path))
+        if args.figures == "all":
+            from .core import figures
+            figures.write_sheet_picture(out_dir / f"{stem}_figures.png", picture,
+                                        figures.SheetResult(results, [], [], picture.shape[1::-1]))
     ref = settings.reference
     if ref is not None and ref.data is not None and not ref.data.packed_file:
         ref.data.pack()

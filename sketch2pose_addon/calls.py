@@ -44,6 +44,7 @@ class PoseRequest:
     threads: int = 0                   # torch threads for the run (0 = leave as it is)
     image_size: tuple | None = None
     keypoints: np.ndarray | None = None
+    figures: str = "one"               # "all": every human figure of a sheet (core.figures)
 
     def parts(self) -> dict:
         """Which parts of the core the run uses (for the in-process warm-up)."""
@@ -175,6 +176,8 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
         result = pipeline.pose_from_keypoints(
             request.keypoints, request.image_size, options=options, progress=report,
             cancel=cancel, image_path=path)
+    elif request.figures == "all":
+        return sheet_payload(path, img, options, report, cancel)
     else:
         result = pipeline.pose_from_image(path, options=options, progress=report,
                                           cancel=cancel)
@@ -183,6 +186,21 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
     report("scene", 0.99)
     return pose_payload(result, options.body_path)
 
+
+def sheet_payload(path, img, options, progress=None, cancel=None) -> dict:
+    """Every human figure of a sheet posed (``figures.pose_figures``): ``pose_payload`` of the
+    first, plus ``others`` (the rest, reading order, each with its rest body) and ``skipped``
+    (one line per drawing that is not a human figure)."""
+    from .core import figures
+    from .core.errors import Cancelled
+    sheet = figures.pose_figures(path, options, progress=progress, cancel=cancel, image=img)
+    if cancel is not None and cancel.is_set():
+        raise Cancelled()
+    out = pose_payload(sheet.results[0], options.body_path)
+    name = os.path.basename(str(path))
+    out["others"] = [pose_payload(r, options.body_path) for r in sheet.results[1:]]
+    out["skipped"] = [s.message(name) for s in sheet.skipped]
+    return out
 
 
 # ---------------------------------------------------------------------------------- corrections

@@ -14,7 +14,7 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from . import calls, jobs, preferences, properties, scene, windows
+from . import calls, figures_scene, jobs, preferences, properties, scene, windows
 from .calls import PoseRequest
 from .core.errors import InputError
 
@@ -60,14 +60,22 @@ def make_request(context) -> PoseRequest:
     options = dict(properties.fit_options(context), facing="auto")
     keypoints_path = bpy.path.abspath(settings.keypoints_path) if settings.keypoints_path \
         else None
+    figures = settings.figures.lower()
+    if figures == "all" and keypoints_path:
+        raise InputError("Figures 'All' reads every figure from the sketch; a joints file holds "
+                         "one figure: clear the Joints file or set Figures to One")
     return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,
                        image_name=settings.image.name if settings.image_source == "IMAGE"
-                       else None, image_pixels=pixels, threads=jobs.threads(context))
+                       else None, image_pixels=pixels, threads=jobs.threads(context),
+                       figures=figures)
 
 
 def apply_pose_payload(job, context, value):
     """The default scene update of a job: ``value`` is ``calls.pose_payload``'s dict."""
     job.result, job.rest = value["result"], value["rest"]
+    job.others = [(o["result"], o["rest"]) for o in value.get("others") or ()]
+    job.skipped = list(value.get("skipped") or ())
+    sheet = "others" in value
     sc = bpy.data.scenes.get(job.scene_name)
     def steps():
         if job.prebuild is not None:          # the body mesh started while the core ran
@@ -78,16 +86,29 @@ def apply_pose_payload(job, context, value):
         yield from scene.apply_result_steps(
             context, sc.sketch2pose, job.result, job.rest,
             image=bpy.data.images.get(name) if name else None, body=job.prebuilt_body())
+        if sheet:                  # a sheet: an armature per further figure, placed
+            yield from figures_scene.apply_figures_steps(context, sc.sketch2pose, job.result,
+                                                         job.others)
     return steps()
 
 
 def pose_message(job) -> str:
     """The finish message of a pose job."""
+    others = getattr(job, "others", None) or []
+    skipped = getattr(job, "skipped", None) or []
+    if others or skipped or job.result.extras.get("figure"):
+        t = job.result.timings_s.get("sheet_total")
+        n = 1 + len(others)
+        return (f"Posed {n} figure{'s' if n > 1 else ''}" + (f" in {t:.1f} s" if t else "")
+                + "".join(f"; {line}" for line in skipped))
     t = job.result.timings_s.get("total")
     unsure = job.result.extras.get("joints_not_fitted") or []
+    on_page = job.result.extras.get("figures_on_page")
     return "Posed" + (f" in {t:.1f} s" if t else "") + (
         "; not fitted (unsure): " + ", ".join(n.replace("_", " ") for n in unsure)
-        if unsure else "")
+        if unsure else "") + (
+        f"; the sketch holds {on_page} human figures: set Figures to All to pose each"
+        if on_page else "")
 
 
 # ---------------------------------------------------------------------------------- the job

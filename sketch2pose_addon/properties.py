@@ -54,6 +54,14 @@ class Sketch2PoseSettings(bpy.types.PropertyGroup):
     image: PointerProperty(
         name="Sketch Image", type=bpy.types.Image,
         description="An image in this .blend file to use as the sketch")
+    figures: EnumProperty(
+        name="Figures", description="How many figures the sketch holds",
+        items=[("ONE", "One", "The sketch is one figure"),
+               ("ALL", "All", "A sheet of several figures: pose every human figure on it, in "
+                "reading order (rows top to bottom, then left to right), each with its own "
+                "armature placed where it stands; drawings that are not a human figure are "
+                "skipped and named")],
+        default="ONE")
     keypoints_path: StringProperty(
         name="Joints File",
         description="Optional: fit to the joints in this JSON file (a result JSON or any "

@@ -41,6 +41,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
         else:
             col.template_ID(settings, "image", open="image.open")
         col.prop(settings, "keypoints_path", text="Joints")
+        col.row(align=True).prop(settings, "figures", expand=True)
 
         row = layout.row(align=True)
         row.scale_y = 1.5
