@@ -116,3 +116,35 @@ def test_the_panel_refuses_all_figures_with_a_joints_file(registered, tmp_path):
     finally:
         settings.keypoints_path = ""
         settings.figures = "ONE"
+
+
+def test_the_panel_poses_a_sheet_names_the_skip_and_reuses_its_armatures(registered, tmp_path):
+    from sketch2pose_addon import figures_scene, scene
+    from sketch2pose_addon.core.result import result_from_text
+    animal = white_paper(generated(11, figure=False))        # a sheep-like animal
+    a, b = white_paper(generated(31)), white_paper(generated(7))
+    sheet = tmp_path / "three.png"
+    cv2.imwrite(str(sheet), grid(cells_of([a, animal, b])))
+    settings = bpy.context.scene.sketch2pose
+    settings.image_source = "FILE"
+    settings.image_path = str(sheet)
+    settings.figures = "ALL"
+    try:
+        status = bpy.context.window_manager.sketch2pose_job
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+        assert "Posed 2 figures" in status.message, status.message
+        assert "skipped drawing 2" in status.message and "not a human figure" in status.message
+        coll = scene.ensure_collection(bpy.context.scene)
+        extra = figures_scene.figure_armatures(coll)
+        assert sorted(extra) == [2]
+        second = result_from_text(extra[2][scene.PROP_RESULT])
+        assert second.extras["figure"]["index"] == 2 and second.extras["figure"]["drawing"] == 3
+        # the same sheet cut to its first figure: one figure, the second armature removed
+        single = tmp_path / "single.png"
+        cv2.imwrite(str(single), grid(cells_of([a, animal])))
+        settings.image_path = str(single)
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+        assert figures_scene.figure_armatures(coll) == {}
+        assert "Sketch2Pose Body 2" not in bpy.data.objects
+    finally:
+        settings.figures = "ONE"
