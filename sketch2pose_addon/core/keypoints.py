@@ -30,6 +30,8 @@ FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
 # Test-time zooms of the crop (with the mirrored crop: 6 network passes, one batch), chosen on
 # held-out synthetic drawings (models/README.md), never on the real ones.
 TEST_ZOOMS = (0.85, 1.0, 1.15)
+# The page turns (degrees clockwise) tried when the upright reading finds no figure, in order
+TURNS = (180, 90, 270)
 
 
 def _cv2():
@@ -54,6 +56,7 @@ class Detection:
     image_size: tuple = (0, 0)               # (width, height)
     names: tuple = field(default=KEYPOINT_NAMES)
     facing: float | None = None              # P(figure faces toward the viewer), or None
+    turn: int = 0                            # degrees the page was turned (clockwise) to read it
 
     def keypoints_dict(self) -> dict:
         return {n: [float(x), float(y), float(c)] for n, (x, y, c) in zip(self.names, self.keypoints)}
@@ -160,12 +163,27 @@ def letterbox_transform(box, out_h: int = NET_H, out_w: int = NET_W):
     return np.array([[s, 0.0, out_w / 2.0 - s * cx], [0.0, s, out_h / 2.0 - s * cy]], np.float64)
 
 
+def turned_transform(box, turn: int, out_h: int = NET_H, out_w: int = NET_W):
+    """``letterbox_transform`` of the box with the page turned ``turn`` degrees (a multiple
+    of 90) clockwise about the box's centre first: a figure drawn upside down, or a page
+    photographed the wrong way up, reaches the network upright."""
+    if turn % 360 == 0:
+        return letterbox_transform(box, out_h, out_w)
+    cv2 = _cv2()
+    x0, y0, x1, y1 = box
+    cx, cy = (x0 + x1) / 2.0, (y0 + y1) / 2.0
+    hw, hh = ((x1 - x0) / 2.0, (y1 - y0) / 2.0) if turn % 180 == 0 else ((y1 - y0) / 2.0, (x1 - x0) / 2.0)
+    R = np.vstack([cv2.getRotationMatrix2D((cx, cy), -float(turn), 1.0), [0.0, 0.0, 1.0]])
+    L = letterbox_transform((cx - hw, cy - hh, cx + hw, cy + hh), out_h, out_w)
+    return L @ R
+
+
 def to_network_input(image_bgr: np.ndarray, M: np.ndarray, out_h: int = NET_H,
                      out_w: int = NET_W) -> np.ndarray:
     """Warp into the network frame and normalise: float32 (out_h, out_w), ink 1, paper 0
     (grey = the darkest of the three channels)."""
     cv2 = _cv2()
-    s = M[0, 0]
+    s = float(np.sqrt(abs(np.linalg.det(M[:, :2]))))       # M may turn the page too
     src = image_bgr
     if s < 0.5:  # pre-shrink big images so the warp averages instead of aliasing
         f = 2.0 * s
@@ -463,26 +481,39 @@ class SketchNetworks:
             fac = fac.reshape(len(zooms), n).mean(0)
         return dict(heatmaps=hm_acc / len(zooms), contacts=con_acc / len(zooms), figure=fig, facing=fac)
 
-    def read_figure(self, img: np.ndarray, box=None, flip_test: bool = True):
+    def read_figure(self, img: np.ndarray, box=None, flip_test: bool = True, turn: int = 0):
         """``infer_all``'s outputs for the figure of a BGR image (framed by ``find_figure_box``
-        unless ``box`` is given), the 2x3 transform from image pixels to the network input, and
-        the box."""
+        unless ``box`` is given, the page turned ``turn`` degrees clockwise), the 2x3 transform
+        from image pixels to the network input, and the box."""
         if box is None:
             box, _ = find_figure_box(img)
-        M = letterbox_transform(box, self.net_h, self.net_w)
+        M = turned_transform(box, turn, self.net_h, self.net_w)
         x = to_network_input(img, M, self.net_h, self.net_w)[None]
         return self.infer_all(x, flip_test), M, box
 
-    def detect(self, image, box=None, flip_test: bool = True) -> Detection:
+    def detect(self, image, box=None, flip_test: bool = True, turns: bool = True) -> Detection:
         """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
-        or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing."""
+        or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing. A figure the
+        upright reading does not find is read again with the page turned by a half and by
+        either quarter turn (``turns``), and the most confident reading kept: a handstand,
+        a figure lying down, a page photographed the wrong way up."""
         from .image_io import load_image, to_bgr
         if isinstance(image, (str, Path)):
             img = load_image(image)
         else:
             img = to_bgr(image)
+        det = self._detect_turned(img, box, flip_test, 0)
+        if det.is_figure or not turns:
+            return det
+        for turn in TURNS:
+            other = self._detect_turned(img, box, flip_test, turn)
+            if other.figure_confidence > det.figure_confidence:
+                det = other
+        return det
+
+    def _detect_turned(self, img, box, flip_test: bool, turn: int) -> Detection:
         h, w = img.shape[:2]
-        res, M, box = self.read_figure(img, box, flip_test)
+        res, M, box = self.read_figure(img, box, flip_test, turn)
         hm, con, figc = res["heatmaps"][0], res["contacts"][0], float(res["figure"][0])
         facing = None if res["facing"] is None else float(res["facing"][0])
         kp = decode_structured(hm) if self.structured else decode_heatmaps(hm)
@@ -504,7 +535,7 @@ class SketchNetworks:
         return Detection(keypoints=keypoints, contact_heatmap=contact.astype(np.float32),
                          figure_box=tuple(float(v) for v in box), figure_confidence=figure_conf,
                          is_figure=bool(figure_conf >= FIGURE_THRESHOLD), image_size=(w, h),
-                         facing=facing)
+                         facing=facing, turn=turn)
 
 
 def require_figure(det: Detection, name: str = "image") -> Detection:

@@ -493,4 +493,6 @@ def pose_from_detection(det, image_size, options: FitOptions | None = None, imag
         progress=lambda s, f: report(s, 0.1 + 0.9 * f), cancel=cancel,
         image_path=str(image_path), timings=timings)
     result.extras["figure_confidence"] = float(det.figure_confidence)
+    if getattr(det, "turn", 0):
+        result.extras["page_turn_deg"] = int(det.turn)     # read with the page turned clockwise
     return result
