@@ -7,7 +7,9 @@
 Per image ``<stem>``: ``DIR/<stem>.blend`` (SMPL-X armature, skinned body, the sketch packed as
 the reference image, and the retargeted rig when ``--rig`` is given), ``DIR/<stem>.json`` and
 ``DIR/<stem>.npz`` (interfaces.md) and ``DIR/<stem>_preview.png`` (the command line's
-``--preview`` picture). The fit options and the output names (``_`` appended to a stem taken
+``--preview`` picture). With ``--figures all`` the .blend holds one armature per figure of the
+sheet, placed where it stands, and each figure k writes ``DIR/<stem>_<k>.json`` / ``.npz`` /
+``_preview.png`` (one figure found: the plain names) plus ``DIR/<stem>_figures.png``. The fit options and the output names (``_`` appended to a stem taken
 by an earlier image) are the command line's. A bad image is reported on stderr and the others
 go on; the exit code is 0 when every image was posed, 1 otherwise, 2 for bad usage.
 
@@ -38,7 +40,8 @@ if __package__ in (None, ""):            # run as a script by ``blender --python
 import bpy  # noqa: E402
 import torch  # noqa: E402
 
-from . import cli, operators  # noqa: E402
+from . import calls, cli, export_operators, pose_operators  # noqa: E402
+from . import properties, retarget_link  # noqa: E402
 from .core.errors import InputError  # noqa: E402
 
 
@@ -68,9 +71,11 @@ def parse_args(argv):
         ap.error("--rig and --rig-object go together")
     if args.frame_step < 1:
         ap.error("--frame-step must be at least 1")
-    if args.figures == "all":
-        ap.error("--figures all is not available in the batch yet: pose the sheet with "
-                 "python -m sketch2pose_addon.cli --figures all")
+    if args.figures == "all" and args.sequence:
+        ap.error("--sequence keys one figure per image: leave out --figures all")
+    if args.figures == "all" and args.rig:
+        ap.error("--figures all gives each figure its own SMPL-X armature; --rig retargets "
+                 "one figure onto one rig: leave one of them out")
     return args
 
 
@@ -115,10 +120,9 @@ def _load_rig(path, name):
 
 def _retarget(source, target):
     """Pose ``target`` from the SMPL-X armature with the retarget package (detected map)."""
-    try:
-        from . import retarget as rt           # bundled inside the extension
-    except ImportError:
-        import retarget as rt                  # a checkout: the repo's retarget/
+    rt = retarget_link.package()
+    if rt is None:
+        raise InputError("the retarget package is not installed beside the add-on")
     try:
         report = rt.retarget_pose(source, target)
     except rt.RetargetError as e:
@@ -141,33 +145,46 @@ def pose_one(image, keypoints, args, out_dir: Path, stem: str) -> Path:
     settings.lambda_f = args.lambda_f
     settings.use_contacts = not args.no_contacts
     settings.close_unsure_contacts = args.all_contacts
+    settings.figures = args.figures.upper()
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
-    request = operators.make_request(context)        # the panel's reading of the inputs
+    request = pose_operators.make_request(context)        # the panel's reading of the inputs
     request.options = cli.fit_options(args, body_path=request.body_path)   # the CLI's fit
     request.options = cli.with_file_choices(request.options, keypoints, args)
     torch.set_num_threads(args.threads)
-    job = operators.PoseJob(request, context.scene.name)
+    job = pose_operators.PoseJob(request, context.scene.name)
     if not job.run_blocking():
         raise InputError(job.message)
-    result = operators.current_result(context)
+    result = properties.current_result(context)
     result.image_path = str(Path(image).resolve())
     result.timings_s = job.result.timings_s
     result.extras = job.result.extras
     result.contacts = job.result.contacts
-    try:
-        result.write(out_dir, stem)
-    except OSError as e:
-        raise InputError(f"cannot write {out_dir / stem}.json ({e.strerror or e})") from None
+    results = [result] + [r for r, _ in getattr(job, "others", None) or ()]
+    for line in getattr(job, "skipped", None) or ():
+        print(f"{image}: {line}", file=sys.stderr, flush=True)
+    names = cli.figure_stems(stem, len(results)) if args.figures == "all" else [stem]
+    for r, name in zip(results, names):
+        r.image_path = str(Path(image).resolve())
+        try:
+            r.write(out_dir, name)
+        except OSError as e:
+            raise InputError(f"cannot write {out_dir / name}.json ({e.strerror or e})") from None
     if rig is not None:
         _retarget(settings.armature, rig)
     if not args.no_preview:
         from .core.image_io import load_image
         from .core.pipeline import get_body
         from .core.preview import write_preview
-        write_preview(result, out_dir / f"{stem}_preview.png", image=load_image(image),
-                      body=get_body(request.options.body_path))
+        picture = load_image(image)
+        for r, name in zip(results, names):
+            write_preview(r, out_dir / f"{name}_preview.png", image=picture,
+                          body=get_body(request.options.body_path))
+        if args.figures == "all":
+            from .core import figures
+            figures.write_sheet_picture(out_dir / f"{stem}_figures.png", picture,
+                                        figures.SheetResult(results, [], [], picture.shape[1::-1]))
     ref = settings.reference
     if ref is not None and ref.data is not None and not ref.data.packed_file:
         ref.data.pack()
@@ -196,7 +213,7 @@ def pose_sequence(args, out_dir: Path) -> Path:
     rig = _load_rig(args.rig, args.rig_object) if args.rig else None
     if args.body:
         os.environ["SKETCH2POSE_BODY"] = os.path.abspath(args.body)
-    request = operators.make_request(context)        # the panel's reading (the body file)
+    request = pose_operators.make_request(context)   # the panel's reading (the body file)
     options = cli.fit_options(args, body_path=request.body_path)
     torch.set_num_threads(args.threads)
     n = len(args.images)
@@ -227,7 +244,7 @@ def pose_sequence(args, out_dir: Path) -> Path:
         except OSError as e:
             raise InputError(f"cannot write {out_dir / stem}.json ({e.strerror or e})") from None
     frames = sequence.key_frames(n, args.frame_start, args.frame_step)
-    rest = operators.rest_body(request.body_path, results[0].smplx.get("betas"))
+    rest = calls.rest_body(request.body_path, results[0].smplx.get("betas"))
     for _ in keys.key_sequence_steps(context, settings, results, frames, rest, rig):
         pass
     if rig is not None:
@@ -243,13 +260,13 @@ def pose_sequence(args, out_dir: Path) -> Path:
                                   for m in o.modifiers))]
     try:
         bpy.ops.wm.save_as_mainfile(filepath=str(blend), copy=True)
-        with operators._selection(context, [target]):
+        with export_operators._selection(context, [target]):
             with context.temp_override(active_object=target, object=target,
                                        selected_objects=[target]):
                 bpy.ops.export_anim.bvh(filepath=str(out_dir / "sequence.bvh"),
                                         frame_start=frames[0], frame_end=frames[-1],
                                         rotate_mode="NATIVE", root_transform_only=True)
-        with operators._selection(context, [target] + meshes):
+        with export_operators._selection(context, [target] + meshes):
             bpy.ops.export_scene.fbx(filepath=str(out_dir / "sequence.fbx"),
                                      use_selection=True, object_types={"ARMATURE", "MESH"},
                                      add_leaf_bones=False, bake_anim=True,

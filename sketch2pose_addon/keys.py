@@ -19,7 +19,7 @@ import json
 import bpy
 from mathutils import Euler, Quaternion
 
-from . import scene
+from . import retarget_link, scene
 from .core.errors import InputError
 from .core.result import result_from_text, result_to_text
 
@@ -86,18 +86,12 @@ def key_pose(obj, frame: int) -> int:
 
 
 # ---------------------------------------------------------------------------------- retarget
-def _retarget_package():
-    try:
-        from . import retarget as rt           # bundled inside the extension
-    except ImportError:
-        import retarget as rt                  # a checkout: the repo's retarget/
-    return rt
-
-
 def retarget_onto(source, rig, context=None):
     """Pose ``rig`` like the SMPL-X armature ``source`` (the retarget package, detected map);
     raises InputError with the reason when it cannot."""
-    rt = _retarget_package()
+    rt = retarget_link.package()
+    if rt is None:
+        raise InputError("the retarget package is not installed beside the add-on")
     try:
         return rt.retarget_pose(source, rig, context=context)
     except rt.RetargetError as e:
