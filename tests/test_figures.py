@@ -109,6 +109,23 @@ def test_a_2x2_sheet_gives_four_drawings_in_reading_order(four):
         assert d.order == k + 1
 
 
+def test_a_drawing_in_pieces_leaves_the_grid_of_the_others(four):
+    # three figures and, in the fourth cell, a drawing that came apart in small pieces
+    cells = cells_of([four[2], four[3], four[2], four[3]])
+    ch, cw = cells[0].shape[:2]
+    cells[3][:] = 255
+    for k in range(4):
+        cv2.circle(cells[3], (cw // 4 + (k % 2) * cw // 2, ch // 4 + (k // 2) * ch // 2),
+                   ch // 10, (60, 60, 60), 2)
+    page = grid(cells)
+    found = figures.find_drawings(page)
+    assert len(found) == 7
+    quarters = {(q * cw, r * ch, (q + 1) * cw, (r + 1) * ch) for r in (0, 1) for q in (0, 1)}
+    for d in found:
+        assert tuple(round(v) for v in d.cell) in {tuple(round(v) for v in c) for c in quarters}
+    assert [tuple(round(v) for v in d.cell[:2]) for d in found[:3]] == [(0, 0), (cw, 0), (0, ch)]
+
+
 def test_own_picture_paints_out_the_neighbours(four):
     # two figures close together in one row (no even grid): each one's picture holds its
     # own ink only

@@ -24,13 +24,14 @@ from .errors import Cancelled, InputError
 
 SHEET_MASK_SIDE = 640     # the page's ink is split into drawings on a copy this size
 JOIN_FRACTION = 1 / 160   # strokes closer than this fraction of the page join (one component)
-REACH = 0.12              # a part joins a drawing within this fraction of the drawing's size
+REACH = 0.12              # a part joins a drawing within this fraction of their sizes
 BIG_PART = 0.4            # ... unless it is this share of the drawing's size and, joined,
 GROWTH = 1.6              # ... it would make the drawing this many times bigger: a neighbour
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
 FIGURE_SIZED = 0.5        # a posed page is checked for more figures when it holds drawings this big
 WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
+GRID_MAIN = 0.5           # the grid is fitted to the drawings this share of the biggest's size
 GRID_SLACK = 0.02         # a drawing may cross its grid cell's edge by this share of the cell
 FRAME_BAND = 0.08         # a frame's ink lies within this share of its box's side of its edges
 FRAME_INSIDE = 0.1        # ... with at most this share of its ink further in
@@ -108,9 +109,10 @@ def _size(b) -> float:
 
 def _group(stats, ink, join: int) -> list[list[int]]:
     """Components grouped into drawings. The biggest component not yet placed (the longest
-    side of its box: a figure's body, not a hatched head) starts a drawing, which takes every component within ``REACH`` of its size (grown until stable),
-    except a big one (``BIG_PART`` of its size) that would make it ``GROWTH`` times bigger: a
-    neighbouring figure, not a part of this one."""
+    side of its box: a figure's body, not a hatched head) starts a drawing, which takes every
+    component within ``REACH`` of their sizes (the geometric mean of the drawing's and the
+    component's; grown until stable), except a big one (``BIG_PART`` of its size) that would
+    make it ``GROWTH`` times bigger: a neighbouring figure, not a part of this one."""
     comps = [i for i in range(1, len(stats)) if ink[i] >= 3]
     comps.sort(key=lambda i: (-max(stats[i, 2], stats[i, 3]), -ink[i]))
     boxes = {i: (stats[i, 0], stats[i, 1], stats[i, 0] + stats[i, 2], stats[i, 1] + stats[i, 3])
@@ -123,9 +125,11 @@ def _group(stats, ink, join: int) -> list[list[int]]:
         changed = True
         while changed:
             changed = False
-            reach = REACH * _size(box) + join
             for i in list(free):
                 b = boxes[i]
+                # the reach grows with both sizes: a small drawing beside a big one is only
+                # taken when it is close by its own measure too
+                reach = REACH * np.sqrt(_size(box) * _size(b)) + join
                 if _gap(box, b) > reach or ink[i] < 0.002 * max(ink[m] for m in members):
                     continue
                 union = (min(box[0], b[0]), min(box[1], b[1]), max(box[2], b[2]), max(box[3], b[3]))
@@ -140,20 +144,21 @@ def _group(stats, ink, join: int) -> list[list[int]]:
 
 
 def reading_rows(boxes) -> list[list[int]]:
-    """Indices of ``boxes`` (x0, y0, x1, y1) in rows, top to bottom, each left to right. A box
-    belongs to the row whose first box spans its vertical centre."""
-    idx = sorted(range(len(boxes)), key=lambda i: (boxes[i][1] + boxes[i][3]) / 2)
+    """Indices of ``boxes`` (x0, y0, x1, y1) in rows, top to bottom, each left to right. The
+    biggest boxes start the rows: a box belongs to the first row whose first box overlaps
+    half its height or more."""
+    idx = sorted(range(len(boxes)), key=lambda i: -(boxes[i][3] - boxes[i][1]))
     rows = []
     for i in idx:
-        cy = (boxes[i][1] + boxes[i][3]) / 2
+        y0, y1 = boxes[i][1], boxes[i][3]
         for row in rows:
             first = boxes[row[0]]
-            if first[1] <= cy <= first[3]:
+            if min(y1, first[3]) - max(y0, first[1]) >= 0.5 * (y1 - y0):
                 row.append(i)
                 break
         else:
             rows.append([i])
-    rows.sort(key=lambda r: min(boxes[i][1] for i in r))
+    rows.sort(key=lambda r: boxes[r[0]][1])
     return [sorted(row, key=lambda i: boxes[i][0]) for row in rows]
 
 
@@ -162,11 +167,22 @@ def reading_order(boxes) -> list[int]:
     return [i for row in reading_rows(boxes) for i in row]
 
 
-def _grid_cells(boxes, page_size) -> list | None:
+def _grid_cells(boxes, page_size, main=None) -> list | None:
     """The cells of an even grid over the page (rows x columns of the reading rows) when it
-    puts each box in a cell of its own, at its place in reading order; else None."""
+    puts each box in a cell of its own, at its place in reading order; else the same for the
+    main boxes (``GRID_MAIN`` of the biggest one's size or more: a drawing that came apart in
+    small pieces leaves the grid of the others), the smaller ones getting the cell their
+    centre lies in. None when there is no such grid."""
     w, h = page_size
-    rows = reading_rows(boxes)
+    if main is None:
+        found = _grid_cells(boxes, page_size, list(range(len(boxes))))
+        if found is not None:
+            return found
+        big = max(_size(b) for b in boxes)
+        main = [i for i, b in enumerate(boxes) if _size(b) >= GRID_MAIN * big]
+        if len(main) == len(boxes):
+            return None
+    rows = [[main[i] for i in row] for row in reading_rows([boxes[i] for i in main])]
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
     if n_rows * n_cols < 2:
         return None
@@ -184,6 +200,11 @@ def _grid_cells(boxes, page_size) -> list | None:
                 return None
             taken.add((c, r))
             cells[i] = cell
+    for i, b in enumerate(boxes):
+        if cells[i] is None:
+            c = min(n_cols - 1, int(((b[0] + b[2]) / 2) // cw))
+            r = min(n_rows - 1, int(((b[1] + b[3]) / 2) // ch))
+            cells[i] = (c * cw, r * ch, (c + 1) * cw, (r + 1) * ch)
     return cells
 
 

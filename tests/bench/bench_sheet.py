@@ -36,35 +36,46 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--picture", help="write the first sheet with its skeletons here")
+    ap.add_argument("--images", nargs="+", metavar="IMAGE",
+                    help="drawings to make the sheets of, four a sheet, instead of generated ones")
     a = ap.parse_args(argv)
     import torch
     torch.set_num_threads(a.threads)
     from sketch2pose_addon.core import figures, pipeline
+    from sketch2pose_addon.core.errors import InputError
     from sketch2pose_addon.core.keypoints import SketchNetworks
     nets = SketchNetworks.shared(threads=a.threads)
     tmp = Path(tempfile.mkdtemp())
     rows = []
     print(f"{'sheet':>5} {'fig':>3} {'order':>5} {'own max':>8} {'own mean':>9} "
           f"{'cell max':>8} {'cell mean':>9} {'full max':>8} {'full mean':>9}")
-    for n in range(a.sheets):
-        drawings = [white_paper(generated(a.seed + 4 * n + k)) for k in range(4)]
+    n_sheets = len(a.images) // 4 if a.images else a.sheets
+    for n in range(n_sheets):
+        drawings = ([white_paper(cv2.imread(f)) for f in a.images[4 * n:4 * n + 4]] if a.images
+                    else [white_paper(generated(a.seed + 4 * n + k)) for k in range(4)])
         cells = cells_of(drawings)
         page = grid(cells)
         sheet = figures.pose_figures(f"sheet{n}.png", image=page, networks=nets)
         if n == 0 and a.picture:
             cv2.imwrite(a.picture, figures.sheet_picture(page, sheet))
         ch, cw = cells[0].shape[:2]
+        last = -1
         for r in sheet.results:
             x0, y0, x1, y1 = r.extras["figure"]["box"]
             k = int((y0 + y1) / 2 // ch) * 2 + int((x0 + x1) / 2 // cw)
-            in_order = k == r.extras["figure"]["index"] - 1
+            # in reading order: each figure found in a later cell than the one before it
+            in_order = k > last
+            last = k
             out = []
             own = figures.working_picture(cells[k])[0]
             for what, img in (("own", own), ("cell", cells[k]), ("full", drawings[k])):
                 path = tmp / f"{n}_{k}_{what}.png"
                 cv2.imwrite(str(path), img)
-                d = bone_angles(r, pipeline.pose_from_image(str(path), networks=nets))
-                out += [float(d.max()), float(d.mean())]
+                try:
+                    d = bone_angles(r, pipeline.pose_from_image(str(path), networks=nets))
+                    out += [float(d.max()), float(d.mean())]
+                except InputError:                 # alone, it is not read as a figure
+                    out += [float("nan"), float("nan")]
             rows.append(out)
             print(f"{n:>5} {k + 1:>3} {'yes' if in_order else 'NO':>5} "
                   + " ".join(f"{v:8.2f} {m:9.2f}" for v, m in zip(out[::2], out[1::2])),
@@ -74,6 +85,9 @@ def main(argv=None):
         if len(sheet.results) != 4:
             print(f"{n:>5} found {len(sheet.results)} figures of 4")
     r = np.array(rows)
+    print(f"not read as a figure alone: own picture {np.isnan(r[:, 0]).sum()}, cell "
+          f"{np.isnan(r[:, 2]).sum()}, full size {np.isnan(r[:, 4]).sum()}")
+    r = np.where(np.isnan(r), np.inf, r)
     for c, what in ((0, "its own picture alone"), (2, "its cell alone"), (4, "full size alone")):
         print(f"figures {len(r)}; sheet vs {what}: largest bone difference: median "
               f"{np.median(r[:, c]):.2f} deg, max {r[:, c].max():.2f} deg, within 3 deg "
