@@ -16,7 +16,6 @@ no torch -- Blender 5.1+).
 from __future__ import annotations
 
 import argparse
-import ast
 import glob
 import hashlib
 import json
@@ -27,14 +26,17 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import textwrap
 import time
 import tomllib
-import zipfile
 from pathlib import Path
 from urllib.parse import unquote
 
+from build_tools.targets import (NO_TORCH, PLATFORMS, PYTHONS, RUNTIME, TARGETS,
+                                 split_target)
+from build_tools.zip_checks import check_zip
+
 ROOT = Path(__file__).resolve().parent
+TOOLS = ROOT / "build_tools"
 VENV = ROOT / ".venv"
 PY = VENV / "bin" / "python"
 STAMP = VENV / ".requirements.sha1"
@@ -134,53 +136,6 @@ def test(args) -> None:
     run(PY, "-m", "pytest", "-q", "tests", *args, cwd=ROOT, env=env)
 
 
-TORCH_PROBE = textwrap.dedent(r'''
-    # pytest plugin for test313: records each test's outcome, and whether it failed (or was
-    # skipped) only because torch is missing -- in the test process or in a process whose
-    # result the test was handed (a fixture's subprocess.CompletedProcess). Such a failure
-    # is reported to pytest as a skip that says so; any other failure stays a failure.
-    import os, subprocess
-    import pytest
-    MARKS = ("No module named 'torch'", "No module named \\'torch\\'",
-             "could not import 'torch'")
-    REASON = "needs torch, which .venv313 (Python 3.13) does not have"
-    def _texts(obj, depth=0):
-        if isinstance(obj, subprocess.CompletedProcess):
-            yield f"{obj.stdout}{obj.stderr}"
-        elif isinstance(obj, (tuple, list)) and depth < 3:
-            for o in obj:
-                yield from _texts(o, depth + 1)
-    def _log(kind, nodeid):
-        with open(os.environ["S2P_TEST313_LOG"], "a") as f:
-            f.write(f"{kind} {nodeid}\n")
-    def _kind(text):
-        return "torch" if any(m in text for m in MARKS) else "failed"
-    def _as_skip(rep, path, lineno):
-        rep.outcome = "skipped"
-        rep.longrepr = (str(path), lineno, f"Skipped: {REASON}")
-    @pytest.hookimpl(hookwrapper=True)    # the report as made: before anything counts it
-    def pytest_make_collect_report(collector):
-        report = (yield).get_result()
-        if report.failed or report.skipped:
-            kind = _kind(str(report.longrepr))
-            _log(kind, report.nodeid)
-            if kind == "torch" and report.failed:
-                _as_skip(report, report.nodeid, 0)
-    @pytest.hookimpl(hookwrapper=True)
-    def pytest_runtest_makereport(item, call):
-        rep = (yield).get_result()
-        if rep.failed or rep.skipped:
-            text = str(rep.longrepr) + "".join(
-                t for v in getattr(item, "funcargs", {}).values() for t in _texts(v))
-            kind = _kind(text)
-            _log(kind, item.nodeid)
-            if kind == "torch" and rep.failed:
-                _as_skip(rep, item.location[0], (item.location[1] or 0) + 1)
-        elif rep.when == "call":
-            _log("passed", item.nodeid)
-''')
-
-
 def test313(args) -> None:
     """The whole test suite in .venv313 (Python 3.13, numpy 2.x, bpy 5.2.3, no torch). A test
     that fails only because torch is missing there is skipped with that reason and listed by
@@ -192,11 +147,10 @@ def test313(args) -> None:
     files = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests").glob("test_*.py")
                    if p.name != "test_install.py")
     with tempfile.TemporaryDirectory() as tmp:
-        (Path(tmp) / "s2p_torch_probe.py").write_text(TORCH_PROBE)
         log = Path(tmp) / "outcomes.txt"
         log.touch()
-        env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{tmp}", S2P_TEST313_LOG=str(log))
-        rc = run(PY313, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "s2p_torch_probe",
+        env = dict(os.environ, PYTHONPATH=f"{ROOT}{os.pathsep}{TOOLS}", S2P_TEST313_LOG=str(log))
+        rc = run(PY313, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "torch_probe",
                  "--continue-on-collection-errors", *files, *args, cwd=ROOT, env=env,
                  check=False).returncode
         outcomes = {}
@@ -272,80 +226,6 @@ EXT_CLI = SITE / "bpy" / "5.0" / "scripts" / "addons_core" / "bl_pkg" / "cli" / 
 ASSET_PATTERNS = ("*.onnx", "body_free.npz", "*.pt")
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.blend1")
 
-# What the add-on imports at run time and Blender does not bring (pins from requirements.txt).
-RUNTIME = ("torch", "onnxruntime", "opencv-contrib-python-headless", "scipy", "trimesh",
-           "embreex")
-# Imported indirectly: trimesh.ray uses Embree through embreex when it is importable.
-INDIRECT_IMPORTS = ("embreex.rtcore_scene",)
-# Imported only inside try/except with a fallback (EXIF orientation of phone photos).
-OPTIONAL_IMPORTS = ("PIL",)
-# Brought by Blender itself (bpy, mathutils, bpy_extras) or by Blender's Python (numpy).
-BLENDER_MODULES = ("bpy", "bpy_extras", "bpy_types", "bmesh", "mathutils", "gpu", "gpu_extras",
-                   "blf", "bgl", "bl_math", "bl_ui", "bl_operators", "addon_utils", "idprop",
-                   "imbuf", "aud", "freestyle", "rna_prop_ui", "numpy",
-                   "sketch2pose_addon", "retarget")
-
-PLATFORMS = {
-    # Blender 4.2+ needs glibc 2.28 on Linux: manylinux_2_28 and everything older
-    "linux-x64": {
-        "pip": tuple(f"manylinux_2_{n}_x86_64" for n in range(28, 4, -1))
-        + ("manylinux2014_x86_64", "manylinux2010_x86_64", "manylinux1_x86_64"),
-        "markers": {"sys_platform": "linux", "platform_system": "Linux", "os_name": "posix",
-                    "platform_machine": "x86_64"},
-        "ext": lambda xy: (f".cpython-{xy}-x86_64-linux-gnu.so", ".abi3.so", ".so"),
-        "binary": "elf-x86_64",
-    },
-    "windows-x64": {
-        "pip": ("win_amd64",),
-        "markers": {"sys_platform": "win32", "platform_system": "Windows", "os_name": "nt",
-                    "platform_machine": "AMD64"},
-        "ext": lambda xy: (f".cp{xy}-win_amd64.pyd", ".pyd"),
-        "binary": "pe-amd64",
-    },
-    # Apple Silicon; torch 2.13, onnxruntime and scipy ship arm64 wheels for macOS 14+ only
-    # (pip also takes the older macOS and universal2 tags)
-    "macos-arm64": {
-        "pip": ("macosx_14_0_arm64",),
-        "markers": {"sys_platform": "darwin", "platform_system": "Darwin", "os_name": "posix",
-                    "platform_machine": "arm64"},
-        "ext": lambda xy: (f".cpython-{xy}-darwin.so", ".abi3.so", ".so"),
-        "binary": "macho-arm64",
-    },
-}
-PYTHONS = {
-    # Blender 4.2-5.0: Python 3.11, numpy 1.26.4; Blender 5.1+: Python 3.13, numpy 2.x
-    # (bpy 5.2.3 needs numpy >= 2.2): the resolution is pinned to the oldest of these.
-    "311": {"version": "3.11", "blender_min": "4.2.0", "blender_max": "5.1.0",
-            "numpy": "numpy==1.26.4"},
-    "313": {"version": "3.13", "blender_min": "5.1.0", "blender_max": None,
-            "numpy": "numpy==2.2.6"},
-}
-TARGETS = tuple(f"{p}-py{xy}" for xy in PYTHONS for p in PLATFORMS)
-# PyPI's torch for Linux Python 3.13 is the CUDA build (several GB with its nvidia-* wheels)
-NO_TORCH = ("linux-x64-py313",)
-
-PIP_WITH_MARKERS = textwrap.dedent(r'''
-    # pip evaluates environment markers (platform_system == "Linux", python_version < "3.12")
-    # for the interpreter it runs in, even with --platform/--python-version: evaluate them for
-    # the target instead, so torch's nvidia-* wheels stay out of Windows/macOS and setuptools
-    # comes in for Python 3.13.
-    import json, sys
-    from pip._vendor.packaging import markers
-    target = json.loads(sys.argv.pop(1))
-    default = markers.default_environment
-    markers.default_environment = lambda: {**default(), **target}
-    from pip._internal.cli.main import main
-    sys.exit(main())
-''')
-
-
-def split_target(target: str) -> tuple[str, str]:
-    plat, py = target.rsplit("-py", 1)
-    if plat not in PLATFORMS or py not in PYTHONS:
-        sys.exit(f"unknown target {target!r}; one of {', '.join(TARGETS)}")
-    return plat, py
-
-
 def host_target() -> str:
     machine = platform.machine().lower()
     plat = {("linux", "x86_64"): "linux-x64", ("win32", "amd64"): "windows-x64",
@@ -381,9 +261,7 @@ def resolve(target: str, report: Path | None = None) -> list[dict]:
     report = report or BUILD / "resolve" / f"{target}.json"
     report.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
-        script = Path(tmp) / "pip_with_markers.py"
-        script.write_text(PIP_WITH_MARKERS)
-        run(sys.executable, script, json.dumps(markers), "install", "-q",
+        run(sys.executable, TOOLS / "pip_with_markers.py", json.dumps(markers), "install", "-q",
             "--dry-run", "--ignore-installed", "--target", tmp, "--report", report,
             *pip_flags(target), *runtime_requirements(target))
     found = []
@@ -467,211 +345,7 @@ def build(target: str, staged: Path) -> Path:
     return out
 
 
-# ---- checks without Blender -------------------------------------------------------------------
-
-def addon_imports() -> list[str]:
-    """Every module the add-on (and retarget/) imports that neither the standard library nor
-    Blender brings, from the sources, plus the indirect imports."""
-    found = set(INDIRECT_IMPORTS)
-    for p in [*(ROOT / "sketch2pose_addon").rglob("*.py"), *(ROOT / "retarget").rglob("*.py")]:
-        for node in ast.walk(ast.parse(p.read_text(), str(p))):
-            if isinstance(node, ast.Import):
-                found.update(a.name for a in node.names)
-            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-                found.add(node.module)
-    # module names in strings that are imported by name (operators' warm-up list)
-    text = (ROOT / "sketch2pose_addon" / "operators.py").read_text()
-    found.update(re.findall(r'"((?:scipy|trimesh|cv2|onnxruntime)(?:\.\w+)*)"', text))
-    skip = set(sys.stdlib_module_names) | set(BLENDER_MODULES) | set(OPTIONAL_IMPORTS)
-    return sorted(m for m in found if m.split(".")[0] not in skip)
-
-
-def binary_kind(head: bytes) -> str | None:
-    """The format and CPU of a native binary from its first bytes, None if not native."""
-    if head[:4] == b"\x7fELF":
-        return "elf-x86_64" if int.from_bytes(head[18:20], "little") == 0x3E else "elf-other"
-    if head[:2] == b"MZ":
-        return "pe"                     # machine read from the PE header by pe_machine()
-    magic = int.from_bytes(head[:4], "little")
-    if magic == 0xFEEDFACF:             # 64-bit Mach-O, little endian
-        return "macho-arm64" if int.from_bytes(head[4:8], "little") == 0x0100000C else "macho-other"
-    if head[:4] == b"\xca\xfe\xba\xbe":  # universal binary: big-endian list of architectures
-        n = int.from_bytes(head[4:8], "big")
-        cpus = {int.from_bytes(head[8 + 20 * i:12 + 20 * i], "big") for i in range(min(n, 8))}
-        return "macho-arm64" if 0x0100000C in cpus else "macho-other"
-    return None
-
-
-def pe_machine(data: bytes) -> str:
-    off = int.from_bytes(data[0x3C:0x40], "little")
-    ok = data[off:off + 4] == b"PE\0\0" and int.from_bytes(data[off + 4:off + 6], "little") == 0x8664
-    return "pe-amd64" if ok else "pe-other"
-
-
-NATIVE = re.compile(r"\.(so(\.[\d.]+)?|pyd|dll|dylib)$")
-
-
-def check_zip(zip_path: Path, target: str, resolution: list[dict] | None = None) -> dict:
-    """The checks that need no Blender; raises AssertionError naming what is wrong."""
-    plat, py = split_target(target)
-    ext = PLATFORMS[plat]["ext"](py)
-    want_binary = PLATFORMS[plat]["binary"]
-    other_tags = [f"cpython-{xy}" for xy in PYTHONS if xy != py] + [
-        f"cp{xy}-" for xy in PYTHONS if xy != py]
-    with zipfile.ZipFile(zip_path) as z:
-        manifest = tomllib.loads(z.read("blender_manifest.toml").decode())
-        assert manifest["platforms"] == [plat], manifest["platforms"]
-        assert manifest["blender_version_min"] == PYTHONS[py]["blender_min"]
-        assert manifest.get("blender_version_max") == PYTHONS[py]["blender_max"]
-        in_zip = sorted(n[len("wheels/"):] for n in z.namelist()
-                        if n.startswith("wheels/") and n.endswith(".whl"))
-        listed = sorted(Path(w).name for w in manifest["wheels"])
-        assert in_zip == listed, (in_zip, listed)
-        resolution = resolution if resolution is not None else resolve(target)
-        resolved = sorted(w["file"] for w in resolution)
-        assert in_zip == resolved, {"zip only": sorted(set(in_zip) - set(resolved)),
-                                    "resolution only": sorted(set(resolved) - set(in_zip))}
-        files, natives, bad = {}, 0, []
-        with tempfile.TemporaryDirectory() as tmp:
-            for w in in_zip:
-                z.extract(f"wheels/{w}", tmp)
-                with zipfile.ZipFile(Path(tmp) / "wheels" / w) as wz:
-                    names = wz.namelist()
-                    assert not any(n.startswith("numpy/") for n in names), f"{w} carries numpy"
-                    for n in names:
-                        files[n] = w
-                        if not NATIVE.search(n):
-                            continue
-                        natives += 1
-                        data = wz.read(n)
-                        kind = binary_kind(data[:64])
-                        kind = pe_machine(data) if kind == "pe" else kind
-                        if kind != want_binary:
-                            bad.append(f"{w}: {n} is {kind}")
-                        elif any(t in n for t in other_tags):
-                            bad.append(f"{w}: {n} is for another Python")
-                (Path(tmp) / "wheels" / w).unlink()
-    assert not bad, bad[:10]
-    missing = []
-    for mod in addon_imports():
-        if target in NO_TORCH and mod.split(".")[0] == "torch":
-            continue                    # the user installs it (preferences.torch_install_command)
-        rel = mod.replace(".", "/")
-        cands = [f"{rel}/__init__.py", f"{rel}.py"] + [rel + s for s in ext]
-        if not any(c in files for c in cands):
-            missing.append(mod)
-    assert not missing, f"modules the add-on imports that the zip lacks: {missing}"
-    return {"wheels": len(in_zip), "native_files": natives,
-            "modules_checked": len(addon_imports()),
-            "torch": any(w.startswith("torch-") for w in in_zip)}
-
-
 # ---- install tests through Blender's extension install path ---------------------------------
-
-INSTALL_TEST = textwrap.dedent(r'''
-    import json, os, sys, time, zipfile
-    t0 = time.time()
-    sys.modules.setdefault("triton", None)
-    import bpy
-    zip_path, sketch, mode, panel_check = sys.argv[1:5]
-    user = os.environ["BLENDER_USER_RESOURCES"]
-    bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
-                                             enable_on_install=True)
-    mod = "bl_ext.user_default.sketch2pose"
-    if mode == "refuse":                      # a zip for another platform or Blender version
-        assert mod not in bpy.context.preferences.addons
-        assert not os.path.exists(os.path.join(user, "extensions", "user_default", "sketch2pose"))
-        print(json.dumps({"refused": True, "blender": bpy.app.version_string,
-                          "seconds": round(time.time() - t0, 1)}))
-        sys.exit(0)
-    assert mod in bpy.context.preferences.addons, sorted(bpy.context.preferences.addons.keys())
-    pkg = sys.modules[mod]
-    assert pkg.__file__.startswith(user), pkg.__file__
-    from importlib import import_module
-    paths = import_module(mod + ".core.paths")
-    assert str(paths.models_dir()).startswith(user), paths.models_dir()
-    import_module(mod + ".retarget")          # the retarget package travels inside
-    shipped = sorted(p.name for p in paths.models_dir().iterdir())
-    assert "body_free.npz" in shipped, shipped
-    # the wheels were installed into the extensions' site-packages; put it before the
-    # environment that runs this test so the add-on really runs on the bundled wheels
-    ext_site = next(p for p in sys.path if p.startswith(user) and p.endswith("site-packages"))
-    sys.path.remove(ext_site)
-    sys.path.insert(0, ext_site)
-    # every top-level package of every bundled wheel
-    top = set()
-    with zipfile.ZipFile(zip_path) as z:
-        wheels = [n for n in z.namelist() if n.startswith("wheels/") and n.endswith(".whl")]
-    for entry in os.listdir(ext_site):
-        p = os.path.join(ext_site, entry)
-        if entry.endswith((".dist-info", ".libs", ".data")) or entry.startswith(("_", ".")):
-            continue
-        if os.path.isdir(p) and os.path.isfile(os.path.join(p, "__init__.py")):
-            top.add(entry)
-        elif entry.endswith(".py"):
-            top.add(entry[:-3])
-    for name in ("torch", "numpy"):           # torch: imported by the run below, if bundled
-        sys.modules.pop(name, None) if name == "torch" else None
-    imported = {}
-    for name in sorted(top):
-        m = import_module(name)
-        imported[name] = m.__file__.startswith(user)
-    assert all(imported.values()), imported
-    assert "numpy" not in top, "a bundled wheel brought numpy"
-    import numpy
-    assert not numpy.__file__.startswith(user), numpy.__file__
-    import trimesh.ray
-    report = {"installed": pkg.__file__, "blender": bpy.app.version_string,
-              "python": sys.version.split()[0], "numpy": numpy.__version__,
-              "wheels": len(wheels), "imported_from_extension": sorted(imported),
-              "embree": bool(getattr(trimesh.ray, "has_embree", False)),
-              "models_shipped": shipped}
-    s = bpy.context.scene.sketch2pose
-    s.image_path = sketch
-    if mode == "run":                         # the real networks on the bundled sketch
-        s.keypoints_path = ""
-        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
-        import torch
-        assert torch.__file__.startswith(user), torch.__file__
-        arm = s.armature
-        report.update(bones=len(arm.data.bones), body_vertices=len(s.body.data.vertices),
-                      torch=torch.__version__)
-    else:                                     # no torch bundled: the advice, scene untouched
-        before = len(bpy.data.objects)
-        try:
-            bpy.ops.sketch2pose.pose_from_sketch()
-            raise AssertionError("Pose from Sketch ran without torch")
-        except RuntimeError as e:
-            message = str(e)
-        prefs = import_module(mod + ".preferences")
-        assert prefs.TORCH_REQUIREMENT in message and prefs.TORCH_INDEX in message, message
-        assert len(bpy.data.objects) == before
-        # the add-on preferences show the same command, and a Copy button for it
-        shown = []
-        class Layout:
-            def label(self, text="", **kw): shown.append(text)
-            def operator(self, idname, **kw): shown.append(idname)
-            def prop(self, *a, **kw): pass
-            def box(self): return self
-        addon_prefs = bpy.context.preferences.addons[mod].preferences
-        fake = type("Prefs", (), {"layout": Layout(), "body": "FREE", "smplx_path": "",
-                                  "site_packages": ""})()
-        type(addon_prefs).draw(fake, bpy.context)
-        assert prefs.torch_install_command() in shown, shown
-        assert prefs.CopyTorchCommand.bl_idname in shown, shown
-        report.update(torch_advice=message)
-    # the sidebar (of the posed scene in "run"), every name it uses looked up in this Blender
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("panel_check", panel_check)
-    check = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(check)
-    drawn = check.draw_panels(import_module(mod + ".ui"))
-    report["panels_drawn"] = sorted(drawn)
-    report["panel_buttons"] = sorted({d[1] for v in drawn.values() for d in v
-                                      if d[0] == "operator"})
-    report["seconds"] = round(time.time() - t0, 1)
-    print(json.dumps(report))
-''')
 
 
 def bpy_venv_42() -> Path:
@@ -696,10 +370,8 @@ def install_test(zip_path: Path, python: Path, mode: str) -> dict:
         env = dict(os.environ, BLENDER_USER_RESOURCES=user, OMP_NUM_THREADS="1")
         env.pop("PYTHONPATH", None)        # the add-on must come from the installed zip
         env.pop("SKETCH2POSE_SITE_PACKAGES", None)
-        script = Path(user) / "install_test.py"
-        script.write_text(INSTALL_TEST)
         t0 = time.time()
-        proc = run(python, script, zip_path, EXAMPLE, mode, ROOT / "tests" / "panel_check.py",
+        proc = run(python, TOOLS / "install_test.py", zip_path, EXAMPLE, mode, ROOT / "tests" / "panel_check.py",
                    env=env, cwd=user,
                    capture_output=True, text=True, check=False)
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]

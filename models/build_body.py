@@ -17,21 +17,19 @@ human with a MakeHuman rig. This script turns it into an SMPL-X-layout body:
   "geodesic distance > 0.30 m" between contact vertices.
 
 Run (about two minutes after anny's cache exists; the first anny load builds it, ~70 s):
-    ANNY_CACHE_DIR=models/cache .venv/bin/python models/build_body.py
+    ANNY_CACHE_DIR=models/cache .venv/bin/python -m models.build_body
 """
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
 os.environ.setdefault("ANNY_CACHE_DIR", str(REPO / "models" / "cache"))
 
-from sketch2pose_addon.core.joint_names import SMPLX_JOINT_NAMES, SMPLX_PARENTS  # noqa: E402
+from sketch2pose_addon.core.joint_names import SMPLX_JOINT_NAMES, SMPLX_PARENTS
 
 TARGET_HEIGHT = 1.72
 GEODESIC_FAR_M = 0.30

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Retarget the CMU mocap poses onto the free body as SMPL-X rotations, split by clip, augment.
 
-    .venv/bin/python models/prepare_mocap.py            # -> models/work/cmu_smplx.npz (+ .log)
+    .venv/bin/python -m models.prepare_mocap            # -> models/work/cmu_smplx.npz (+ .log)
 
 Input: ``../shared/data/mocap/cmu_poses.npz`` and ``cmu_poses_extra.npz`` (27-joint Daz
 skeleton, see the docstring of ``bvh_to_poses.py`` there). Output (gitignored: CMU data is not
@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -43,12 +42,11 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from sketch2pose_addon.core import lbs  # noqa: E402
-from sketch2pose_addon.core.joint_names import (SMPLX_INDEX, SMPLX_JOINT_NAMES,  # noqa: E402
+from sketch2pose_addon.core import lbs
+from sketch2pose_addon.core.joint_names import (SMPLX_INDEX, SMPLX_JOINT_NAMES,
                                                  SMPLX_PARENTS)
-from sketch2pose_addon.core.prior import (BODY_JOINT_NAMES, JOINT_LIMITS_HI,  # noqa: E402
+from sketch2pose_addon.core.prior import (BODY_JOINT_NAMES, JOINT_LIMITS_HI,
                                           JOINT_LIMITS_LO, joint_limit_penalty,
                                           matrix_to_axis_angle)
 

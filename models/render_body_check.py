@@ -1,21 +1,18 @@
 """Render the body asset for a visual check: T-pose front/side with joints, hand close-ups,
 a posed example and the contact mesh. Writes PNGs into --out (default /tmp/body_check).
 
-    .venv/bin/python models/render_body_check.py [--body models/body_free.npz]
+    .venv/bin/python -m models.render_body_check [--body models/body_free.npz]
 """
 import argparse
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
 
-from sketch2pose_addon.core.body_model import load_body  # noqa: E402
-from sketch2pose_addon.core.joint_names import SMPLX_INDEX  # noqa: E402
+from sketch2pose_addon.core.body_model import load_body
+from sketch2pose_addon.core.joint_names import SMPLX_INDEX
 
 
 def view_matrix(name):

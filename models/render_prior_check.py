@@ -2,26 +2,22 @@
 """Pictures of the lifter on held-out poses: input 2D keypoints, truth vs prediction (front =
 the input view, and side), before and after EFT fine-tuning; and the retargeted/augmented poses.
 
-    .venv/bin/python models/render_prior_check.py [--out /tmp/prior_check] [--n 8]
+    .venv/bin/python -m models.render_prior_check [--out /tmp/prior_check] [--n 8]
 
 Needs models/work/cmu_smplx.npz (from prepare_mocap.py). Colours: grey = input 2D joints,
 green = truth, blue = lifter, red = lifter + EFT (150 Adam iterations on E_2D).
 """
 import argparse
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "models"))
 
-from sketch2pose_addon.core import prior as P  # noqa: E402
-from sketch2pose_addon.core.joint_names import SKETCH_BONE_INDICES  # noqa: E402
-import train_prior as T  # noqa: E402
+from sketch2pose_addon.core import prior as P
+from sketch2pose_addon.core.joint_names import SKETCH_BONE_INDICES
+from models import train_prior as T
 
 CELL = 260
 

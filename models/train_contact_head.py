@@ -1,9 +1,9 @@
 """Second stage of the sketch network: train the self-contact refiner with everything else
 frozen (the keypoints and the figure score stay exactly as trained by train_sketchnet.py).
 
-    nohup .venv/bin/python models/train_contact_head.py --ckpt models/work/sketchnet/sketchnet_best.pt \
+    nohup .venv/bin/python -m models.train_contact_head --ckpt models/work/sketchnet/sketchnet_best.pt \
         --minutes 25 > models/work/sketchnet/train_contact.log 2>&1 &
-    .venv/bin/python models/export_onnx.py --ckpt models/work/sketchnet/sketchnet_contact.pt
+    .venv/bin/python -m models.export_onnx --ckpt models/work/sketchnet/sketchnet_contact.pt
 
 The first-stage contact head (a 2-layer 3x3 head on the decoder features) fires wherever a hand
 is near the body: on held-out synthetic drawings its strongest response was as high on
@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import copy
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -34,10 +33,9 @@ import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import SketchNet  # noqa: E402
-from models.train_sketchnet import (HM_H, HM_W, Pool, contact_maps,  # noqa: E402
+from models.sketchnet import SketchNet
+from models.train_sketchnet import (HM_H, HM_W, Pool, contact_maps,
                                     contact_region_pr, draw_batch, load_folder, log)
 
 WORK = ROOT / "models" / "work" / "sketchnet"

@@ -1,10 +1,10 @@
 """Train the facing head alone on a frozen sketch network: the keypoints, contacts and figure
 score stay exactly those of the starting checkpoint.
 
-    .venv/bin/python models/train_facing_head.py --ckpt models/work/sketchnet_v2/sketchnet_recovered.pt \
+    .venv/bin/python -m models.train_facing_head --ckpt models/work/sketchnet_v2/sketchnet_recovered.pt \
         --shards models/work/sketchnet_v2/shards --val models/work/sketchnet_v2/val \
         --out models/work/sketchnet_v2/sketchnet_facing.pt
-    .venv/bin/python models/export_onnx.py --ckpt models/work/sketchnet_v2/sketchnet_facing.pt
+    .venv/bin/python -m models.export_onnx --ckpt models/work/sketchnet_v2/sketchnet_facing.pt
 
 The facing head (``SketchNet.facing``: 256 -> 64 -> 1 on the pooled bottleneck, the same input
 as the figure logit) reads whether the figure faces the viewer. The network's bottleneck
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import copy
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -30,11 +29,9 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import SketchNet  # noqa: E402
-from models.train_sketchnet import FACING_SURE, load_folder, log  # noqa: E402
+from models.sketchnet import SketchNet
+from models.train_sketchnet import FACING_SURE, load_folder, log
 
 
 def pooled_features(net: SketchNet, images: np.ndarray, batch: int = 64, mirror: bool = False) -> np.ndarray:

@@ -1,12 +1,12 @@
 """A second stage for the joint heatmaps, trained on the frozen committed network: measured, not
 shipped (models/README.md, "Running the network differently: measured, not kept").
 
-    .venv/bin/python models/recover_from_onnx.py --out models/work/sketchnet_recovered.pt
+    .venv/bin/python -m models.recover_from_onnx --out models/work/sketchnet_recovered.pt
     .venv/bin/python -m models.synth.generate --out models/work/kref/shards --split train \
         --seed 911 --shard-size 250 --mesh-p 0.6 --styles shaded=0.25 --max-shards 8   # and 912
     .venv/bin/python -m models.synth.generate --out models/work/kref/val --split val \
         --seed 2801 --shard-size 250 --max-shards 2 --mesh-p 0.6 --styles shaded=0.25
-    .venv/bin/python models/train_keypoint_refiner.py --work models/work/kref --minutes 12 [--loss ce]
+    .venv/bin/python -m models.train_keypoint_refiner --work models/work/kref --minutes 12 [--loss ce]
 
 The network reads each joint's heatmap off the decoder features with one 1x1 convolution, so
 nothing after the decoder weighs one joint's map against another's. The refiner does: dilated
@@ -22,7 +22,6 @@ network as it is and with the refiner; the best refiner is written to <work>/ref
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -32,11 +31,10 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import N_JOINTS, SketchNet  # noqa: E402
-from models.train_sketchnet import FLIP, gaussian_maps, load_folder, pck  # noqa: E402
-from sketch2pose_addon.core.keypoints import decode_heatmaps  # noqa: E402
+from models.sketchnet import N_JOINTS, SketchNet
+from models.train_sketchnet import FLIP, gaussian_maps, load_folder, pck
+from sketch2pose_addon.core.keypoints import decode_heatmaps
 
 
 class KeypointRefiner(nn.Module):

@@ -1,13 +1,13 @@
 #!/usr/bin/env python3
 """Train the pose lifter and the pose prior on the retargeted CMU poses; evaluate on held-out clips.
 
-    .venv/bin/python models/prepare_mocap.py                 # once: models/work/cmu_smplx.npz
-    .venv/bin/python models/train_prior.py                   # both; ~20 min on 1 thread
-    .venv/bin/python models/train_prior.py --only prior      # just the GMM (~2 min)
-    .venv/bin/python models/train_prior.py --eval-only       # re-evaluate the committed files
-    .venv/bin/python models/train_prior.py --only lifter --finetune-proportions \
+    .venv/bin/python -m models.prepare_mocap                 # once: models/work/cmu_smplx.npz
+    .venv/bin/python -m models.train_prior                   # both; ~20 min on 1 thread
+    .venv/bin/python -m models.train_prior --only prior      # just the GMM (~2 min)
+    .venv/bin/python -m models.train_prior --eval-only       # re-evaluate the committed files
+    .venv/bin/python -m models.train_prior --only lifter --finetune-proportions \
         --steps 7000 --lr 3e-4 --max-minutes 14 --no-eft     # drawn-proportion fine-tune (~6 min)
-    .venv/bin/python models/train_prior.py --drawings-check models/pose_lifter.pt [OTHER.pt]
+    .venv/bin/python -m models.train_prior --drawings-check models/pose_lifter.pt [OTHER.pt]
 
 Writes ``models/pose_lifter.pt`` and ``models/pose_prior.pt`` (committed), logs and checkpoints
 in ``models/work/`` (``train_prior.log``, ``lifter_ckpt.pt``), and the evaluation table in
@@ -36,11 +36,10 @@ import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
-from sketch2pose_addon.core import lbs  # noqa: E402
-from sketch2pose_addon.core import prior as P  # noqa: E402
-from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, SKETCH_BONE_INDICES,  # noqa: E402
+from sketch2pose_addon.core import lbs
+from sketch2pose_addon.core import prior as P
+from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, SKETCH_BONE_INDICES,
                                                 SKETCH_BONES)
 
 WORK = ROOT / "models" / "work"

@@ -69,7 +69,7 @@ def add_fit_arguments(ap: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def parse_touches(items) -> tuple:
     """``--touch left:pelvis`` items -> ``FitOptions.touches`` (InputError when wrong)."""
-    from .core.corrections import check_touches
+    from .core.readings import check_touches
     pairs = []
     for item in items or ():
         hand, sep, part = str(item).partition(":")
@@ -88,7 +88,7 @@ def check_fit_arguments(ap: argparse.ArgumentParser, args) -> None:
         ap.error("--lambda-f must be a non-negative number")
     if args.threads < 1:
         ap.error("--threads must be at least 1")
-    from .core.corrections import parse_depth
+    from .core.readings import parse_depth
     try:
         parse_depth(args.depth)
         parse_touches(getattr(args, "touch", None))
@@ -114,11 +114,11 @@ def parse_args(argv=None):
 
 def fit_options(args, body_path=None):
     """The core's FitOptions for the shared options of ``add_fit_arguments``."""
-    from .core.corrections import parse_depth
-    from .core.pipeline import FitOptions
+    from .core.readings import parse_depth
+    from .core.options import FitOptions
+    every_contact = {"contact_sure": 0.0} if getattr(args, "all_contacts", False) else {}
     return FitOptions(mode=args.mode, lambda_f=args.lambda_f, use_contacts=not args.no_contacts,
-                      contact_sure=0.0 if getattr(args, "all_contacts", False) else None,
-                      quality=args.quality, foreshortening=args.foreshortening,
+                      **every_contact, quality=args.quality, foreshortening=args.foreshortening,
                       body_path=body_path, depth=parse_depth(getattr(args, "depth", None)),
                       facing=getattr(args, "facing", None) or "auto",
                       touches=parse_touches(getattr(args, "touch", None)),
@@ -131,10 +131,9 @@ def with_file_choices(options, kp_file, args=None):
     so it fits again the way it was fitted; ``--depth`` / ``--facing`` on the command line win,
     ``--touch`` adds to the file's."""
     import dataclasses
-    from .core.corrections import choices_from_json
+    from .core.readings import check_touches, choices_from_json
     if not kp_file:
         return options
-    from .core.corrections import check_touches
     try:
         d = json.loads(Path(kp_file).read_text())
         depth, facing = choices_from_json(d)
@@ -171,10 +170,11 @@ def output_stems(images) -> list[str]:
 def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, preview: bool,
             stem: str, args=None):
     from .core import pipeline
+    from .core.corrections import fit_then_swap
     from .core.image_io import load_image
     from .core.joints_file import joints_for_image
     if kp_file is None:
-        result = pipeline.pose_from_image(image_path, options)
+        result = fit_then_swap(lambda o, p: pipeline.pose_from_image(image_path, o, p), options)
         image = load_image(image_path) if preview else None
     else:
         t0 = time.perf_counter()
@@ -183,9 +183,13 @@ def run_one(image_path: str, kp_file: str | None, out_dir: Path, options, previe
         kp = joints_for_image(kp_file, (w, h))
         options = with_file_choices(options, kp_file, args)
         t_load = time.perf_counter() - t0
-        result = pipeline.pose_from_keypoints(kp, (w, h), options, image_path=image_path,
-                                              timings={"load": t_load, "keypoints": 0.0})
-        result.timings_s["total"] = time.perf_counter() - t0
+
+        def fit(o, p):
+            r = pipeline.pose_from_keypoints(kp, (w, h), o, progress=p, image_path=image_path,
+                                             timings={"load": t_load, "keypoints": 0.0})
+            r.timings_s["total"] = time.perf_counter() - t0
+            return r
+        result = fit_then_swap(fit, options)
     json_path, _ = result.write(out_dir, stem)
     if preview:
         from .core.preview import write_preview

@@ -114,7 +114,7 @@ def _blender_to_pixels(result, co) -> np.ndarray:
 
 def _joint_positions(result) -> np.ndarray:
     """Pixels of each keypoint: the drawn ones where drawn, the others where the fit put them."""
-    from .core.corrections import keypoint_joints
+    from .core.readings import keypoint_joints
     kp = np.asarray(result.keypoints, float)
     s, bx, by = scene.image_similarity(result)
     fitted = keypoint_joints(result.joints_3d)

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from . import worker
-from .core import corrections
+from .core import corrections, readings
 from .core.joint_names import SKETCH_BONES, TOUCH_PARTS, mirror_name
 from .core.result import result_from_text, result_to_text, suggested_contacts
 
@@ -41,7 +41,7 @@ def flip_depth(text, joint, options, pins=None, progress=None, cancel=None) -> d
     options = worker.fit_options(options or {})
     out = corrections.flip_depth(result_from_text(text), joint, options, pins=pins,
                                  progress=progress, cancel=cancel)
-    value = corrections.depth_of(out.joints_3d, joint)
+    value = readings.depth_of(out.joints_3d, joint)
     return _payload(out, options, f"Flipped the {bone_label(joint)}: now {TOWARD[value]}", t0)
 
 

@@ -75,12 +75,18 @@ class PoseRequest:
 
 
 def fit_options(options):
-    """A ``pipeline.FitOptions`` from a request's options (a dict, or one already)."""
-    from .core import pipeline
-    if isinstance(options, pipeline.FitOptions):
+    """A ``FitOptions`` from a request's options (a dict, or one already); raises
+    InputError naming a key that is no option."""
+    from .core.errors import InputError
+    from .core.options import FitOptions
+    if isinstance(options, FitOptions):
         return options
-    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
-    return pipeline.FitOptions(**{k: v for k, v in dict(options).items() if k in names})
+    names = {f.name for f in dataclasses.fields(FitOptions)}
+    unknown = sorted(set(dict(options)) - names)
+    if unknown:
+        raise InputError(f"unknown fit option(s) {', '.join(map(repr, unknown))} (the options "
+                         f"are the fields of core.options.FitOptions)")
+    return FitOptions(**dict(options))
 
 
 def _pixels_to_file(pixels: np.ndarray) -> str:
@@ -190,13 +196,14 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
     if request.threads > 0:
         import torch
         torch.set_num_threads(request.threads)
+    from .core.corrections import fit_then_swap
     if request.keypoints is not None:
-        result = pipeline.pose_from_keypoints(
-            request.keypoints, request.image_size, options=options, progress=report,
-            cancel=cancel, image_path=path)
+        result = fit_then_swap(lambda o, p: pipeline.pose_from_keypoints(
+            request.keypoints, request.image_size, options=o, progress=p, cancel=cancel,
+            image_path=path), options, report, cancel)
     else:
-        result = pipeline.pose_from_image(path, options=options, progress=report,
-                                          cancel=cancel)
+        result = fit_then_swap(lambda o, p: pipeline.pose_from_image(
+            path, options=o, progress=p, cancel=cancel), options, report, cancel)
     if cancel is not None and cancel.is_set():
         raise Cancelled()
     report("scene", 0.99)

@@ -106,16 +106,6 @@ def test_contact_overlay_handlers_go_with_unregister():
             bpy.types.SpaceView3D.draw_handler_remove(handle, region_type)
 
 
-def test_core_imports_without_bpy():
-    import subprocess
-    import sys
-    code = ("import sys; sys.modules['bpy'] = None; import sketch2pose_addon.core.result, "
-            "sketch2pose_addon.core.hands, sketch2pose_addon; print('ok')")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": ""})
-    assert out.stdout.strip() == "ok", out.stderr
-
-
 # ------------------------------------------------------------------------------ the result
 def test_operator_builds_smplx_armature_matching_core(posed):
     from sketch2pose_addon import scene

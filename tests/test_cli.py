@@ -290,7 +290,8 @@ def test_unsure_contacts_get_a_line_and_all_contacts_closes_them(tmp_path):
         "--all-contacts closes them, --touch HAND:PART puts one hand on a part")
     path.write_text(json.dumps({"extras": {}}))
     assert suggestions_note(path) == ""
-    assert cli.fit_options(cli.parse_args(["a.png", "--out", "o"])).contact_sure is None
+    from sketch2pose_addon.core.contacts import SURE
+    assert cli.fit_options(cli.parse_args(["a.png", "--out", "o"])).contact_sure == SURE
     assert cli.fit_options(cli.parse_args(["a.png", "--out", "o", "--all-contacts"])
                            ).contact_sure == 0.0
 

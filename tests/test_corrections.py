@@ -16,6 +16,7 @@ import torch
 
 import sketch2pose_addon as addon
 from sketch2pose_addon.core import corrections as C
+from sketch2pose_addon.core import readings as R
 from sketch2pose_addon.core import pipeline
 from sketch2pose_addon.core.errors import InputError
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_NAMES, SKETCH_BONES,
@@ -55,29 +56,29 @@ def test_flip_bone_negates_depth_and_keeps_every_other_world_direction(fitted):
     body = pipeline.get_body()
     go, bp = fitted.smplx["global_orient"], fitted.smplx["body_pose"]
     for joint in ("left_wrist", "right_elbow", "left_knee", "right_ankle", "head"):
-        go2, bp2 = C.flip_bone(body, go, bp, joint)
+        go2, bp2 = R.flip_bone(body, go, bp, joint)
         with torch.no_grad():
             _, j = body.forward(torch.tensor(go2[None]).float(), torch.tensor(bp2[None]).float(),
                                 return_verts=False)
-        before = C.keypoint_joints(fitted.joints_3d)
-        after = C.keypoint_joints(j[0].numpy())
+        before = R.keypoint_joints(fitted.joints_3d)
+        after = R.keypoint_joints(j[0].numpy())
         b0 = np.array([before[KEYPOINT_INDEX[c]] - before[KEYPOINT_INDEX[a]]
                        for a, c in SKETCH_BONES])
         b1 = np.array([after[KEYPOINT_INDEX[c]] - after[KEYPOINT_INDEX[a]]
                        for a, c in SKETCH_BONES])
-        i = C.BONE_INDEX[joint]
+        i = R.BONE_INDEX[joint]
         assert np.allclose(b1[i], b0[i] * [1, 1, -1], atol=1e-4)   # reflected in the screen
         others = np.delete(np.arange(len(b0)), i)
         assert np.allclose(b1[others], b0[others], atol=1e-4)      # nothing else turns
         # the sign option only flips a bone pointing the other way
         sign = "toward" if b0[i, 2] > 0 else "away"
-        same = C.flip_bone(body, go, bp, joint, sign=sign)
+        same = R.flip_bone(body, go, bp, joint, sign=sign)
         assert np.allclose(same[1], bp) and np.allclose(same[0], go)
 
 
 def test_mirror_pose_projects_onto_the_swapped_labels(fitted):
     body = pipeline.get_body()
-    go, bp = C.mirror_pose(fitted.smplx["global_orient"], fitted.smplx["body_pose"])
+    go, bp = R.mirror_pose(fitted.smplx["global_orient"], fitted.smplx["body_pose"])
     with torch.no_grad():
         _, j = body.forward(torch.tensor(go[None]).float(), torch.tensor(bp[None]).float(),
                             return_verts=False)
@@ -89,26 +90,26 @@ def test_mirror_pose_projects_onto_the_swapped_labels(fitted):
     assert np.allclose(j[:22, :2], j0[m, :2], atol=1e-4)
     rel = (j[:22] - j[0]) - (j0[m] - j0[0]) * [1, 1, -1]
     assert np.abs(rel).max() < 1e-4
-    assert C.facing_of(j)[0] != C.facing_of(j0)[0]
+    assert R.facing_of(j)[0] != R.facing_of(j0)[0]
     kp = char1_keypoints()
-    km = C.mirror_keypoints(kp)
+    km = R.mirror_keypoints(kp)
     assert np.allclose(km[KEYPOINT_INDEX["left_wrist"]], kp[KEYPOINT_INDEX["right_wrist"]])
-    assert np.allclose(C.mirror_keypoints(km), kp)
+    assert np.allclose(R.mirror_keypoints(km), kp)
 
 
 def test_depth_choice_holds_in_the_fit_with_the_drawing_kept(fitted):
     kp = char1_keypoints()
     drawn = drawn_bones(kp)
     for joint in ("left_wrist", "right_knee"):
-        before = C.depth_of(fitted.joints_3d, joint)
-        want = C.opposite(before)
+        before = R.depth_of(fitted.joints_3d, joint)
+        want = R.opposite(before)
         res = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(depth={joint: want}))
-        assert C.depth_of(res.joints_3d, joint) == want
-        assert abs(C.bone_depths(res.joints_3d)[C.BONE_INDEX[joint]]) >= C.DEPTH_MARGIN - 0.02
+        assert R.depth_of(res.joints_3d, joint) == want
+        assert abs(R.bone_depths(res.joints_3d)[R.BONE_INDEX[joint]]) >= R.DEPTH_MARGIN - 0.02
         assert res.extras["depth"] == {joint: want}
-        change = angle_change(C.screen_directions(fitted.joints_3d),
-                              C.screen_directions(res.joints_3d))
-        assert change[C.BONE_INDEX[joint]] < FEW_DEG
+        change = angle_change(R.screen_directions(fitted.joints_3d),
+                              R.screen_directions(res.joints_3d))
+        assert change[R.BONE_INDEX[joint]] < FEW_DEG
         assert np.median(change[drawn]) < FEW_DEG
 
 
@@ -117,28 +118,28 @@ def test_flip_depth_resolves_warm_within_a_few_degrees(fitted):
     drawn = drawn_bones(kp)
     for joint in ("left_wrist", "right_elbow", "left_ankle"):
         out = C.flip_depth(fitted, joint)
-        i = C.BONE_INDEX[joint]
-        z0, z1 = C.bone_depths(fitted.joints_3d)[i], C.bone_depths(out.joints_3d)[i]
-        assert np.sign(z0) != np.sign(z1) and abs(z1) >= C.DEPTH_MARGIN - 0.02
-        change = angle_change(C.screen_directions(fitted.joints_3d),
-                              C.screen_directions(out.joints_3d))
+        i = R.BONE_INDEX[joint]
+        z0, z1 = R.bone_depths(fitted.joints_3d)[i], R.bone_depths(out.joints_3d)[i]
+        assert np.sign(z0) != np.sign(z1) and abs(z1) >= R.DEPTH_MARGIN - 0.02
+        change = angle_change(R.screen_directions(fitted.joints_3d),
+                              R.screen_directions(out.joints_3d))
         assert change[i] < FEW_DEG, change[i]
         others = drawn.copy()
         others[i] = False
-        assert change[others].max() < FEW_DEG, dict(zip(np.array(C.DEPTH_JOINTS)[others],
+        assert change[others].max() < FEW_DEG, dict(zip(np.array(R.DEPTH_JOINTS)[others],
                                                         change[others].round(1)))
         assert out.extras["depth"] == {joint: "toward" if z1 > 0 else "away"}
         # flipping again goes back to the first reading
         back = C.flip_depth(out, joint)
-        assert np.sign(C.bone_depths(back.joints_3d)[i]) == np.sign(z0)
+        assert np.sign(R.bone_depths(back.joints_3d)[i]) == np.sign(z0)
 
 
 def test_facing_choices(fitted):
     kp = char1_keypoints()
     away = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="away"))
     toward = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="toward"))
-    assert C.facing_of(away.joints_3d)[0] == "away" and away.extras["facing"]["value"] == "away"
-    assert C.facing_of(toward.joints_3d)[0] == "toward"
+    assert R.facing_of(away.joints_3d)[0] == "away" and away.extras["facing"]["value"] == "away"
+    assert R.facing_of(toward.joints_3d)[0] == "toward"
     # the mirrored reading swaps the labels: the character's left wrist is drawn on the left
     assert np.allclose(away.keypoints[KEYPOINT_INDEX["left_wrist"]],
                        kp[KEYPOINT_INDEX["right_wrist"]])
@@ -155,21 +156,21 @@ def test_facing_choices(fitted):
     # viewer, and the same joints with left and right swapped face away
     auto = pipeline.pose_from_keypoints(kp, SIZE, pipeline.FitOptions(facing="auto"))
     assert auto.extras["facing"] == {"value": "toward", "confidence": None, "source": "labels"}
-    swapped = pipeline.pose_from_keypoints(C.mirror_keypoints(kp), SIZE,
+    swapped = pipeline.pose_from_keypoints(R.mirror_keypoints(kp), SIZE,
                                            pipeline.FitOptions(facing="auto"))
-    assert swapped.extras["facing"]["value"] == "away" == C.facing_of(swapped.joints_3d)[0]
+    assert swapped.extras["facing"]["value"] == "away" == R.facing_of(swapped.joints_3d)[0]
     # flip_facing turns a result to the other reading
     flipped = C.flip_facing(fitted)
-    assert C.facing_of(flipped.joints_3d)[0] != C.facing_of(fitted.joints_3d)[0]
+    assert R.facing_of(flipped.joints_3d)[0] != R.facing_of(fitted.joints_3d)[0]
 
 
 def test_bad_choices_are_refused():
     with pytest.raises(InputError, match="pelvis"):
-        C.parse_depth(["pelvis=toward"])
+        R.parse_depth(["pelvis=toward"])
     with pytest.raises(InputError, match="toward"):
-        C.parse_depth(["left_wrist=up"])
+        R.parse_depth(["left_wrist=up"])
     with pytest.raises(InputError, match="JOINT=toward"):
-        C.parse_depth(["left_wrist"])
+        R.parse_depth(["left_wrist"])
     with pytest.raises(InputError, match="facing"):
         pipeline.FitOptions(facing="sideways").check()
     with pytest.raises(InputError, match="pin"):
@@ -182,8 +183,8 @@ def test_pinned_rotation_is_kept_and_its_bone_leaves_the_drawing(fitted):
     out = C.resolve(fitted, pins={"left_elbow": pin}, rough_iterations=10)
     assert np.allclose(out.smplx["body_pose"].reshape(21, 3)[n], pin, atol=1e-6)
     assert out.extras["pinned"] == ["left_elbow"]
-    assert not C.pinned_bone_mask({"left_elbow": pin})[C.BONE_INDEX["left_wrist"]]
-    assert C.pinned_keypoints({"left_elbow": pin}) == ["left_wrist"]
+    assert not R.pinned_bone_mask({"left_elbow": pin})[R.BONE_INDEX["left_wrist"]]
+    assert R.pinned_keypoints({"left_elbow": pin}) == ["left_wrist"]
 
 
 def test_alternatives_are_distinct_readings_lowest_energy_first(fitted):
@@ -239,28 +240,28 @@ def _limb_error_deg(result, truth, joints):
 
 def test_swap_keypoints_relabels_only_the_limbs():
     kp = np.arange(54, dtype=float).reshape(18, 3)
-    arms = C.swap_keypoints(kp, "arms")
+    arms = R.swap_keypoints(kp, "arms")
     for n in KEYPOINT_NAMES:
         want = mirror_name(n) if n.split("_", 1)[-1] in ("elbow", "wrist") else n
         assert np.array_equal(arms[KEYPOINT_INDEX[n]], kp[KEYPOINT_INDEX[want]]), n
-    legs = C.swap_keypoints(kp, ["legs"])
+    legs = R.swap_keypoints(kp, ["legs"])
     assert np.array_equal(legs[KEYPOINT_INDEX["left_toe"]], kp[KEYPOINT_INDEX["right_toe"]])
     assert np.array_equal(legs[KEYPOINT_INDEX["left_hip"]], kp[KEYPOINT_INDEX["left_hip"]])
-    assert np.array_equal(C.swap_keypoints(C.swap_keypoints(kp, ("arms", "legs")),
+    assert np.array_equal(R.swap_keypoints(R.swap_keypoints(kp, ("arms", "legs")),
                                            ("legs", "arms")), kp)
     # both pairs and the torso's mirror make the whole mirrored labelling
-    both = C.swap_keypoints(kp, ("arms", "legs"))
+    both = R.swap_keypoints(kp, ("arms", "legs"))
     torso = [KEYPOINT_INDEX[n] for n in KEYPOINT_NAMES if n.split("_", 1)[-1] in
              ("shoulder", "hip")]
-    both[torso] = C.mirror_keypoints(kp)[torso]
-    assert np.array_equal(both, C.mirror_keypoints(kp))
+    both[torso] = R.mirror_keypoints(kp)[torso]
+    assert np.array_equal(both, R.mirror_keypoints(kp))
     # a touch's body part follows its limb; the shoulder joint is a torso keypoint
-    assert C.swapped_name("left_shoulder", "arms") == "left_shoulder"
-    assert C.swapped_name("left_shoulder", "arms", part=True) == "right_shoulder"
-    assert C.swapped_name("left_hip", "legs", part=True) == "right_hip"
-    assert C.swapped_name("left_wrist", "legs") == "left_wrist"
+    assert R.swapped_name("left_shoulder", "arms") == "left_shoulder"
+    assert R.swapped_name("left_shoulder", "arms", part=True) == "right_shoulder"
+    assert R.swapped_name("left_hip", "legs", part=True) == "right_hip"
+    assert R.swapped_name("left_wrist", "legs") == "left_wrist"
     with pytest.raises(InputError, match="arms"):
-        C.check_swap(["hands"])
+        R.check_swap(["hands"])
     with pytest.raises(InputError, match="arms"):
         pipeline.FitOptions(swap=("feet",)).check()
 
@@ -270,7 +271,7 @@ def test_swap_sides_fixes_arms_read_the_wrong_way_round():
     follows the labels, and one swap brings the arms to where the body really has them."""
     kp, truth = _walking_side_view()
     arm_bones = ("left_elbow", "left_wrist", "right_elbow", "right_wrist")
-    read = pipeline.pose_from_keypoints(C.swap_keypoints(kp, "arms"), (512, 600),
+    read = pipeline.pose_from_keypoints(R.swap_keypoints(kp, "arms"), (512, 600),
                                         pipeline.FitOptions(facing="toward"))
     wrong = _limb_error_deg(read, truth, arm_bones)
     fixed = C.swap_sides(read, "arms")
@@ -279,18 +280,19 @@ def test_swap_sides_fixes_arms_read_the_wrong_way_round():
     truly = pipeline.pose_from_keypoints(kp, (512, 600), pipeline.FitOptions(facing="toward"))
     direct = _limb_error_deg(truly, truth, arm_bones)
     assert right < direct + FEW_DEG and wrong > right + 20.0, (wrong, right, direct)
-    assert np.array_equal(fixed.keypoints, C.swap_keypoints(read.keypoints, "arms"))
+    assert np.array_equal(fixed.keypoints, R.swap_keypoints(read.keypoints, "arms"))
     assert fixed.extras["swapped"] == ["arms"]
-    assert C.facing_of(fixed.joints_3d)[0] == C.facing_of(read.joints_3d)[0]
+    assert R.facing_of(fixed.joints_3d)[0] == R.facing_of(read.joints_3d)[0]
     # the legs as they were read: within a few degrees
     legs = ("left_knee", "left_ankle", "right_knee", "right_ankle")
     assert abs(_limb_error_deg(fixed, truth, legs) - _limb_error_deg(read, truth, legs)) < FEW_DEG
     # pressed again it is the first labelling, and says so
     back = C.swap_sides(fixed, "arms")
     assert np.array_equal(back.keypoints, read.keypoints) and back.extras["swapped"] == []
-    # the option does the same as the button
-    opt = pipeline.pose_from_keypoints(C.swap_keypoints(kp, "arms"), (512, 600),
-                                       pipeline.FitOptions(facing="toward", swap=("arms",)))
+    # the option (the command line's --swap) does the same as the button
+    opt = C.fit_then_swap(lambda o, p: pipeline.pose_from_keypoints(
+        R.swap_keypoints(kp, "arms"), (512, 600), o, progress=p),
+        pipeline.FitOptions(facing="toward", swap=("arms",)))
     assert opt.extras["swapped"] == ["arms"]
     assert np.array_equal(opt.keypoints, fixed.keypoints)
     assert _limb_error_deg(opt, truth, arm_bones) < direct + FEW_DEG
@@ -328,8 +330,8 @@ def test_cli_depth_and_facing_are_recorded_and_reproduced(tmp_path):
     assert a["extras"]["depth"] == {"left_wrist": "away", "right_knee": "away"}
     assert a["extras"]["facing"]["value"] == "toward"
     j = np.array([a["joints_3d"][n] for n in SMPLX_JOINT_NAMES])
-    assert C.depth_of(j, "left_wrist") == "away" and C.depth_of(j, "right_knee") == "away"
-    assert C.facing_of(j)[0] == "toward"
+    assert R.depth_of(j, "left_wrist") == "away" and R.depth_of(j, "right_knee") == "away"
+    assert R.facing_of(j)[0] == "toward"
     # the result file as the joints file fits again the same way
     again = _cli(SKETCH, "--keypoints", tmp_path / "a" / "char1.json", "--out", tmp_path / "b")
     assert again.returncode == 0, again.stderr
@@ -343,7 +345,7 @@ def test_cli_depth_and_facing_are_recorded_and_reproduced(tmp_path):
     assert away.returncode == 0, away.stderr
     c = json.loads((tmp_path / "c" / "char1.json").read_text())
     assert c["extras"]["facing"]["value"] == "away"
-    assert C.facing_of(np.array([c["joints_3d"][n] for n in SMPLX_JOINT_NAMES]))[0] == "away"
+    assert R.facing_of(np.array([c["joints_3d"][n] for n in SMPLX_JOINT_NAMES]))[0] == "away"
 
 
 def test_cli_swap_reads_the_limbs_the_other_way_round(tmp_path):
@@ -358,7 +360,7 @@ def test_cli_swap_reads_the_limbs_the_other_way_round(tmp_path):
     assert a["extras"]["swapped"] == ["legs"]
     got = np.array([a["keypoints"][n][:2] if n in a["keypoints"] else [0, 0]
                     for n in KEYPOINT_NAMES])
-    want = C.swap_keypoints(kp, "legs")
+    want = R.swap_keypoints(kp, "legs")
     drawn = kp[:, 2] > 0
     assert np.allclose(got[drawn], want[drawn, :2], atol=1e-3)
     bad = _cli(SKETCH, "--keypoints", joints, "--out", tmp_path / "b", "--swap", "hands")
@@ -452,15 +454,15 @@ def test_flip_depth_operator_flips_one_bone_and_undoes(posed):
     j0 = _scene_joints(arm)
     _run(bpy.ops.sketch2pose.flip_depth, joint="left_wrist")
     j1 = _scene_joints(arm)
-    i = C.BONE_INDEX["left_wrist"]
-    assert np.sign(C.bone_depths(j0)[i]) != np.sign(C.bone_depths(j1)[i])
-    change = angle_change(C.screen_directions(j0), C.screen_directions(j1))
+    i = R.BONE_INDEX["left_wrist"]
+    assert np.sign(R.bone_depths(j0)[i]) != np.sign(R.bone_depths(j1)[i])
+    change = angle_change(R.screen_directions(j0), R.screen_directions(j1))
     others = drawn_bones(kp)
     others[i] = False
     assert change[i] < FEW_DEG and change[others].max() < FEW_DEG, change.round(1)
     assert others.sum() >= 10
     res = scene.result_from_prop(arm)
-    assert res.extras["depth"]["left_wrist"] == C.depth_of(j1, "left_wrist")
+    assert res.extras["depth"]["left_wrist"] == R.depth_of(j1, "left_wrist")
     # the shown pose is the stored result
     assert np.abs(j1 - res.joints_3d).max() < 1e-3
     assert bpy.context.scene.sketch2pose_correct.last_solve_s < 5.0
@@ -475,7 +477,7 @@ def test_exported_result_records_the_choices(posed, tmp_path):
     assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
         "FINISHED"}
     d = json.loads((tmp_path / "pose.json").read_text())
-    flipped = {"left_wrist": C.depth_of(_scene_joints(_arm()), "left_wrist")}  # the flip above
+    flipped = {"left_wrist": R.depth_of(_scene_joints(_arm()), "left_wrist")}  # the flip above
     assert d["extras"]["depth"] == flipped
     assert d["extras"]["facing"]["value"] in ("toward", "away")
     opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",
@@ -491,11 +493,11 @@ def test_flip_facing_operator(posed):
     j0 = _scene_joints(arm)
     _run(bpy.ops.sketch2pose.flip_facing)
     j1 = _scene_joints(arm)
-    assert C.facing_of(j0)[0] != C.facing_of(j1)[0]
+    assert R.facing_of(j0)[0] != R.facing_of(j1)[0]
     # the same drawing: the character's left is now where its right was drawn
     m = [SMPLX_INDEX[mirror_name(n)] for n in SMPLX_JOINT_NAMES]
-    d0 = C.screen_directions(j0[m])
-    d1 = C.screen_directions(j1)
+    d0 = R.screen_directions(j0[m])
+    d1 = R.screen_directions(j1)
     kp = char1_keypoints()
     assert np.median(angle_change(d0, d1)[drawn_bones(kp)]) < FEW_DEG
     _undo_restores(before)
@@ -511,7 +513,7 @@ def test_swap_sides_operator_relabels_the_arms_and_undoes(posed):
     _run(bpy.ops.sketch2pose.swap_sides, limbs="arms")
     res = scene.result_from_prop(_arm())
     assert res.extras["swapped"] == ["arms"]
-    assert np.allclose(res.keypoints, C.swap_keypoints(kp0, "arms"))
+    assert np.allclose(res.keypoints, R.swap_keypoints(kp0, "arms"))
     # each hand reaches across to the side the other one was drawn on (char1 is drawn from
     # the front with its arms out, so the swapped reading crosses them over the chest)
     j1 = _scene_joints(_arm())
@@ -549,7 +551,7 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     e = KEYPOINT_INDEX["left_elbow"]
     drawn = out.keypoints[i, :2] - out.keypoints[e, :2]
     want = np.degrees(np.arctan2(-drawn[1], drawn[0]))
-    assert angle_change(want, C.screen_directions(j)[C.BONE_INDEX["left_wrist"]]) < 8.0
+    assert angle_change(want, R.screen_directions(j)[R.BONE_INDEX["left_wrist"]]) < 8.0
     assert not correct.joints_edited(obj)       # the joints object moved with the new fit
     _undo_restores(before)
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from sketch2pose_addon.core import losses, pipeline
+from sketch2pose_addon.core import losses, options, pipeline
 from sketch2pose_addon.core.errors import Cancelled, InputError
 from sketch2pose_addon.core.foreshortening import (LOWER_MASK, UPPER_MASK, bone_screen_angles,
                                                    target_foreshortening, transform_angle)
@@ -403,11 +403,44 @@ def test_rough_fit_runs_the_iterations_the_mode_asks_for(known_pose, monkeypatch
     monkeypatch.setattr(pipeline, "rough_fit", counting)
     no_contacts = dict(use_contacts=False)
     pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(final_iterations=5, **no_contacts))
-    assert counts == [pipeline.QUALITY["fast"]["rough_iterations"]]
+    assert counts == [options.QUALITY["fast"]["rough_iterations"]]
     counts.clear()
     pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(mode="reprojection", **no_contacts))
-    assert counts == [pipeline.REPROJECTION_ITERATIONS]
+    assert counts == [options.REPROJECTION_ITERATIONS]
     counts.clear()
     pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(
         mode="reprojection", rough_iterations=20, final_iterations=10, **no_contacts))
     assert counts == [30]
+
+
+def test_fit_options_take_their_defaults_once():
+    """A field left out takes the quality preset's (or the warm start's) value when the options
+    are made; after that no field says "look elsewhere", and a copy keeps what was resolved."""
+    import dataclasses
+
+    from sketch2pose_addon.core.contacts import SURE
+    paper = options.FitOptions(quality="paper")
+    assert (paper.rough_iterations, paper.final_iterations, paper.eft, paper.foreshortening) == (
+        150, 60, True, "paper")
+    fast = options.FitOptions()
+    assert (fast.rough_iterations, fast.eft, fast.foreshortening, fast.contact_sure,
+            fast.keypoint_noise) == (90, False, "lifter", SURE, 0.0)
+    assert options.FitOptions(eft=False, quality="paper").eft is False
+    assert options.FitOptions(mode="reprojection").iterations() == (
+        options.REPROJECTION_ITERATIONS, 60)
+    assert options.FitOptions(warm_start={}).rough_iterations == options.WARM_ROUGH_ITERATIONS
+    again = dataclasses.replace(options.FitOptions(mode="reprojection"), lambda_f=3.0)
+    assert again.iterations() == (options.REPROJECTION_ITERATIONS, 60)
+    assert not hasattr(fast, "extras")
+    with pytest.raises(InputError, match="foreshortening"):
+        options.FitOptions(foreshortening="cubic").check()
+
+
+def test_worker_refuses_an_unknown_option():
+    """The panel's options reach the fit by name: a key that is no option is an error, not
+    dropped."""
+    from sketch2pose_addon import worker
+    assert worker.fit_options({"quality": "paper"}).eft is True
+    with pytest.raises(InputError, match="'colour'"):
+        worker.fit_options({"quality": "paper", "colour": "red"})
+

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+from build_tools import zip_checks
+
 ROOT = Path(__file__).resolve().parent.parent
 _spec = importlib.util.spec_from_file_location("build_script", ROOT / "build.py")
 build = importlib.util.module_from_spec(_spec)
@@ -37,7 +39,7 @@ def linux_zip():
 
 
 def test_zip_holds_what_pip_resolves_and_no_numpy(linux_zip):
-    checks = build.check_zip(linux_zip, TARGET)
+    checks = zip_checks.check_zip(linux_zip, TARGET, build.resolve(TARGET))
     assert checks["torch"] and checks["native_files"] > 50, checks
     with zipfile.ZipFile(linux_zip) as z:
         names = z.namelist()
@@ -112,7 +114,7 @@ def test_torch_advice_names_the_pinned_torch():
 
 
 def test_addon_imports_are_found_by_the_check():
-    mods = build.addon_imports()
+    mods = zip_checks.addon_imports()
     for name in ("torch", "cv2", "onnxruntime", "scipy.spatial", "trimesh.ray",
                  "embreex.rtcore_scene"):
         assert name in mods, mods

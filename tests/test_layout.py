@@ -15,7 +15,9 @@ sys.meta_path.insert(0, NoBlender())
 import sketch2pose_addon
 import sketch2pose_addon.cli
 from sketch2pose_addon.core import (pipeline, keypoints, image_io, contacts, self_contact,
-    rough_fit, foreshortening, losses, final_fit, body_model, prior, hands, preview, result)
+    rough_fit, foreshortening, losses, final_fit, body_model, prior, hands, preview, result,
+    options, readings, corrections, optimise, joints_file)
+import retarget.detect
 assert "bpy" not in sys.modules
 print("ok")
 """
@@ -26,6 +28,42 @@ def test_core_imports_without_bpy():
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def _core_imports() -> dict:
+    """core module -> the core modules it imports (at its top or inside a function)."""
+    import ast
+    core = ROOT / "sketch2pose_addon" / "core"
+    graph = {}
+    for path in core.glob("*.py"):
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                if node.module:
+                    names.add(node.module.split(".")[0])
+                else:
+                    names.update(a.name for a in node.names)
+        graph[path.stem] = {n for n in names if (core / f"{n}.py").exists()}
+    return graph
+
+
+def test_core_has_no_import_circle():
+    """The core's modules import in layers: no module reaches, through others, back to itself
+    (the pipeline below the artist's re-solves, the readings and the options below both)."""
+    graph = _core_imports()
+    assert "corrections" not in graph["pipeline"]
+    assert graph["readings"] <= {"errors", "joint_names", "prior"}
+
+    def reach(start):
+        seen, todo = set(), list(graph[start])
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo.extend(graph[m])
+        return seen
+    circles = sorted(m for m in graph if m in reach(m))
+    assert circles == [], f"modules importing themselves through others: {circles}"
 
 
 def test_bpy_only_in_the_blender_layer():

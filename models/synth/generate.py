@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -26,16 +25,13 @@ for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 import cv2
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[2]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
-from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, SKETCH_BONE_INDICES  # noqa: E402
-from sketch2pose_addon.core.keypoints import (NET_H, NET_W, find_figure_box,  # noqa: E402
+from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, SKETCH_BONE_INDICES
+from sketch2pose_addon.core.keypoints import (NET_H, NET_W, find_figure_box,
                                               letterbox_transform, to_network_input)
-from models.synth import body as B  # noqa: E402
-from models.synth import drawing as D  # noqa: E402
-from models.synth.poses import augment, clip_weights, load_poses, rodrigues  # noqa: E402
+from models.synth import body as B
+from models.synth import drawing as D
+from models.synth.poses import augment, clip_weights, load_poses, rodrigues
 
 MAX_CONTACTS = 24
 KP = {n: i for i, n in enumerate(KEYPOINT_NAMES)}

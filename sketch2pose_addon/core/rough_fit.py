@@ -19,9 +19,9 @@ import numpy as np
 import torch
 
 from . import lbs
-from .errors import Cancelled
 from .joint_names import KEYPOINT_SMPLX_INDICES
-from .losses import angle_prior, bone_vectors, reprojection_loss
+from .losses import angle_prior, reprojection_loss
+from .optimise import minimise
 
 N_BODY = 22                                  # pelvis .. right_wrist: all that the keypoints see
 
@@ -208,15 +208,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
         ep = prior.neg_log_prob(bp) if prior is not None else angle_prior(bp)
         return e2d + prior_weight * 1e-3 * ep, e2d
 
-    for it in range(iterations):
-        if cancel is not None and cancel.is_set():
-            raise Cancelled()
-        opt.zero_grad()
-        e, _ = energy()
-        e.sum().backward()
-        opt.step()
-        if progress is not None and it % 10 == 0:
-            progress("rough fit", it / iterations)
+    minimise(opt, lambda: energy()[0], iterations, "rough fit", progress, cancel)
 
     with torch.no_grad():
         e, e2d = energy()

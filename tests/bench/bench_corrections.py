@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT / "tests" / "bench"))
 from bench_fit import (IMAGE, bone_angle_error, draw_skeleton, load_poses, project,  # noqa: E402
                        random_view, rotation_to_axis_angle)
 from sketch2pose_addon.core import corrections as C  # noqa: E402
+from sketch2pose_addon.core import readings  # noqa: E402
 from sketch2pose_addon.core import pipeline  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,  # noqa: E402
                                                 SKETCH_BONES)
@@ -72,18 +73,18 @@ def main():
         gt = gt - gt[KEYPOINT_INDEX["pelvis"]]
         kp = project(draw_skeleton(gt, rng))
         res = pipeline.pose_from_keypoints(kp, IMAGE)
-        d0 = C.screen_directions(res.joints_3d)
-        z0 = C.bone_depths(res.joints_3d)
+        d0 = readings.screen_directions(res.joints_3d)
+        z0 = readings.bone_depths(res.joints_3d)
         for joint in C.LIMB_JOINTS:
-            i = C.BONE_INDEX[joint]
+            i = readings.BONE_INDEX[joint]
             if abs(z0[i]) < C.AMBIGUOUS_MIN:
                 continue
             t0, c0 = time.perf_counter(), time.process_time()
             out = C.flip_depth(res, joint)
             flips["wall"].append(time.perf_counter() - t0)
             flips["cpu"].append(time.process_time() - c0)
-            z1 = C.bone_depths(out.joints_3d)
-            change = angle_change(d0, C.screen_directions(out.joints_3d))
+            z1 = readings.bone_depths(out.joints_3d)
+            change = angle_change(d0, readings.screen_directions(out.joints_3d))
             flips["flipped"].append(np.sign(z1[i]) != np.sign(z0[i]))
             flips["own"].append(change[i])
             others = np.delete(change, i)
@@ -100,14 +101,14 @@ def main():
                        for a, b in SKETCH_BONES])
         gl = np.array([np.linalg.norm(gt[KEYPOINT_INDEX[b]] - gt[KEYPOINT_INDEX[a]])
                        for a, b in SKETCH_BONES])
-        wrong = {j: ("toward" if gz[C.BONE_INDEX[j]] > 0 else "away") for j in C.LIMB_JOINTS
-                 if abs(gz[C.BONE_INDEX[j]] / gl[C.BONE_INDEX[j]]) >= C.AMBIGUOUS_MIN
-                 and np.sign(z0[C.BONE_INDEX[j]]) != np.sign(gz[C.BONE_INDEX[j]])}
-        fit18 = C.keypoint_joints(res.joints_3d)
+        wrong = {j: ("toward" if gz[readings.BONE_INDEX[j]] > 0 else "away") for j in C.LIMB_JOINTS
+                 if abs(gz[readings.BONE_INDEX[j]] / gl[readings.BONE_INDEX[j]]) >= C.AMBIGUOUS_MIN
+                 and np.sign(z0[readings.BONE_INDEX[j]]) != np.sign(gz[readings.BONE_INDEX[j]])}
+        fit18 = readings.keypoint_joints(res.joints_3d)
         oracle["before"].append(bone_angle_error(fit18, gt))
         if wrong:
             fixed = pipeline.pose_from_keypoints(kp, IMAGE, pipeline.FitOptions(depth=wrong))
-            oracle["after"].append(bone_angle_error(C.keypoint_joints(fixed.joints_3d), gt))
+            oracle["after"].append(bone_angle_error(readings.keypoint_joints(fixed.joints_3d), gt))
         else:
             oracle["after"].append(oracle["before"][-1])
         oracle["limbs"].append(len(wrong))

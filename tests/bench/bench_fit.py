@@ -10,7 +10,7 @@ Variants of the 2D input: "exact" (orthographic projection of the 18 keypoints),
 paper's "drawn foreshortening is unreliable" case) and "noisy" (the exact joints placed as a
 detector does: ``detect_noise``, Gaussian 10 px per axis — median 11.8 px, 3 % of the figure —
 5 % gross outliers of 40-100 px, confidences that only partly flag them; fitted as the product
-fits the network's joints, ``keypoint_noise=DETECTION_NOISE``; "noisy-c1": every confidence 1). Each is fitted by the full method
+fits the network's joints (``FitOptions.keypoint_noise``, the same for given joints); "noisy-c1": every confidence 1). Each is fitted by the full method
 (Eq. 4) and by --mode reprojection (Eq. 1 only); reported: mean bone-direction angle error
 (degrees, 17 sketch bones, viewer frame) and PA-MPJPE (mm, the 18 keypoint joints, similarity
 Procrustes) against the ground-truth pose, and seconds per fit. Also times the "paper"
@@ -22,7 +22,6 @@ Needs models/work/cmu_smplx.npz (``models/prepare_mocap.py``; held-out split by 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -34,7 +33,6 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
 from sketch2pose_addon.core import pipeline  # noqa: E402
-from sketch2pose_addon.core.final_fit import DETECTION_NOISE  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,  # noqa: E402
                                                 SKETCH_BONES)
 from sketch2pose_addon.core.lbs import batch_rodrigues  # noqa: E402
@@ -213,8 +211,6 @@ def main():
             for m, opt in methods.items():
                 if m == "full-paper-f" and (not args.paper_f_every or i % args.paper_f_every):
                     continue
-                if v.startswith("noisy"):     # as the product treats the network's joints
-                    opt = dataclasses.replace(opt, keypoint_noise=DETECTION_NOISE)
                 t0, c0 = time.perf_counter(), time.process_time()
                 r = pipeline.pose_from_keypoints(case[v], IMAGE, opt)
                 dt = time.perf_counter() - t0

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "bench"))
 
 import bench_end_to_end as be  # noqa: E402
-from sketch2pose_addon.core import corrections as C  # noqa: E402
+from sketch2pose_addon.core import readings as R  # noqa: E402
 from sketch2pose_addon.core import pipeline  # noqa: E402
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
 from sketch2pose_addon.core.joint_names import KEYPOINT_INDEX  # noqa: E402
@@ -41,7 +41,7 @@ def swapped_pairs(det_kp: np.ndarray, true_kp: np.ndarray) -> list:
     drawn = true_kp[:, 2] > 0
     size = float(np.ptp(true_kp[drawn, :2], axis=0).max())
     out = []
-    for limbs, joints in C.SWAP_JOINTS.items():
+    for limbs, joints in R.SWAP_JOINTS.items():
         own = other = 0.0
         for j in joints:
             a, b = KEYPOINT_INDEX["left_" + j], KEYPOINT_INDEX["right_" + j]

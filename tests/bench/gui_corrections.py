@@ -121,7 +121,7 @@ class Check:
             return None
 
     def _step(self):
-        from sketch2pose_addon.core import corrections as C
+        from sketch2pose_addon.core import readings as R
         win, area, region = view3d()
         if self.state == "settle":
             if time.perf_counter() - self.t0 < 12:
@@ -235,10 +235,10 @@ class Check:
                                                  job.arrived)]
                 report["max_gap_while_core_runs_ms"] = round(max(w) * 1000, 1) if w else None
             self.after = pose_state()
-            i = C.BONE_INDEX["left_wrist"]
-            z0, z1 = C.bone_depths(self.before[0])[i], C.bone_depths(self.after[0])[i]
-            change = np.abs((C.screen_directions(self.after[0])
-                             - C.screen_directions(self.before[0]) + 180) % 360 - 180)
+            i = R.BONE_INDEX["left_wrist"]
+            z0, z1 = R.bone_depths(self.before[0])[i], R.bone_depths(self.after[0])[i]
+            change = np.abs((R.screen_directions(self.after[0])
+                             - R.screen_directions(self.before[0]) + 180) % 360 - 180)
             report["forearm_depth"] = [round(float(z0), 3), round(float(z1), 3)]
             report["forearm_screen_change_deg"] = round(float(change[i]), 2)
             report["message"] = bpy.context.window_manager.sketch2pose_job.message
