@@ -436,11 +436,11 @@ def test_fit_options_take_their_defaults_once():
         options.FitOptions(foreshortening="cubic").check()
 
 
-def test_worker_refuses_an_unknown_option():
+def test_the_worker_calls_refuse_an_unknown_option():
     """The panel's options reach the fit by name: a key that is no option is an error, not
     dropped."""
-    from sketch2pose_addon import worker
-    assert worker.fit_options({"quality": "paper"}).eft is True
+    from sketch2pose_addon import calls
+    assert calls.fit_options({"quality": "paper"}).eft is True
     with pytest.raises(InputError, match="'colour'"):
-        worker.fit_options({"quality": "paper", "colour": "red"})
+        calls.fit_options({"quality": "paper", "colour": "red"})
 

@@ -217,7 +217,7 @@ def preview_image(result, body=None, image: np.ndarray | None = None,
     """
     cv2 = _cv2()
     if body is None:
-        from .pipeline import get_body
+        from .body_model import get_body
         body = get_body()
     cam = result.extras.get("camera", {})
     s = float(cam.get("metres_per_pixel", 1.0))
