@@ -12,8 +12,9 @@ from sketch2pose_addon.core.contacts import (SKETCH_BONES, assign_vertices, bone
 from sketch2pose_addon.core.joint_names import (KEYPOINT_INDEX, KEYPOINT_SMPLX_INDICES,
                                                 SMPLX_INDEX, SMPLX_JOINT_NAMES)
 from sketch2pose_addon.core.rough_fit import RoughFit
-from sketch2pose_addon.core.self_contact import (INSIDE_OFFSET, SelfContactLoss, body_parts,
-                                                 inside_mask, vertex_normals)
+from sketch2pose_addon.core.contact_search import (INSIDE_OFFSET, body_parts, inside_mask,
+                                                   vertex_normals)
+from sketch2pose_addon.core.self_contact import SelfContactLoss
 
 torch.set_num_threads(1)
 
@@ -353,7 +354,7 @@ def test_kept_partners_equal_the_full_search(body):
     candidates, nearest partners, terms and gradient of the search over every far vertex
     within the radius, which match a brute-force search; the incidence-table normals are the
     mesh's vertex normals."""
-    from sketch2pose_addon.core.self_contact import CANDIDATE_RADIUS, normals_at
+    from sketch2pose_addon.core.contact_search import CANDIDATE_RADIUS, normals_at
     with torch.no_grad():
         v, _ = body.contact_forward(torch.zeros(1, 3), body_pose(HAND_IN_TORSO))
     kept = SelfContactLoss.for_body(body, inside="rays")

@@ -42,7 +42,7 @@ Choices (documented, all keyword arguments of ``build_contact_terms``):
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -50,8 +50,10 @@ import torch
 
 from .joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES,
                           SKETCH_BONES, SMPLX_JOINT_NAMES, SMPLX_PARENTS)
+from .contact_terms import PAPER_FRAME_PX, ContactTerms
 from .result import ContactRegion
-from .self_contact import SelfContactLoss, body_parts
+from .contact_search import body_parts
+from .self_contact import SelfContactLoss
 
 # The contact map's threshold: the paper's 0.5. Measured end to end on the validation clips'
 # drawings (tests/bench/bench_end_to_end.py, models/README.md) against 0.55 and 0.6: true hand
@@ -68,13 +70,7 @@ THRESHOLD = 0.5
 # 0.7 is the lowest that keeps the free hands the contact terms close under 2 % of the 239.
 # 0 closes every found region.
 SURE = 0.7
-PAPER_FRAME_PX = 224.0          # the paper's EFT/SPIN input resolution
-LAMBDA_3D = 0.06
-LAMBDA_2D = 1e-3
-LAMBDA_CLOSE = 20.0             # the regions' gaps, squared (metres): a 10 cm gap costs 0.2
 MIN_REGION_PX = 4               # components smaller than this are noise
-PART_NAMES = SMPLX_JOINT_NAMES[:22]   # body parts = the SMPL-X joint carrying the skin
-#                                       (``self_contact.body_parts``: a wrist has its hand)
 
 
 # ----------------------------------------------------------------------------- bone ownership
@@ -281,124 +277,6 @@ def _projects_into(hull: np.ndarray, margin: float, px: np.ndarray, shape) -> np
     return out
 
 
-# ----------------------------------------------------------------------------- the terms
-
-@dataclass
-class ContactTerms:
-    """Contact terms of Eq. 4 for one sketch. ``loss_3d`` and ``loss_2d`` are unweighted
-    (E_cont3D, E_cont2D); ``loss`` applies the paper's lambda_3D = 0.06, lambda_2D = 1e-3."""
-    regions: list = field(default_factory=list)          # result.ContactRegion (kept ones)
-    segments: list = field(default_factory=list)         # per region: list[BoneSegment]
-    vertex_sets: list = field(default_factory=list)      # per region: contact-mesh indices
-    dropped: list = field(default_factory=list)          # (ContactRegion, reason)
-    suggested: list = field(default_factory=list)        # ContactRegion: peak under ``sure``
-    rough_gaps: list = field(default_factory=list)       # per kept region: rough-fit gap (m)
-    hand_sets: list = field(default_factory=list)        # (hand vertices, region off its arm)
-    image_size: tuple = (0, 0)                            # (W, H)
-    contact_vertices: torch.Tensor | None = None          # (Vc,) full-mesh indices
-    self_contact: SelfContactLoss | None = None
-    pairs_2d: list = field(default_factory=list)         # (bone1, t1, bone2, t2, target (2,))
-    lambda_3d: float = LAMBDA_3D
-    lambda_2d: float = LAMBDA_2D
-    lambda_close: float = LAMBDA_CLOSE
-    part_of: np.ndarray | None = None                     # (Vc,) SMPL-X joint owning each vertex
-
-    @property
-    def empty(self) -> bool:
-        return not self.regions
-
-    @property
-    def frame_scale(self) -> float:
-        """Pixels of the original image -> pixels of the paper's 224-px frame."""
-        return PAPER_FRAME_PX / max(max(self.image_size), 1)
-
-    def contact_mesh_vertices(self, vertices: torch.Tensor) -> torch.Tensor:
-        """(B, V, 3) full mesh (or (B, Vc, 3) contact mesh already) -> (B, Vc, 3)."""
-        if vertices.dim() == 2:
-            vertices = vertices[None]
-        if self.contact_vertices is not None and vertices.shape[1] != len(self.contact_vertices):
-            vertices = vertices[:, self.contact_vertices]
-        return vertices
-
-    def loss_3d_terms(self, vertices: torch.Tensor) -> dict:
-        if self.empty or self.self_contact is None:
-            z = vertices.sum() * 0.0
-            return {"contact_set": z, "pull": z, "push": z, "align": z, "total": z}
-        return self.self_contact.loss(self.contact_mesh_vertices(vertices))
-
-    def loss_3d(self, vertices: torch.Tensor) -> torch.Tensor:
-        """E_cont3D (Appendix A) of the posed mesh, summed over the batch."""
-        return self.loss_3d_terms(vertices)["total"]
-
-    def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
-        """L_C~ per batch element (B,) of posed meshes (B, V, 3), no gradient: how far the
-        regions are from touching; lets a caller pick among candidate poses."""
-        if self.empty or self.self_contact is None:
-            return torch.zeros(vertices.shape[0] if vertices.dim() == 3 else 1)
-        return self.self_contact.region_scores(self.contact_mesh_vertices(vertices))
-
-    def loss_2d(self, joints_viewer: torch.Tensor, to_pixels) -> torch.Tensor:
-        """E_cont2D: sum over point pairs of |c - c^|^2, 224-px frame units.
-
-        joints_viewer (B, 55, 3); to_pixels: callable viewer points (..., 3) -> original-image
-        pixels (..., 2) (``RoughFit.to_pixels``), or (scale, (cx, cy)) meaning metres per pixel
-        and the pixel of the viewer origin.
-        """
-        if joints_viewer.dim() == 2:
-            joints_viewer = joints_viewer[None]
-        if self.empty or not self.pairs_2d:
-            return joints_viewer.sum() * 0.0
-        kj = list(KEYPOINT_SMPLX_INDICES)
-        if callable(to_pixels):
-            px = to_pixels(joints_viewer[:, kj])
-        else:
-            s, (cx, cy) = to_pixels
-            j = joints_viewer[:, kj]
-            px = torch.stack([cx + j[..., 0] / s, cy - j[..., 1] / s], -1)
-        px = px * self.frame_scale
-        a, b, t, target = self._pairs_2d_tensors()
-        p = torch.lerp(px[:, a], px[:, b], t.to(px.dtype))            # (B, 2, P, 2): both ends
-        c = p[:, 1] - p[:, 0]
-        return ((c - target.to(c.dtype)) ** 2).sum()
-
-    def _pairs_2d_tensors(self):
-        """``pairs_2d`` as index / weight tensors (rebuilt when the list changes): keypoint
-        indices a, b (2, P) of each pair's two bones, their parameters t (2, P, 1) and the drawn
-        vectors (P, 2)."""
-        key = (id(self.pairs_2d), len(self.pairs_2d))
-        if getattr(self, "_pairs_2d_key", None) != key:
-            ends = [[SKETCH_BONE_INDICES[q[k]] for q in self.pairs_2d] for k in (0, 2)]
-            self._pairs_2d_cache = (
-                torch.tensor([[e[0] for e in side] for side in ends]),
-                torch.tensor([[e[1] for e in side] for side in ends]),
-                torch.tensor([[float(q[k]) for q in self.pairs_2d] for k in (1, 3)])[..., None],
-                torch.stack([q[4] for q in self.pairs_2d]))
-            self._pairs_2d_key = key
-        return self._pairs_2d_cache
-
-    def loss(self, vertices, joints_viewer, to_pixels) -> torch.Tensor:
-        """lambda_3D E_cont3D + lambda_2D E_cont2D (the paper's E_contacts) + lambda_close
-        times the regions' squared gaps (``SelfContactLoss.closing``)."""
-        t3 = self.loss_3d_terms(vertices)
-        e = self.lambda_3d * t3["total"] + self.lambda_2d * self.loss_2d(joints_viewer, to_pixels)
-        if self.lambda_close > 0 and "closing" in t3:
-            e = e + self.lambda_close * t3["closing"]
-        return e
-
-    def measure(self, vertices: torch.Tensor) -> list:
-        """Fill in each kept region's two touching body parts and final 3D gap from the posed
-        mesh (1, V, 3) or (1, Vc, 3); returns the regions."""
-        if self.empty or self.self_contact is None:
-            return self.regions
-        v = self.contact_mesh_vertices(vertices)[0]
-        for region, (gap, i, j) in zip(self.regions, self.self_contact.region_gaps(v)):
-            region.gap_m = gap
-            if self.part_of is not None:
-                region.regions = [PART_NAMES[int(self.part_of[i])],
-                                  PART_NAMES[int(self.part_of[j])]]
-        return self.regions
-
-
 def _np(x):
     if isinstance(x, torch.Tensor):
         return x.detach().cpu().numpy()
@@ -480,82 +358,112 @@ def build_contact_terms(contact_heatmap, keypoints_px, body, rough, *,
         return terms
     extent = kp[drawn, :2].max(0) - kp[drawn, :2].min(0)
     margin = margin_frac * float(max(extent.max(), 1.0))
-
-    cv_idx = _np(body.contact_vertices).astype(np.int64)
-    mask = np.asarray(_np(body.contact_mask), dtype=bool)
-    far = np.asarray(_np(body.contact_geodesic_far), dtype=bool)
-    joints = _np(rough.joints_viewer).astype(np.float64).reshape(-1, 3)
-    if rough.vertices is None:
-        raise ValueError("the rough fit has no vertices; contacts need the posed mesh")
-    verts = _np(rough.vertices).astype(np.float64)[cv_idx]
-    weights = _np(body.lbs_weights)[cv_idx]
-    bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
-    owner = weights.argmax(1)                       # the joint carrying each vertex's skin
-    ends = limb_ends(owner, bone_of, t_of)
-    px = rough.to_pixels(verts)                     # where the rough fit's surface is drawn
-    kj = np.asarray(KEYPOINT_SMPLX_INDICES)
-    bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
-                         for a, b in SKETCH_BONE_INDICES])
-
+    skin = SkinOnBones.of(body, rough)
     for hull in hulls:
-        segs = hull_bone_segments(hull, kp, hm, margin)
-        region = ContactRegion(bones=[KEYPOINT_NAMES[SKETCH_BONE_INDICES[s.bone][1]]
-                                      for s in segs], points=hull.astype(np.float64),
-                               confidence=region_peak(hm, hull))
-        if not segs:
-            terms.dropped.append((region, "touches no drawn bone"))
-            continue
-        sel = np.zeros(len(cv_idx), bool)
-        for s in segs:
-            pad = end_pad_m / max(bone_len[s.bone], 1e-6)
-            lo = s.t0 - pad
-            hi = np.inf if (s.t1 >= 1.0 and s.bone in TERMINAL_BONES) else s.t1 + pad
-            if s.bone in END_REACH and s.t_peak > 1.0:
-                lo = 1.0            # drawn touching with the hand: the hand, not the forearm
-            sel |= (bone_of == s.bone) & (t_of >= lo) & (t_of <= hi)
-        sel &= mask & _projects_into(hull, margin, px, hm.shape)
-        idx = np.flatnonzero(sel)
-        other = bone_of[idx][:, None] != bone_of[idx][None, :]
-        pair_ok = far[np.ix_(idx, idx)] & other if len(idx) >= 2 else np.zeros((0, 0), bool)
-        if not pair_ok.any():
-            terms.dropped.append((region, "no geodesically far vertex pair on two bones "
-                                          "(one body part)"))
-            continue
-        pair_ok &= ends[idx][:, None] | ends[idx][None, :]
-        if not pair_ok.any():
-            terms.dropped.append((region, "no hand, forearm end, shin or foot in it"))
-            continue
-        if region.confidence < sure:
-            terms.suggested.append(region)
-            continue
-        for s in segs:               # a hand drawn touching: its vertices, the rest off its arm
-            if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand
-                hand = idx[np.isin(owner[idx], HAND_JOINTS[s.bone])]
-                others = idx[~np.isin(bone_of[idx], ARM_BONES[s.bone])]
-                if len(hand) and len(others):
-                    terms.hand_sets.append((hand, others))
-        terms.regions.append(region)
-        terms.segments.append(segs)
-        terms.vertex_sets.append(idx)
-        fs = PAPER_FRAME_PX / max(hm.shape)
-        for s1, s2 in itertools.combinations(segs, 2):
-            p = []
-            for s in (s1, s2):
-                a, b = SKETCH_BONE_INDICES[s.bone]
-                p.append(kp[a, :2] + s.t_peak * (kp[b, :2] - kp[a, :2]))
-            terms.pairs_2d.append((s1.bone, s1.t_peak, s2.bone, s2.t_peak,
-                                   torch.tensor((p[1] - p[0]) * fs, dtype=torch.float32)))
+        _add_region(terms, hull, kp, hm, margin, skin, end_pad_m, sure)
     for hand, part in touches:
-        _add_touch(terms, hand, part, owner, mask, verts, rough)
+        _add_touch(terms, hand, part, skin.owner, skin.mask, skin.verts, rough)
     if terms.regions:
-        terms.contact_vertices = torch.as_tensor(cv_idx)
-        terms.part_of = body_parts(weights)
-        terms.self_contact = SelfContactLoss(_np(body.contact_faces), far, mask,
-                                             terms.vertex_sets, parts=terms.part_of,
-                                             refresh_every=refresh_every, inside=inside,
-                                             general=general,
-                                             region_labels=[bone_of] * len(terms.vertex_sets),
-                                             hand_sets=terms.hand_sets, ends=ends)
+        terms.contact_vertices = torch.as_tensor(skin.cv_idx)
+        terms.part_of = body_parts(skin.weights)
+        terms.self_contact = SelfContactLoss(
+            _np(body.contact_faces), skin.far, skin.mask, terms.vertex_sets, parts=terms.part_of,
+            refresh_every=refresh_every, inside=inside, general=general,
+            region_labels=[skin.bone_of] * len(terms.vertex_sets), hand_sets=terms.hand_sets,
+            ends=skin.ends)
         terms.rough_gaps = [g for g, _, _ in terms.self_contact.region_gaps(
-            torch.as_tensor(verts, dtype=torch.float32))]
+            torch.as_tensor(skin.verts, dtype=torch.float32))]
     return terms
+
+
+@dataclass
+class SkinOnBones:
+    """The rough fit's contact mesh and, per vertex, the sketch bone it lies along and where."""
+    cv_idx: np.ndarray            # (Vc,) full-mesh index of each contact-mesh vertex
+    mask: np.ndarray              # (Vc,) bool: allowed in the contact terms
+    far: np.ndarray               # (Vc, Vc) bool: geodesically far
+    verts: np.ndarray             # (Vc, 3) posed, viewer frame
+    weights: np.ndarray           # (Vc, 55) skinning weights
+    bone_of: np.ndarray           # (Vc,) sketch bone (``assign_vertices``)
+    t_of: np.ndarray              # (Vc,) place along it (0 parent joint, 1 child joint)
+    owner: np.ndarray             # (Vc,) the joint carrying each vertex's skin
+    ends: np.ndarray              # (Vc,) bool: on a limb's end (``limb_ends``)
+    px: np.ndarray                # (Vc, 2) where the rough fit's surface is drawn
+    bone_len: np.ndarray          # (17,) the rough fit's 3D sketch-bone lengths
+
+    @classmethod
+    def of(cls, body, rough) -> "SkinOnBones":
+        cv_idx = _np(body.contact_vertices).astype(np.int64)
+        joints = _np(rough.joints_viewer).astype(np.float64).reshape(-1, 3)
+        if rough.vertices is None:
+            raise ValueError("the rough fit has no vertices; contacts need the posed mesh")
+        verts = _np(rough.vertices).astype(np.float64)[cv_idx]
+        weights = _np(body.lbs_weights)[cv_idx]
+        bone_of, t_of = assign_vertices(verts, weights, joints, _np(body.parents))
+        owner = weights.argmax(1)
+        kj = np.asarray(KEYPOINT_SMPLX_INDICES)
+        bone_len = np.array([np.linalg.norm(joints[kj[b]] - joints[kj[a]])
+                             for a, b in SKETCH_BONE_INDICES])
+        return cls(cv_idx, np.asarray(_np(body.contact_mask), dtype=bool),
+                   np.asarray(_np(body.contact_geodesic_far), dtype=bool), verts, weights,
+                   bone_of, t_of, owner, limb_ends(owner, bone_of, t_of),
+                   rough.to_pixels(verts), bone_len)
+
+
+def _region_vertices(segs, hull, margin, shape, skin: SkinOnBones, end_pad_m) -> np.ndarray:
+    """The contact-mesh vertices of a drawn region: along its bone segments (padded by
+    ``end_pad_m``; a hand drawn touching: the hand, not the forearm) and drawn inside it."""
+    sel = np.zeros(len(skin.cv_idx), bool)
+    for s in segs:
+        pad = end_pad_m / max(skin.bone_len[s.bone], 1e-6)
+        lo = s.t0 - pad
+        hi = np.inf if (s.t1 >= 1.0 and s.bone in TERMINAL_BONES) else s.t1 + pad
+        if s.bone in END_REACH and s.t_peak > 1.0:
+            lo = 1.0            # drawn touching with the hand: the hand, not the forearm
+        sel |= (skin.bone_of == s.bone) & (skin.t_of >= lo) & (skin.t_of <= hi)
+    sel &= skin.mask & _projects_into(hull, margin, skin.px, shape)
+    return np.flatnonzero(sel)
+
+
+def _add_region(terms: ContactTerms, hull, kp, hm, margin, skin: SkinOnBones, end_pad_m,
+                sure) -> None:
+    """One region the heatmap found: kept (with its vertices, the hands drawn touching in it
+    and its 2D pairs), suggested (peak under ``sure``) or dropped (with the reason)."""
+    segs = hull_bone_segments(hull, kp, hm, margin)
+    region = ContactRegion(bones=[KEYPOINT_NAMES[SKETCH_BONE_INDICES[s.bone][1]]
+                                  for s in segs], points=hull.astype(np.float64),
+                           confidence=region_peak(hm, hull))
+    if not segs:
+        terms.dropped.append((region, "touches no drawn bone"))
+        return
+    idx = _region_vertices(segs, hull, margin, hm.shape, skin, end_pad_m)
+    other = skin.bone_of[idx][:, None] != skin.bone_of[idx][None, :]
+    pair_ok = skin.far[np.ix_(idx, idx)] & other if len(idx) >= 2 else np.zeros((0, 0), bool)
+    if not pair_ok.any():
+        terms.dropped.append((region, "no geodesically far vertex pair on two bones "
+                                      "(one body part)"))
+        return
+    pair_ok &= skin.ends[idx][:, None] | skin.ends[idx][None, :]
+    if not pair_ok.any():
+        terms.dropped.append((region, "no hand, forearm end, shin or foot in it"))
+        return
+    if region.confidence < sure:
+        terms.suggested.append(region)
+        return
+    for s in segs:               # a hand drawn touching: its vertices, the rest off its arm
+        if s.bone in END_REACH and s.t1 >= 1.0:          # the region reaches the hand
+            hand = idx[np.isin(skin.owner[idx], HAND_JOINTS[s.bone])]
+            others = idx[~np.isin(skin.bone_of[idx], ARM_BONES[s.bone])]
+            if len(hand) and len(others):
+                terms.hand_sets.append((hand, others))
+    terms.regions.append(region)
+    terms.segments.append(segs)
+    terms.vertex_sets.append(idx)
+    fs = PAPER_FRAME_PX / max(hm.shape)
+    for s1, s2 in itertools.combinations(segs, 2):
+        p = []
+        for s in (s1, s2):
+            a, b = SKETCH_BONE_INDICES[s.bone]
+            p.append(kp[a, :2] + s.t_peak * (kp[b, :2] - kp[a, :2]))
+        terms.pairs_2d.append((s1.bone, s1.t_peak, s2.bone, s2.t_peak,
+                               torch.tensor((p[1] - p[0]) * fs, dtype=torch.float32)))

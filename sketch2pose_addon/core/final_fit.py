@@ -17,7 +17,7 @@ from .foreshortening import (HEAD_BONES, TORSO_BONES, shown_foreshortening,
 from .losses import (angle_prior, bone_vectors, depth_angle_loss, foreshortening_loss,
                      parallel_loss, parallel_weights, regularity_loss, regularity_targets,
                      drawn_bones, BONE_CHILDREN, BONE_PARENTS)
-from .contacts import LAMBDA_3D
+from .contact_terms import LAMBDA_3D
 from .joint_names import KEYPOINT_SMPLX_INDICES
 from .lbs import batch_rodrigues, forward_kinematics
 from .optimise import minimise

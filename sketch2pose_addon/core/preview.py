@@ -162,8 +162,8 @@ def draw_contact_mark(panel, a_px, b_px, radius=5):
 
 def part_labels(weights) -> np.ndarray:
     """Body part (index into the 22 SMPL-X body joints) of each vertex, as the contact terms
-    label them (``self_contact.body_parts``)."""
-    from .self_contact import body_parts
+    label them (``contact_search.body_parts``)."""
+    from .contact_search import body_parts
     return body_parts(weights)
 
 

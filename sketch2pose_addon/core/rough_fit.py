@@ -175,21 +175,7 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
         go = torch.tensor(np.stack([yaw_rotation(a) for a in yaws]), dtype=torch.float32)
         pose_model = DirectPose(go, torch.zeros(B, 63))
 
-    # camera: log scale and the 2D translation (metres, viewer frame) placing the pelvis
-    with torch.no_grad():
-        go0, bp0 = pose_model()
-        j0 = body_joints(body, go0, bp0)[:, list(KEYPOINT_SMPLX_INDICES)]
-    anchor = valid.copy()
-    cam_xy = np.zeros((B, 2))
-    for b in range(B):
-        model_c = j0[b, anchor, :2].mean(0).numpy()
-        drawn_c = kp[anchor, :2].mean(0)
-        drawn_v = np.array([(drawn_c[0] - center[0]) * s0, (center[1] - drawn_c[1]) * s0])
-        cam_xy[b] = drawn_v - model_c
-    if camera is not None:
-        s0, cam_xy[:] = float(camera[0]), np.asarray(camera[1], float)[:2]
-    log_s = torch.nn.Parameter(torch.full((B,), math.log(s0)))
-    txy = torch.nn.Parameter(torch.tensor(cam_xy, dtype=torch.float32))
+    log_s, txy = start_camera(body, pose_model, kp, valid, center, s0, B, camera)
     cx, cy = center
 
     params = [{"params": list(pose_model.parameters()),
@@ -221,6 +207,26 @@ def rough_fit(keypoints, body, image_size=None, lifter=None, prior=None, iterati
     return finish_rough_fit(body, go.detach(), bp.detach(), s, center, t, float(e[best]),
                             pose_model, compute_vertices,
                             extras={"e2d": float(e2d[best]), "lifter_pose": lifter_pose})
+
+
+def start_camera(body, pose_model, kp, valid, center, s0: float, B: int, camera=None):
+    """The camera the rough fit starts from, per start: log scale (B,) and the 2D translation
+    (B, 2) (metres, viewer frame) that put the posed figure's drawn joints' centre on the
+    drawing's, at ``s0`` metres per pixel; ``camera`` (metres per pixel, (tx, ty)): that one."""
+    with torch.no_grad():
+        go0, bp0 = pose_model()
+        j0 = body_joints(body, go0, bp0)[:, list(KEYPOINT_SMPLX_INDICES)]
+    anchor = valid.copy()
+    cam_xy = np.zeros((B, 2))
+    for b in range(B):
+        model_c = j0[b, anchor, :2].mean(0).numpy()
+        drawn_c = kp[anchor, :2].mean(0)
+        drawn_v = np.array([(drawn_c[0] - center[0]) * s0, (center[1] - drawn_c[1]) * s0])
+        cam_xy[b] = drawn_v - model_c
+    if camera is not None:
+        s0, cam_xy[:] = float(camera[0]), np.asarray(camera[1], float)[:2]
+    return (torch.nn.Parameter(torch.full((B,), math.log(s0))),
+            torch.nn.Parameter(torch.tensor(cam_xy, dtype=torch.float32)))
 
 
 def smplx_params(global_orient, body_pose, transl) -> dict:

@@ -39,17 +39,20 @@ Deviations, for speed (the paper spends 90 % of 90 s on a GPU in winding numbers
 - Müller's filtering of the template's own self-intersections is not needed: the free body's
   rest, arms-down and sitting poses have no inside vertex.
 
+By job: ``contact_search.FarPairSearch`` finds the candidate pairs and tests inside;
+``ContactRegions`` holds the predicted regions and the hands drawn touching and measures their
+gaps; ``SelfContactLoss`` is the terms over both, refreshed every few iterations.
 ``HandPushOut`` is L_P alone between the forearms / hands and the rest of the body: the fit
 runs it where no contact is closed and a hand would otherwise end inside the body
-(``pipeline.pose_from_keypoints``).
+(``pipeline.fit_and_push_out``).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
+
+from .contact_search import (CANDIDATE_RADIUS, MAX_PARTNERS, FarPairSearch, body_parts,
+                             normals_at)
 
 T_EUCL = 0.02           # m, Euclidean contact threshold
 T_GEO = 0.30            # m, geodesic threshold (baked into the body asset's far mask)
@@ -58,158 +61,7 @@ ALPHA1 = 0.005
 ALPHA2 = 0.005
 BETA1 = 1.0
 BETA2 = 0.04
-INSIDE_OFFSET = 1e-3    # m, outward offset of a vertex before the inside test
-CANDIDATE_RADIUS = 0.06  # m
 CLOSE_K = 8             # vertices whose distances make a region's gap (``closing``)
-MAX_PARTNERS = 16       # nearest far vertices kept per candidate between refreshes
-
-
-# ----------------------------------------------------------------------------- geometry helpers
-
-def unpack_far(packed, n: int | None = None) -> np.ndarray:
-    """The geodesic-far bit matrix (``np.packbits`` rows) as a (Vc, Vc) bool array."""
-    packed = np.asarray(packed)
-    if packed.dtype == bool:
-        return packed
-    n = packed.shape[0] if n is None else n
-    return np.unpackbits(packed, axis=1, count=n).astype(bool)
-
-
-def vertex_normals(vertices: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """Area-weighted unit vertex normals (B, V, 3) of a posed mesh, differentiable."""
-    tri = vertices[:, faces]                                         # (B, F, 3, 3)
-    fn = torch.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0], dim=-1)
-    vn = torch.zeros_like(vertices)
-    for k in range(3):
-        vn = vn.index_add(1, faces[:, k], fn)
-    return torch.nn.functional.normalize(vn, dim=-1, eps=1e-12)
-
-
-def winding_numbers(points: torch.Tensor, triangles: torch.Tensor, chunk: int = 128) -> torch.Tensor:
-    """Generalized winding numbers (Jacobson et al. 2013), brute force: points (N, 3),
-    triangles (F, 3, 3) -> (N,). ~1 µs per point-triangle pair on one core."""
-    out = []
-    with torch.no_grad():
-        for s in range(0, points.shape[0], chunk):
-            p = points[s:s + chunk, None, None, :]                   # (n, 1, 1, 3)
-            d = triangles[None] - p                                  # (n, F, 3, 3)
-            a, b, c = d[:, :, 0], d[:, :, 1], d[:, :, 2]
-            la, lb, lc = a.norm(dim=-1), b.norm(dim=-1), c.norm(dim=-1)
-            det = (a * torch.cross(b, c, dim=-1)).sum(-1)
-            den = (la * lb * lc + (a * b).sum(-1) * lc + (b * c).sum(-1) * la
-                   + (c * a).sum(-1) * lb)
-            out.append(torch.atan2(det, den).sum(-1) / (2 * math.pi))
-    return torch.cat(out) if out else points.new_zeros(0)
-
-
-def _embree_available() -> bool:
-    try:
-        import trimesh.ray
-        return bool(getattr(trimesh.ray, "has_embree", False))
-    except Exception:                                               # pragma: no cover
-        return False
-
-
-def inside_mask(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
-                method: str = "rays", partner: np.ndarray | None = None,
-                normals: np.ndarray | None = None) -> np.ndarray:
-    """Which ``points`` (N, 3) lie inside the closed mesh (vertices, faces).
-
-    method: "winding" (brute-force generalized winding number > 0.5, exact reference),
-    "rays" (ray parity with Embree via trimesh; without embreex falls back to "normal", or to
-    "winding" when no partners are given),
-    "normal" (behind the outward normal of ``partner`` vertex, the nearest far vertex of each
-    point: cheapest, approximate; needs ``partner`` and ``normals``).
-    """
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    if len(points) == 0:
-        return np.zeros(0, bool)
-    if method == "rays" and not _embree_available():
-        # without embreex trimesh's own ray caster needs rtree and is slow; brute-force
-        # winding numbers cost seconds: fall back to the normal sign when it can be had
-        method = "normal" if partner is not None and normals is not None else "winding"
-    if method == "winding":
-        tri = torch.as_tensor(np.asarray(vertices, np.float32)[np.asarray(faces)])
-        wn = winding_numbers(torch.as_tensor(points, dtype=torch.float32), tri)
-        return (wn > 0.5).numpy()
-    if method == "rays":
-        import trimesh
-        mesh = trimesh.Trimesh(np.asarray(vertices, np.float64), np.asarray(faces), process=False)
-        return np.asarray(mesh.ray.contains_points(points), bool)
-    if method == "normal":
-        if partner is None or normals is None:
-            raise ValueError("the 'normal' inside test needs partner vertices and normals")
-        v = np.asarray(vertices, np.float64)
-        return ((points - v[partner]) * normals[partner]).sum(-1) < 0
-    raise ValueError(f"unknown inside test {method!r}")
-
-
-def body_parts(weights) -> np.ndarray:
-    """Part label (Vc,) per vertex: its dominant SMPL-X body joint (0..21); fingers count as
-    the wrist, jaw and eyes as the head. Used to search contact candidates between parts."""
-    w = np.asarray(weights, np.float64).copy()
-    if w.shape[1] > 22:
-        merge = {15: [22, 23, 24], 20: list(range(25, 40)), 21: list(range(40, 55))}
-        for dst, src in merge.items():
-            src = [j for j in src if j < w.shape[1]]
-            w[:, dst] += w[:, src].sum(1)
-        w = w[:, :22]
-    return w.argmax(1)
-
-
-def _incidence(faces: np.ndarray, nv: int):
-    """Vertex -> face table (Vc, D) padded with a degenerate face, and the faces (F + 1, 3) with
-    that face appended: the normals of a few vertices without a scatter over the mesh."""
-    flat = faces.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    vert, face = flat[order], order // 3
-    counts = np.bincount(vert, minlength=nv)
-    start = np.r_[0, np.cumsum(counts)[:-1]]
-    table = np.full((nv, max(int(counts.max(initial=0)), 1)), len(faces), np.int64)
-    table[vert, np.arange(len(vert)) - start[vert]] = face
-    pad = np.concatenate([faces, np.zeros((1, 3), np.int64)])
-    return torch.as_tensor(table), torch.as_tensor(pad)
-
-
-def normals_at(vertices: torch.Tensor, idx: torch.Tensor, table: torch.Tensor,
-               faces_pad: torch.Tensor) -> torch.Tensor:
-    """Area-weighted unit normals (n, 3) of the posed mesh (Vc, 3) at the vertices idx (n,), from
-    the faces around each (``_incidence``); equals ``vertex_normals`` there, differentiable."""
-    tri = vertices[faces_pad[table[idx]]]                            # (n, D, 3, 3)
-    fn = torch.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :], dim=-1)
-    return torch.nn.functional.normalize(fn.sum(1), dim=-1, eps=1e-12)
-
-
-_PART_PAIRS = {}        # (far matrix, parts, valid) -> _part_pairs (holds the matrix)
-
-
-def _part_pairs(far: np.ndarray, parts: np.ndarray, ok: np.ndarray):
-    """The searched part pairs: (a, b, None) when every vertex of part a is geodesically far
-    from every vertex of part b (most: e.g. a hand and the head), (a, b, (sa, sb)) when only
-    some are (adjacent parts, e.g. a thigh and the pelvis: sa, sb the vertices with a far vertex
-    in the other part; the pairs found are tested). Returns (the parts' vertices, the pairs,
-    the vertices by part, each part's start there, the pairs' a and b)."""
-    labels = np.unique(parts[ok])
-    groups = [ok[parts[ok] == p] for p in labels]
-    pairs = []
-    for a in range(len(labels)):
-        pa = groups[a]
-        block = far[pa]                                          # (|a|, Vc)
-        far_any, far_all = block.any(0), block.all(0)
-        for b in range(a + 1, len(labels)):
-            pb = groups[b]
-            hit = far_any[pb]
-            if not hit.any():
-                continue
-            if far_all[pb].all():
-                pairs.append((a, b, None))
-                continue
-            sb = pb[hit]
-            pairs.append((a, b, (pa[block[:, sb].any(1)], sb)))
-    return (groups, pairs, np.concatenate(groups),
-            np.r_[0, np.cumsum([len(g) for g in groups])[:-1]],
-            np.array([a for a, _, _ in pairs], np.int64),
-            np.array([b for _, b, _ in pairs], np.int64))
 
 
 def _nearest_far(sub: torch.Tensor, o: int, nbr: torch.Tensor):
@@ -227,33 +79,19 @@ def _push_term(fg: torch.Tensor, inside: torch.Tensor) -> torch.Tensor:
 
 # ----------------------------------------------------------------------------- the loss module
 
-class SelfContactLoss:
-    """E_cont3D on the contact mesh: ``loss(vertices (B, Vc, 3)) -> dict`` of scalar terms.
 
-    faces (Fc, 3): contact-mesh triangles; far: (Vc, Vc) bool or packed bits (geodesic > 30 cm);
-    valid (Vc,) bool: vertices allowed in contact terms (mouth cavity etc. False);
-    regions: list of index arrays into the contact mesh, one per predicted contact region;
-    region_labels: optional, per region a (Vc,) label array (e.g. the sketch bone of each
-    vertex): a region vertex's partner must carry another label (a thigh does not touch itself).
-    """
+class ContactRegions:
+    """The predicted contact regions and the hands drawn touching, on the contact mesh: their
+    vertex sets and how far each is from closed (``closing``, ``region_gaps``,
+    ``region_scores``, ``hand_gaps``). Reads ``far`` and ``valid`` (``FarPairSearch``)."""
 
-    def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
-                 radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
-                 max_region_vertices: int = 800, general: bool = True, region_labels=None,
-                 max_partners: int | None = MAX_PARTNERS, hand_sets=(), ends=None):
-        self.faces_np = np.asarray(faces, np.int64)
-        self.faces = torch.as_tensor(self.faces_np)
-        nv = int(self.faces_np.max()) + 1 if self.faces_np.size else 0
-        self.far = unpack_far(far, None if np.asarray(far).dtype == bool else nv)
-        self.nv = self.far.shape[0]
-        self._vf, self._faces_pad = _incidence(self.faces_np, self.nv)
-        self.valid = (np.ones(self.nv, bool) if valid is None
-                      else np.asarray(valid, bool).reshape(self.nv))
-        self.radius = float(radius)
-        self.refresh_every = max(int(refresh_every), 1)
-        self.inside = inside
-        self.general = general
-        self.max_partners = None if max_partners is None else max(int(max_partners), 1)
+    def set_regions(self, regions, hand_sets=(), region_labels=None, ends=None,
+                    max_region_vertices: int = 800):
+        """regions: index arrays into the contact mesh, one per predicted contact region;
+        region_labels: optional, per region a (Vc,) label array (e.g. the sketch bone of each
+        vertex): a region vertex's partner must carry another label (a thigh does not touch
+        itself); ends (Vc,) bool: one of each pair on a limb's end; hand_sets: (hand vertices,
+        the region's vertices off that arm) per hand drawn touching."""
         self.regions = []
         for ri, r in enumerate(regions):
             idx = np.unique(np.asarray(r, np.int64))
@@ -285,23 +123,82 @@ class SelfContactLoss:
                 keep = sub.any(1)
                 self.hand_sets.append((torch.as_tensor(hand[keep]), torch.as_tensor(others),
                                        torch.as_tensor(sub[keep])))
-        self._ok = np.flatnonzero(self.valid)
-        # part pairs that hold geodesically far vertices: only those are searched (the same
-        # for every sketch on a body: kept while its far matrix lives)
-        self.parts = None
-        if parts is not None:
-            parts = np.asarray(parts).reshape(self.nv)
-            key = (self.far.__array_interface__["data"][0], self.far.shape, self.far.strides,
-                   parts.tobytes(), self.valid.tobytes())
-            hit = _PART_PAIRS.get(key)
-            if hit is None:
-                hit = (self.far, _part_pairs(self.far, parts, self._ok))
-                _PART_PAIRS.clear()                      # one body at a time
-                _PART_PAIRS[key] = hit
-            (self.parts, self.part_pairs, self._part_order, self._part_starts, self._pair_a,
-             self._pair_b) = hit[1]
+
+    def region_partners(self, v: torch.Tensor) -> list:
+        """Per region, each vertex's nearest geodesically-far vertex of the region (no
+        gradient)."""
+        regs = []
+        with torch.no_grad():
+            for idx, far in self.regions:
+                d = torch.cdist(v[idx], v[idx])
+                d = d.masked_fill(~far, float("inf"))
+                regs.append(idx[d.argmin(1)])
+        return regs
+
+    def _hand_closing(self, v: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
+        """Sum over the hands drawn touching of g^2, g the mean of the k smallest distances
+        from a hand vertex to the nearest far vertex of its region off that arm: a region over
+        a hand and the torso is otherwise closed as well by the elbow touching the waist."""
+        total = v.sum() * 0.0
+        for hand, others, far in self.hand_sets:
+            d = torch.cdist(v[hand], v[others]).masked_fill(~far, float("inf")).amin(1)
+            total = total + torch.topk(d, min(k, len(d)), largest=False).values.mean() ** 2
+        return total
+
+    def hand_gaps(self, vertices: torch.Tensor) -> list:
+        """Per hand drawn touching, its gap (m) to its region off that arm (no gradient)."""
+        v = vertices.detach().reshape(-1, 3)
+        with torch.no_grad():
+            return [float(torch.cdist(v[h], v[o]).masked_fill(~f, float("inf")).min())
+                    for h, o, f in self.hand_sets]
+
+    def region_gaps(self, vertices: torch.Tensor) -> list:
+        """Per predicted region of one posed mesh (Vc, 3): (gap metres, vertex i, vertex j),
+        the closest geodesically-far pair in the region (exact search, no gradient)."""
+        v = vertices.detach().reshape(-1, 3)
+        out = []
+        with torch.no_grad():
+            for idx, far in self.regions:
+                d = torch.cdist(v[idx], v[idx]).masked_fill(~far, float("inf"))
+                flat = int(torch.argmin(d))
+                a, b = divmod(flat, len(idx))
+                out.append((float(d[a, b]), int(idx[a]), int(idx[b])))
+        return out
+
+    def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
+        """L_C~ of each posed mesh in a batch (B, Vc, 3) -> (B,), no gradient, no state: e.g.
+        to choose among rough-fit candidates (depth flips) the one whose regions touch."""
+        if vertices.dim() == 2:
+            vertices = vertices[None]
+        out = torch.zeros(len(vertices))
+        with torch.no_grad():
+            for idx, far in self.regions:
+                v = vertices[:, idx]
+                d = torch.cdist(v, v).masked_fill(~far, float("inf")).amin(2)
+                out += torch.tanh(d).mean(1)
+        return out
+
+
+class SelfContactLoss(FarPairSearch, ContactRegions):
+    """E_cont3D on the contact mesh: ``loss(vertices (B, Vc, 3)) -> dict`` of scalar terms.
+
+    faces (Fc, 3): contact-mesh triangles; far: (Vc, Vc) bool or packed bits (geodesic > 30 cm);
+    valid (Vc,) bool: vertices allowed in contact terms (mouth cavity etc. False);
+    regions: list of index arrays into the contact mesh, one per predicted contact region;
+    region_labels: optional, per region a (Vc,) label array (e.g. the sketch bone of each
+    vertex): a region vertex's partner must carry another label (a thigh does not touch itself).
+    """
+
+    def __init__(self, faces, far, valid=None, regions=(), *, parts=None,
+                 radius: float = CANDIDATE_RADIUS, refresh_every: int = 10, inside: str = "auto",
+                 max_region_vertices: int = 800, general: bool = True, region_labels=None,
+                 max_partners: int | None = MAX_PARTNERS, hand_sets=(), ends=None):
+        FarPairSearch.__init__(self, faces, far, valid, parts=parts, radius=radius,
+                               inside=inside, max_partners=max_partners)
+        self.refresh_every = max(int(refresh_every), 1)
+        self.general = general
+        self.set_regions(regions, hand_sets, region_labels, ends, max_region_vertices)
         self.step = 0
-        self._n_refresh = 0
         self._state = None
 
     @classmethod
@@ -317,39 +214,11 @@ class SelfContactLoss:
         self.step, self._state, self._n_refresh = 0, None, 0
 
     def _refresh(self, v: torch.Tensor, method: str | None = None) -> dict:
-        override = method
         vn = v.detach().double().numpy()
         st = {"cand": torch.zeros(0, dtype=torch.long)}
         if self.general:
-            cand, nbr = self._partners(vn)
-            inside = np.zeros(len(cand), bool)
-            if len(cand):
-                # normals only where they are read: at the candidates (their partners are
-                # candidates too: the pairs are symmetric)
-                normals = np.zeros((self.nv, 3))
-                normals[cand] = normals_at(v.detach(), torch.as_tensor(cand), self._vf,
-                                           self._faces_pad).double().numpy()
-                pts = vn[cand] + INSIDE_OFFSET * normals[cand]
-                # "auto": exact ray parity on the first refresh (the rough fit may hold deep
-                # interpenetrations), then the nearest-far-vertex normal sign, which agrees
-                # near the surface where the later iterations keep the candidates
-                method = override or self.inside
-                if method == "auto":
-                    method = "rays" if self._n_refresh == 0 else "normal"
-                if method == "rays" and not _embree_available():
-                    method = "normal"
-                partner = nbr[:, 0] if method == "normal" else None
-                inside = inside_mask(vn, self.faces_np, pts, method, partner, normals)
-            if override is None:
-                self._n_refresh += 1
-            st.update(cand=torch.as_tensor(cand), nbr=torch.as_tensor(nbr),
-                      inside=torch.as_tensor(inside))
-        regs = []
-        with torch.no_grad():
-            for idx, far in self.regions:
-                d = torch.cdist(v[idx], v[idx])
-                d = d.masked_fill(~far, float("inf"))
-                regs.append(idx[d.argmin(1)])
+            st.update(self.candidates(v, vn, method))
+        regs = self.region_partners(v)
         st["region_partner"] = regs
         # every vertex the terms read, in one gather per iteration: each region and its
         # partners, then the candidates and their kept partners
@@ -358,90 +227,6 @@ class SelfContactLoss:
             parts += [st["cand"], st["nbr"].reshape(-1)]
         st["gather"] = torch.cat(parts) if parts else torch.zeros(0, dtype=torch.long)
         return st
-
-    def _partners(self, vn: np.ndarray):
-        """Candidates (C,): valid vertices with a geodesically-far vertex closer than
-        ``radius``; and per candidate its nearest such vertices, nearest first (C, K), K =
-        ``max_partners`` (None: all of them), a row with fewer repeating its nearest."""
-        ii, jj, dd = self._close_pairs(vn)
-        if len(ii) == 0:
-            return np.zeros(0, np.int64), np.zeros((0, 1), np.int64)
-        order = np.argsort(ii + dd / (2.0 * self.radius), kind="stable")  # by vertex, then d
-        ii, jj = ii[order], jj[order]
-        first = np.r_[True, ii[1:] != ii[:-1]]
-        starts = np.flatnonzero(first)
-        group = np.cumsum(first) - 1
-        rank = np.arange(len(ii)) - starts[group]
-        width = int(rank.max()) + 1
-        if self.max_partners is not None:
-            width = min(width, self.max_partners)
-        keep = rank < width
-        nbr = np.repeat(jj[starts][:, None], width, axis=1)
-        nbr[group[keep], rank[keep]] = jj[keep]
-        return ii[starts], nbr
-
-    def _close_pairs(self, vn: np.ndarray):
-        """Geodesically-far vertex pairs closer than ``radius`` among the valid vertices, both
-        ways: (i, j, distance). With parts: only pairs between two different parts (a rigid
-        part cannot touch itself farther than 30 cm away), the parts' bounding boxes pruning
-        the search; between two parts whose vertices are all far apart, with ``max_partners``
-        set, only each vertex's ``max_partners`` nearest in the other part (k-d tree k-nearest
-        query: what ``_partners`` keeps of them is the same)."""
-        r = self.radius
-        if self.parts is None:
-            ok = self._ok
-            pairs = cKDTree(vn[ok]).query_pairs(r, output_type="ndarray")
-            i, j = ok[pairs[:, 0]], ok[pairs[:, 1]]
-            f = self.far[i, j]
-            i, j = i[f], j[f]
-            d = np.linalg.norm(vn[i] - vn[j], axis=1)
-            return np.concatenate([i, j]), np.concatenate([j, i]), np.concatenate([d, d])
-        k = self.max_partners
-        pv = vn[self._part_order]
-        lo = np.minimum.reduceat(pv, self._part_starts) - r
-        hi = np.maximum.reduceat(pv, self._part_starts) + r
-        apart = (lo[:, None] > hi[None]).any(-1)
-        apart |= apart.T
-        live = np.flatnonzero(~apart[self._pair_a, self._pair_b])
-        if len(live) == 0:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
-        # which vertices lie in which part's (grown) box: the only ones searched against it
-        boxes = np.unique(np.concatenate([self._pair_a[live], self._pair_b[live]]))
-        inbox = np.zeros((self.nv, len(self.parts)), bool)
-        inbox[:, boxes] = ((vn[:, None] >= lo[boxes]) & (vn[:, None] <= hi[boxes])).all(-1)
-        trees = {}
-
-        def tree(a):
-            if a not in trees:
-                trees[a] = cKDTree(vn[self.parts[a]])
-            return trees[a]
-
-        out_i, out_j, out_d = [np.zeros(0, np.int64)], [np.zeros(0, np.int64)], [np.zeros(0)]
-        for n in live:
-            a, b, sub = self.part_pairs[n]
-            pa, pb = (self.parts[a], self.parts[b]) if sub is None else sub
-            pa, pb = pa[inbox[pa, b]], pb[inbox[pb, a]]
-            if len(pa) == 0 or len(pb) == 0:
-                continue
-            if sub is None and k is not None:
-                for src, dst in ((pa, b), (pb, a)):
-                    kk = min(k, len(self.parts[dst]))
-                    d, j = tree(dst).query(vn[src], k=kk, distance_upper_bound=r * (1 + 1e-9))
-                    d, j = d.reshape(len(src), kk), j.reshape(len(src), kk)
-                    hit = d <= r
-                    out_i.append(np.broadcast_to(src[:, None], d.shape)[hit])
-                    out_j.append(self.parts[dst][j[hit]])
-                    out_d.append(d[hit])
-                continue
-            m = cKDTree(vn[pa]).sparse_distance_matrix(cKDTree(vn[pb]), r, output_type="ndarray")
-            i, j, d = pa[m["i"]], pb[m["j"]], m["v"]
-            if sub is not None:
-                f = self.far[i, j]
-                i, j, d = i[f], j[f], d[f]
-            out_i += [i, j]
-            out_j += [j, i]
-            out_d += [d, d]
-        return np.concatenate(out_i), np.concatenate(out_j), np.concatenate(out_d)
 
     def __call__(self, vertices: torch.Tensor) -> dict:
         return self.loss(vertices)
@@ -493,23 +278,6 @@ class SelfContactLoss:
         terms["total"] = terms["contact_set"] + terms["pull"] + terms["push"] + terms["align"]
         return terms
 
-    def _hand_closing(self, v: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
-        """Sum over the hands drawn touching of g^2, g the mean of the k smallest distances
-        from a hand vertex to the nearest far vertex of its region off that arm: a region over
-        a hand and the torso is otherwise closed as well by the elbow touching the waist."""
-        total = v.sum() * 0.0
-        for hand, others, far in self.hand_sets:
-            d = torch.cdist(v[hand], v[others]).masked_fill(~far, float("inf")).amin(1)
-            total = total + torch.topk(d, min(k, len(d)), largest=False).values.mean() ** 2
-        return total
-
-    def hand_gaps(self, vertices: torch.Tensor) -> list:
-        """Per hand drawn touching, its gap (m) to its region off that arm (no gradient)."""
-        v = vertices.detach().reshape(-1, 3)
-        with torch.no_grad():
-            return [float(torch.cdist(v[h], v[o]).masked_fill(~f, float("inf")).min())
-                    for h, o, f in self.hand_sets]
-
     def closing(self, vertices: torch.Tensor, k: int = CLOSE_K) -> torch.Tensor:
         """Sum over the predicted regions of g^2, g the mean of the k smallest distances from a
         region vertex to its nearest geodesically-far vertex of the same region (partners from
@@ -527,32 +295,6 @@ class SelfContactLoss:
                 total = total + g ** 2
             total = total + self._hand_closing(v, k)
         return total
-
-    def region_gaps(self, vertices: torch.Tensor) -> list:
-        """Per predicted region of one posed mesh (Vc, 3): (gap metres, vertex i, vertex j),
-        the closest geodesically-far pair in the region (exact search, no gradient)."""
-        v = vertices.detach().reshape(-1, 3)
-        out = []
-        with torch.no_grad():
-            for idx, far in self.regions:
-                d = torch.cdist(v[idx], v[idx]).masked_fill(~far, float("inf"))
-                flat = int(torch.argmin(d))
-                a, b = divmod(flat, len(idx))
-                out.append((float(d[a, b]), int(idx[a]), int(idx[b])))
-        return out
-
-    def region_scores(self, vertices: torch.Tensor) -> torch.Tensor:
-        """L_C~ of each posed mesh in a batch (B, Vc, 3) -> (B,), no gradient, no state: e.g.
-        to choose among rough-fit candidates (depth flips) the one whose regions touch."""
-        if vertices.dim() == 2:
-            vertices = vertices[None]
-        out = torch.zeros(len(vertices))
-        with torch.no_grad():
-            for idx, far in self.regions:
-                v = vertices[:, idx]
-                d = torch.cdist(v, v).masked_fill(~far, float("inf")).amin(2)
-                out += torch.tanh(d).mean(1)
-        return out
 
     def contact_state(self, vertices: torch.Tensor) -> dict:
         """Diagnostics for one posed mesh (Vc, 3): vertices in contact and inside (numpy;

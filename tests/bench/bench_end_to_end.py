@@ -106,14 +106,14 @@ class HandGaps:
 
     def depths(self, verts: np.ndarray, faces: np.ndarray) -> list:
         """How deep (m) each hand reaches into the body outside its own arm: its vertices
-        inside the contact mesh (``self_contact.inside_mask``, ray parity, each offset 1 mm
+        inside the contact mesh (``contact_search.inside_mask``, ray parity, each offset 1 mm
         outward), their largest distance to the surface of the rest of the body (the faces
         of the vertices outside the arm, subdivided twice: within ~3 mm); 0 when none is
         inside."""
         import trimesh
         from scipy.spatial import cKDTree
 
-        from sketch2pose_addon.core.self_contact import INSIDE_OFFSET, inside_mask, vertex_normals
+        from sketch2pose_addon.core.contact_search import INSIDE_OFFSET, inside_mask, vertex_normals
         normals = vertex_normals(torch.tensor(verts, dtype=torch.float32)[None],
                                  torch.tensor(faces))[0].numpy()
         out = []

@@ -5,7 +5,7 @@ cost of the contact terms inside a whole fit.
     .venv/bin/python tests/bench/bench_self_contact.py --heldout 20   # contacts on held-out poses
 
 On the free body's contact mesh, posed with a hand pushed into the torso (and one with the
-hand resting on the belly): compares the three inside tests of ``self_contact.inside_mask``
+hand resting on the belly): compares the three inside tests of ``contact_search.inside_mask``
 against brute-force generalized winding numbers (agreement, ms), then times the contact terms
 over a 60-iteration loop (forward + backward, refresh every k iterations). Writes a PNG of the
 posed body with contact / inside / region vertices coloured. One thread for the terms.
@@ -32,8 +32,9 @@ sys.path.insert(0, str(REPO))
 
 from sketch2pose_addon.core.body_model import load_body  # noqa: E402
 from sketch2pose_addon.core.joint_names import SMPLX_INDEX  # noqa: E402
-from sketch2pose_addon.core.self_contact import (  # noqa: E402
-    INSIDE_OFFSET, SelfContactLoss, inside_mask, vertex_normals)
+from sketch2pose_addon.core.contact_search import (  # noqa: E402
+    INSIDE_OFFSET, inside_mask, vertex_normals)
+from sketch2pose_addon.core.self_contact import SelfContactLoss  # noqa: E402
 
 # body_pose entries (axis-angle) of the test poses, SMPL-X joint names
 POSES = {
@@ -284,7 +285,7 @@ def heldout_contacts(body, out: Path, n: int, seed: int = 0, sigma_px: float = 8
     from sketch2pose_addon.core.lbs import batch_rodrigues
     from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES
     from sketch2pose_addon.core.pipeline import FitOptions, pose_from_keypoints
-    from sketch2pose_addon.core.self_contact import body_parts
+    from sketch2pose_addon.core.contact_search import body_parts
     torch.set_num_threads(threads)     # 1: CPU time is not inflated by spinning threads
     d = np.load(REPO / "models" / "work" / "cmu_smplx.npz")
     sel = np.flatnonzero(d["heldout"] & (d["kind"] == "cmu"))
