@@ -26,6 +26,7 @@ GROWTH = 1.6              # ... it would make the drawing this many times bigger
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
 FIGURE_SIZED = 0.5        # a posed page is checked for more figures when it holds drawings this big
+WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
 GRID_SLACK = 0.02         # a drawing may cross its grid cell's edge by this share of the cell
 FRAME_BAND = 0.08         # a frame's ink lies within this share of its box's side of its edges
 FRAME_INSIDE = 0.1        # ... with at most this share of its ink further in
@@ -64,6 +65,16 @@ class Skip:
         conf = "" if self.confidence is None else f" (confidence {self.confidence:.2f})"
         return (f"{name}: skipped drawing {self.drawing.order} ({self.drawing.where()}): "
                 f"{self.reason}{conf}")
+
+
+@dataclass
+class SheetResult:
+    """The figures posed on one page, in reading order, and the drawings skipped
+    (``sheet.pose_figures``)."""
+    results: list                # PoseResult per human figure, in reading order
+    skipped: list                # Skip per drawing not posed
+    drawings: list               # every Drawing found, in reading order
+    image_size: tuple = (0, 0)   # (width, height) of the page
 
 
 # ----------------------------------------------------------------------------- the drawings
@@ -316,6 +327,21 @@ def own_picture(image_bgr: np.ndarray, drawing: Drawing, others) -> tuple[np.nda
     return crop, (X0, Y0)
 
 
+# ----------------------------------------------------------------------------- a figure's picture
+def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
+    """A figure's own picture at a size the networks read as well as an ordinary drawing:
+    a thumbnail smaller than ``WORKING_SIDE`` (its longer side) is enlarged to it (the ink
+    mask that frames a figure loses one-pixel strokes on a small picture). Returns (picture,
+    enlargement)."""
+    f = WORKING_SIDE / max(picture.shape[:2])
+    if f <= 1.0:
+        return picture, 1.0
+    h, w = picture.shape[:2]
+    size = (max(1, int(round(w * f))), max(1, int(round(h * f))))
+    f = size[0] / w                       # the enlargement of the whole pixels kept
+    return _cv2().resize(picture, size, interpolation=_cv2().INTER_CUBIC), f
+
+
 def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -> tuple[int, int]:
     """(human figures, drawings) on a page of two drawings or more, each drawing read by the
     networks on a picture of its own; (0, drawings) for a page of one. ``min_size``: read only
@@ -330,7 +356,7 @@ def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -
     nets = networks or SketchNetworks.shared()
     n = 0
     for d in drawings:
-        picture, _ = own_picture(image_bgr, d, everything)
+        picture = working_picture(own_picture(image_bgr, d, everything)[0])[0]
         n += bool(nets.detect(picture).is_figure)
     return n, len(drawings)
 
@@ -364,10 +390,9 @@ def projected_joints(result) -> np.ndarray:
     return np.stack([cx + j[:, 0] / s, cy - j[:, 1] / s], 1)
 
 
-def sheet_picture(image_bgr: np.ndarray, sheet) -> np.ndarray:
+def sheet_picture(image_bgr: np.ndarray, sheet: SheetResult) -> np.ndarray:
     """The page with each posed figure's fitted skeleton drawn over it and numbered in
-    reading order; skipped drawings boxed in grey and marked (``sheet``: a
-    ``sheet.SheetResult``)."""
+    reading order; skipped drawings boxed in grey and marked."""
     from .preview import draw_skeleton
     cv2 = _cv2()
     out = image_bgr.copy()
@@ -387,6 +412,6 @@ def sheet_picture(image_bgr: np.ndarray, sheet) -> np.ndarray:
     return out
 
 
-def write_sheet_picture(path, image_bgr: np.ndarray, sheet):
+def write_sheet_picture(path, image_bgr: np.ndarray, sheet: SheetResult):
     _cv2().imwrite(str(path), sheet_picture(image_bgr, sheet))
     return path

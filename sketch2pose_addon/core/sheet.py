@@ -6,7 +6,6 @@ moved onto the page. Above the pipeline: the pipeline reads pages with ``figures
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,40 +13,36 @@ import numpy as np
 from . import pipeline
 from .corrections import fit_then_swap
 from .errors import Cancelled, InputError
-from .figures import Skip, find_drawings, own_picture
+from .figures import SheetResult, Skip, find_drawings, own_picture, working_picture
 from .options import FitOptions
 
 
-@dataclass
-class SheetResult:
-    """The figures posed on one page, in reading order, and the drawings skipped."""
-    results: list                # PoseResult per human figure, in reading order
-    skipped: list                # Skip per drawing not posed
-    drawings: list               # every Drawing found, in reading order
-    image_size: tuple = (0, 0)   # (width, height) of the page
-
-
-
-def on_page(result, offset, page_size, page_path: str):
-    """A result fitted on a figure's own picture, moved onto the page: pixels shifted by
-    ``offset``, the camera's origin at the page's centre (as a fit of the page has it), the
-    body moved so that this camera still puts each joint on its drawn place."""
+def on_page(result, offset, page_size, page_path: str, scale: float = 1.0):
+    """A result fitted on a figure's own picture (enlarged ``scale`` times), moved onto the
+    page: pixels scaled and shifted by ``offset``, the camera's origin at the page's centre
+    (as a fit of the page has it), the body moved so that this camera still puts each joint
+    on its drawn place."""
     ox, oy = (float(v) for v in offset)
+    k = 1.0 / float(scale)
+
+    def to_page(points):
+        return np.asarray(points, float).reshape(-1, 2) * k + (ox, oy)
     result.keypoints = np.asarray(result.keypoints, np.float64).copy()
-    result.keypoints[:, 0] += ox
-    result.keypoints[:, 1] += oy
+    result.keypoints[:, :2] = to_page(result.keypoints[:, :2])
     for c in result.contacts:
-        c.points = np.asarray(c.points, float) + (ox, oy)
+        c.points = to_page(c.points)
     extras = result.extras
     for c in extras.get("contacts_suggested") or ():
-        c["points"] = (np.asarray(c["points"], float).reshape(-1, 2) + (ox, oy)).round(2).tolist()
+        c["points"] = to_page(c["points"]).round(2).tolist()
     cam = extras.get("camera") or {}
     W, H = page_size
     if cam.get("metres_per_pixel") and cam.get("origin_px") is not None:
-        s = float(cam["metres_per_pixel"])
-        cx, cy = (float(v) for v in cam["origin_px"])
-        # viewer x = s (u - cx), y = s (cy - v) on the own picture; on the page u' = u + ox
+        # viewer x = s (u - cx), y = s (cy - v) on the own picture; on the page
+        # u' = u k + ox, so s' = s / k and the origin (cx, cy) lies at cx k + ox
+        s = float(cam["metres_per_pixel"]) / k
+        cx, cy = (float(v) * k for v in cam["origin_px"])
         shift = np.array([s * (cx + ox - W / 2.0), -s * (cy + oy - H / 2.0), 0.0])
+        cam["metres_per_pixel"] = s
         cam["origin_px"] = [W / 2.0, H / 2.0]
         t = np.asarray(result.smplx["transl"], np.float32).reshape(3) + shift.astype(np.float32)
         result.smplx["transl"] = t
@@ -55,6 +50,7 @@ def on_page(result, offset, page_size, page_path: str):
     result.image_path = str(page_path)
     result.image_size = (int(W), int(H))
     return result
+
 
 
 def pose_figures(image_path, options=None, progress=None, cancel=None, networks=None,
@@ -86,6 +82,7 @@ def pose_figures(image_path, options=None, progress=None, cancel=None, networks=
         report(f"figure {k + 1} of {n}", lo)
         t0 = time.perf_counter()
         picture, offset = own_picture(image, d, drawings)
+        picture, scale = working_picture(picture)
         det = nets.detect(picture)
         if not det.is_figure:
             skipped.append(Skip(d, "not a human figure", float(det.figure_confidence)))
@@ -99,9 +96,11 @@ def pose_figures(image_path, options=None, progress=None, cancel=None, networks=
                                                 cancel=cancel, timings=timings)
         result = fit_then_swap(fit, options,
                                lambda s, f, lo=lo, hi=hi: report(s, lo + (hi - lo) * f), cancel)
-        result = on_page(result, offset, (w, h), str(image_path))
+        result = on_page(result, offset, (w, h), str(image_path), scale)
         result.extras["figure"] = {"index": len(results) + 1, "drawing": d.order,
-                                   "box": [round(float(v), 1) for v in d.box]}
+                                   "box": [round(float(v), 1) for v in d.box],
+                                   "cell": [round(float(v), 1) for v in d.cell],
+                                   "enlarged": round(float(scale), 4)}
         results.append(result)
     report("done", 1.0)
     if not results:
