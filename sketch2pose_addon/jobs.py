@@ -11,9 +11,11 @@ step for all of it. The operators make the jobs: ``pose_operators`` (Pose from S
 Where the core runs (``execution``):
 
 - ``PROCESS``: the worker process (``worker.py``), the default in the UI. Nothing heavy is
-  imported into Blender: the press returns at once with "Loading…" while the worker imports
-  torch, onnxruntime, OpenCV and scipy (once per Blender session; opening the Sketch2Pose tab
-  starts it, see ``prewarm``), and the fit never competes with the UI for the interpreter lock.
+  imported into Blender, and the fit never competes with the UI for the interpreter lock. The
+  worker starts when the add-on is enabled (``start_worker``; or when the panel is first
+  drawn, ``prewarm``) and loads the core on its own, so the first press finds it ready; a
+  press before that returns at once with "Loading…". It stops with the add-on and with
+  Blender, and one that died is started again by the next press, which says so.
 - ``THREAD``: a thread of Blender's own Python, after importing the core on the main thread
   (``import_core``); tests pump it themselves.
 - ``BLOCKING``: to the end before the operator returns (background mode: timers never fire
@@ -24,6 +26,7 @@ Where the core runs (``execution``):
 """
 from __future__ import annotations
 
+import atexit
 import os
 import queue
 import sys
@@ -42,6 +45,7 @@ APPLY_BUDGET_S = 0.03       # start no new slice after this much main-thread tim
 SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
 REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"
+PREWARM_AFTER_S = 0.2       # the worker starts this long after the add-on is enabled
 
 _JOB = None                 # the one running job (Job) or None
 _WORKER = None              # the worker process (worker.WorkerProcess) or None
@@ -93,30 +97,42 @@ def _warm_up(part):
 
 
 # ---------------------------------------------------------------------------------- worker
-def threads(context) -> int:
-    """Torch threads for a run: the preferences' count, or all cores but one in the UI."""
-    n = preferences.threads(context)
-    if n <= 0 and not bpy.app.background:
-        n = max(1, (os.cpu_count() or 2) - 1)     # leave a core to Blender's UI
-    return n
-
-
 def worker_process(context=None, start=True):
     """The worker process for this Blender session (started when ``start``), or None when
-    no Python for it is found. A change of interpreter, package folders or threads restarts
-    it."""
-    global _WORKER
+    no Python for it is found. A change of interpreter or threads restarts it, and so does a
+    package folder of the add-on's own that its path lacks (folders other add-ons put on
+    Blender's path later do not); so does a worker that stopped by itself (it crashed, or was
+    killed), and ``take_restart_note`` then says so."""
+    global _WORKER, _RESTART_NOTE
     preferences.add_site_packages(context)     # Blender's sys.path is the worker's path
     python, path = worker.worker_python()
     if python is None:
         return None
-    want = worker.WorkerProcess(python, path, threads(context or bpy.context))
-    if _WORKER is not None and (_WORKER.key != want.key or not _WORKER.alive()):
+    want = worker.WorkerProcess(python, path,
+                                preferences.run_threads(context or bpy.context))
+    same = _WORKER is not None and (_WORKER.python, _WORKER.threads) == (
+        want.python, want.threads) and set(preferences.package_folders(context)) & set(
+        want.path) <= set(_WORKER.path)
+    if _WORKER is not None and (not same or not _WORKER.alive()):
+        if not _WORKER.alive() and start:
+            code = _WORKER.proc.poll() if _WORKER.proc is not None else None
+            _RESTART_NOTE = ("the worker process had stopped" + (
+                f" (exit code {code})" if code is not None else "") + " and was started again")
         _WORKER.stop(timeout=1.0)
         _WORKER = None
     if _WORKER is None and start:
         _WORKER = want.start()
     return _WORKER
+
+
+_RESTART_NOTE = None        # why the running worker is a new one (the last one had died)
+
+
+def take_restart_note():
+    """The note that the worker had died and was started again, once, or None."""
+    global _RESTART_NOTE
+    note, _RESTART_NOTE = _RESTART_NOTE, None
+    return note
 
 
 def _prewarm():
@@ -129,11 +145,25 @@ def _prewarm():
 
 
 def prewarm() -> None:
-    """Start the worker soon (the panel calls this when it is first drawn), so that the first
-    press finds the core loaded. Never from a draw callback directly: from a timer."""
+    """Start the worker in the background soon (the panel, when it is first drawn), so that
+    the first press finds the core loaded. Never from a draw callback directly: from a timer,
+    which starts the process and returns (the worker loads the core on its own)."""
     if _WORKER is None and not bpy.app.background and \
             not bpy.app.timers.is_registered(_prewarm):
-        bpy.app.timers.register(_prewarm, first_interval=0.5)
+        bpy.app.timers.register(_prewarm, first_interval=PREWARM_AFTER_S, persistent=True)
+
+
+def start_worker() -> None:
+    """Start the worker now, in the background (the add-on is enabled: the process starts and
+    this returns; it loads the core while the artist opens a file and finds the drawing); from
+    a timer when this context cannot start it. None in background mode (the batch, the tests:
+    their jobs start it, or run in-process)."""
+    if _WORKER is not None or bpy.app.background:
+        return
+    try:
+        worker_process()
+    except Exception:     # Blender still starting (a restricted context): a moment later
+        prewarm()
 
 
 def stop_worker() -> None:
@@ -141,6 +171,10 @@ def stop_worker() -> None:
     if _WORKER is not None:
         _WORKER.stop(timeout=2.0)
         _WORKER = None
+
+
+# when Blender's Python ends, however Blender quits (a normal quit disables the add-on first)
+atexit.register(stop_worker)
 
 
 def _same_python(python) -> bool:
@@ -192,6 +226,7 @@ class Job:
         self.arrived = None          # perf_counter when the result arrived
         self.blocking = False        # run_blocking: no undo step of its own
         self.prebuild = None         # generator of scene work done while the core runs
+        self.restart_note = None     # the worker had died and was started for this job
 
     # where the core runs ------------------------------------------------------------
     def work(self):
@@ -327,6 +362,8 @@ class Job:
         """Remove what the job built while the core ran (it did not finish; none here)."""
 
     def _finish(self, outcome, message):
+        if self.restart_note:
+            message = f"{message}; {self.restart_note}"
         self.outcome, self.message = outcome, message
         if outcome != "finished":
             self.prebuild = None
@@ -415,6 +452,9 @@ def start_job(job: Job, execution="AUTO", timer=True) -> bool:
         proc = None if in_process else worker_process()
         if proc is None and execution == "PROCESS":
             execution = "THREAD"                 # no Python for a worker: a thread
+        job.restart_note = take_restart_note()
+        if job.restart_note:
+            print(f"Sketch2Pose: {job.restart_note}")
     try:
         if execution == "BLOCKING":
             job.run_blocking(proc)

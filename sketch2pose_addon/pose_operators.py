@@ -66,8 +66,8 @@ def make_request(context) -> PoseRequest:
                          "one figure: clear the Joints file or set Figures to One")
     return PoseRequest(path, options, body_path, keypoints_path=keypoints_path,
                        image_name=settings.image.name if settings.image_source == "IMAGE"
-                       else None, image_pixels=pixels, threads=jobs.threads(context),
-                       figures=figures)
+                       else None, image_pixels=pixels,
+                       threads=preferences.run_threads(context), figures=figures)
 
 
 def apply_pose_payload(job, context, value):
@@ -214,6 +214,8 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
             status.message, status.message_is_error = message, True
             self.report({"ERROR"}, message)
             return {"CANCELLED"}
+        if job.restart_note:
+            self.report({"WARNING"}, f"Sketch2Pose: {job.restart_note}")
         if not over:
             return {"FINISHED"}
         if job.outcome == "finished":
@@ -259,6 +261,7 @@ CLASSES = (SKETCH2POSE_OT_pose_from_sketch, SKETCH2POSE_OT_cancel, SKETCH2POSE_O
 def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
+    jobs.start_worker()            # it loads the core while the artist finds the drawing
 
 
 def unregister():
