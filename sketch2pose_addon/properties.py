@@ -165,10 +165,10 @@ def fit_options(context) -> dict:
     """The panel's fit settings as ``FitOptions`` fields (``calls.fit_options`` makes the
     core's FitOptions): every operator's one reading of them."""
     settings = context.scene.sketch2pose
+    every_contact = {"contact_sure": 0.0} if settings.close_unsure_contacts else {}
     return dict(mode=settings.mode.lower(), lambda_f=settings.lambda_f,
                 use_contacts=settings.use_contacts, quality=settings.quality.lower(),
-                contact_sure=0.0 if settings.close_unsure_contacts else None,
-                body_path=preferences.body_path(context))
+                **every_contact, body_path=preferences.body_path(context))
 
 
 def result_armature(context):

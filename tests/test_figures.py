@@ -14,6 +14,7 @@ import pytest
 from sketch2pose_addon.core import figures
 from sketch2pose_addon.core.joint_names import KEYPOINT_TO_SMPLX, SKETCH_BONES, SMPLX_INDEX
 from sketch2pose_addon.core.keypoints import ink_mask
+from sketch2pose_addon.core.sheet import pose_figures
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "sketch2pose_addon" / "examples"
@@ -185,7 +186,7 @@ def sheet_and_alone(four, tmp_path_factory):
     page = grid(cells)
     nets = SketchNetworks.shared(threads=1)
     tmp = tmp_path_factory.mktemp("cells")
-    sheet = figures.pose_figures("sheet.png", image=page, networks=nets)
+    sheet = pose_figures("sheet.png", image=page, networks=nets)
     alone = []
     for k, c in enumerate(cells):
         path = tmp / f"cell_{k}.png"

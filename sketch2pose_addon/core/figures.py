@@ -3,8 +3,8 @@ each one as if it were drawn alone, in reading order.
 
 ``find_drawings(image) -> [Drawing]`` splits the page's ink into separate drawings (OpenCV
 connected components, parts of one drawing grouped by distance) in reading order: rows top to
-bottom, then left to right. ``pose_figures(image_path, options) -> SheetResult`` reads each
-drawing with the sketch networks, skips the ones that are not one human figure (text,
+bottom, then left to right. ``sheet.pose_figures(image_path, options) -> SheetResult`` reads
+each drawing with the sketch networks, skips the ones that are not one human figure (text,
 scribbles, animals: each skip in ``SheetResult.skipped`` with its reason) and fits the others.
 
 A figure is read and fitted on a picture of its own: its part of the page with the ink of
@@ -14,13 +14,9 @@ page's pixels, the body where that camera puts it, so figure k stands where it i
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
-
-from .errors import Cancelled, InputError
 
 SHEET_MASK_SIDE = 640     # the page's ink is split into drawings on a copy this size
 JOIN_FRACTION = 1 / 160   # strokes closer than this fraction of the page join (one component)
@@ -74,7 +70,8 @@ class Skip:
 
 @dataclass
 class SheetResult:
-    """The figures posed on one page, in reading order, and the drawings skipped."""
+    """The figures posed on one page, in reading order, and the drawings skipped
+    (``sheet.pose_figures``)."""
     results: list                # PoseResult per human figure, in reading order
     skipped: list                # Skip per drawing not posed
     drawings: list               # every Drawing found, in reading order
@@ -351,7 +348,7 @@ def own_picture(image_bgr: np.ndarray, drawing: Drawing, others) -> tuple[np.nda
     return crop, (X0, Y0)
 
 
-# ----------------------------------------------------------------------------- posing
+# ----------------------------------------------------------------------------- a figure's picture
 def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
     """A figure's own picture at a size the networks read as well as an ordinary drawing:
     a thumbnail smaller than ``WORKING_SIDE`` (its longer side) is enlarged to it (the ink
@@ -364,98 +361,6 @@ def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
     size = (max(1, int(round(w * f))), max(1, int(round(h * f))))
     f = size[0] / w                       # the enlargement of the whole pixels kept
     return _cv2().resize(picture, size, interpolation=_cv2().INTER_CUBIC), f
-
-
-def _on_page(result, offset, page_size, page_path: str, scale: float = 1.0):
-    """A result fitted on a figure's own picture (enlarged ``scale`` times), moved onto the
-    page: pixels scaled and shifted by ``offset``, the camera's origin at the page's centre
-    (as a fit of the page has it), the body moved so that this camera still puts each joint
-    on its drawn place."""
-    ox, oy = (float(v) for v in offset)
-    k = 1.0 / float(scale)
-
-    def to_page(points):
-        return np.asarray(points, float).reshape(-1, 2) * k + (ox, oy)
-    result.keypoints = np.asarray(result.keypoints, np.float64).copy()
-    result.keypoints[:, :2] = to_page(result.keypoints[:, :2])
-    for c in result.contacts:
-        c.points = to_page(c.points)
-    extras = result.extras
-    for c in extras.get("contacts_suggested") or ():
-        c["points"] = to_page(c["points"]).round(2).tolist()
-    cam = extras.get("camera") or {}
-    W, H = page_size
-    if cam.get("metres_per_pixel") and cam.get("origin_px") is not None:
-        # viewer x = s (u - cx), y = s (cy - v) on the own picture; on the page
-        # u' = u k + ox, so s' = s / k and the origin (cx, cy) lies at cx k + ox
-        s = float(cam["metres_per_pixel"]) / k
-        cx, cy = (float(v) * k for v in cam["origin_px"])
-        shift = np.array([s * (cx + ox - W / 2.0), -s * (cy + oy - H / 2.0), 0.0])
-        cam["metres_per_pixel"] = s
-        cam["origin_px"] = [W / 2.0, H / 2.0]
-        t = np.asarray(result.smplx["transl"], np.float32).reshape(3) + shift.astype(np.float32)
-        result.smplx["transl"] = t
-        result.joints_3d = np.asarray(result.joints_3d, float) + shift
-    result.image_path = str(page_path)
-    result.image_size = (int(W), int(H))
-    return result
-
-
-def pose_figures(image_path, options=None, progress=None, cancel=None, networks=None,
-                 image: np.ndarray | None = None) -> SheetResult:
-    """Every human figure of the page ``image_path`` posed, in reading order (``SheetResult``).
-    Raises InputError when none of its drawings is one human figure (the message names what
-    was found)."""
-    from . import pipeline
-    from .image_io import load_image
-    from .keypoints import SketchNetworks
-    name = Path(str(image_path)).name
-    report = progress or (lambda stage, fraction: None)
-    t_start = time.perf_counter()
-    report("load", 0.0)
-    if image is None:
-        image = load_image(image_path)
-    t_load = time.perf_counter() - t_start
-    h, w = image.shape[:2]
-    drawings = find_drawings(image)
-    if not drawings:
-        raise InputError(f"{name}: nothing is drawn on the page")
-    nets = networks or SketchNetworks.shared()
-    results, skipped = [], []
-    n = len(drawings)
-    for k, d in enumerate(drawings):
-        if cancel is not None and cancel.is_set():
-            raise Cancelled()
-        lo, hi = k / n, (k + 1) / n
-        report(f"figure {k + 1} of {n}", lo)
-        t0 = time.perf_counter()
-        picture, offset = own_picture(image, d, drawings)
-        picture, scale = working_picture(picture)
-        det = nets.detect(picture)
-        if not det.is_figure:
-            skipped.append(Skip(d, "not a human figure", float(det.figure_confidence)))
-            continue
-        result = pipeline.pose_from_detection(
-            det, picture.shape[1::-1], options, image_path=str(image_path),
-            progress=lambda s, f, lo=lo, hi=hi: report(s, lo + (hi - lo) * f), cancel=cancel,
-            timings={"load": t_load if not results else 0.0,
-                     "keypoints": time.perf_counter() - t0})
-        result = _on_page(result, offset, (w, h), str(image_path), scale)
-        result.extras["figure"] = {"index": len(results) + 1, "drawing": d.order,
-                                   "box": [round(float(v), 1) for v in d.box],
-                                   "cell": [round(float(v), 1) for v in d.cell],
-                                   "enlarged": round(float(scale), 4)}
-        results.append(result)
-    report("done", 1.0)
-    if not results:
-        found = "; ".join(f"drawing {s.drawing.order} ({s.drawing.where()}): {s.reason}"
-                          + ("" if s.confidence is None else f", confidence {s.confidence:.2f}")
-                          for s in skipped)
-        raise InputError(f"{name}: no human figure found among the {n} drawing(s) on the page "
-                         f"({found})")
-    for r in results:
-        r.timings_s["sheet_total"] = time.perf_counter() - t_start
-    return SheetResult(results=results, skipped=skipped, drawings=drawings, image_size=(w, h))
 
 
 def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -> tuple[int, int]:

@@ -5,7 +5,7 @@
 
 Each sheet: four held-out drawings of the project's generator (``models.synth.generate``, paper
 made white, as if drawn on one page) at a quarter size each (half width and height), centred in
-the cells of a 2x2 grid. The sheet is posed with ``figures.pose_figures``; each figure is also
+the cells of a 2x2 grid. The sheet is posed with ``sheet.pose_figures``; each figure is also
 posed alone with ``pipeline.pose_from_image``, three times: its own picture alone (its cell
 enlarged as the sheet enlarges a thumbnail, ``figures.working_picture``: the sheet's logic
 exactly), its cell alone (the same drawing at the same size, on a page of the cell's size) and
@@ -44,6 +44,7 @@ def main(argv=None):
     from sketch2pose_addon.core import figures, pipeline
     from sketch2pose_addon.core.errors import InputError
     from sketch2pose_addon.core.keypoints import SketchNetworks
+    from sketch2pose_addon.core.sheet import pose_figures
     nets = SketchNetworks.shared(threads=a.threads)
     tmp = Path(tempfile.mkdtemp())
     rows = []
@@ -55,7 +56,7 @@ def main(argv=None):
                     else [white_paper(generated(a.seed + 4 * n + k)) for k in range(4)])
         cells = cells_of(drawings)
         page = grid(cells)
-        sheet = figures.pose_figures(f"sheet{n}.png", image=page, networks=nets)
+        sheet = pose_figures(f"sheet{n}.png", image=page, networks=nets)
         if n == 0 and a.picture:
             cv2.imwrite(a.picture, figures.sheet_picture(page, sheet))
         ch, cw = cells[0].shape[:2]
