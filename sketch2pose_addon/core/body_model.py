@@ -4,6 +4,7 @@
 ``models/build_body.py``); ``load_body("…/SMPLX_NEUTRAL.npz")`` loads a user's own SMPL-X
 model file (the standard layout) through the same interface.
 """
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -339,3 +340,11 @@ def load_body(path=None) -> BodyModel:
     missing = sorted(smplx_keys - set(data))
     raise BodyFileError(f"{path.name}: not a body model file (missing SMPL-X keys: "
                         f"{', '.join(missing)})")
+
+
+@functools.lru_cache(maxsize=4)
+def get_body(path=None) -> BodyModel:
+    """``load_body(path)`` loaded once per path and shared (the fit's, the preview's, the
+    scene's body)."""
+    return load_body(path)
+

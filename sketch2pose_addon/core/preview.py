@@ -162,8 +162,8 @@ def draw_contact_mark(panel, a_px, b_px, radius=5):
 
 def part_labels(weights) -> np.ndarray:
     """Body part (index into the 22 SMPL-X body joints) of each vertex, as the contact terms
-    label them (``self_contact.body_parts``)."""
-    from .self_contact import body_parts
+    label them (``contact_search.body_parts``)."""
+    from .contact_search import body_parts
     return body_parts(weights)
 
 
@@ -217,7 +217,7 @@ def preview_image(result, body=None, image: np.ndarray | None = None,
     """
     cv2 = _cv2()
     if body is None:
-        from .pipeline import get_body
+        from .body_model import get_body
         body = get_body()
     cam = result.extras.get("camera", {})
     s = float(cam.get("metres_per_pixel", 1.0))
