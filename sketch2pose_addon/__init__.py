@@ -46,9 +46,9 @@ def _add_checkout_venv():
 def register():
     _add_checkout_venv()
     from . import (correction_operators, export_operators, pose_operators, preferences,
-                   properties, retarget_link, ui)
-    modules = [preferences, properties, pose_operators, correction_operators, export_operators,
-               ui]
+                   properties, retarget_link, sequence_operators, ui)
+    modules = [preferences, properties, pose_operators, sequence_operators, correction_operators,
+               export_operators, ui]
     rt = retarget_link.ui_module()
     if rt is not None:
         modules.append(rt)

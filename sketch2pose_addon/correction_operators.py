@@ -30,7 +30,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from . import calls, jobs, joints_mesh, properties, scene
+from . import calls, jobs, joints_mesh, keys, properties, scene
 from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_NAMES,
                                SMPLX_JOINT_NAMES, TOUCH_PARTS, own_arm)
@@ -90,6 +90,8 @@ def _apply(job, context, value):
     arm = settings.armature
     for pb in arm.pose.bones:                   # a rebuilt armature keeps the pins
         pb.sketch2pose_pinned = pb.name in pinned
+    # at a key of a sequence (Pose from Sketches) the corrected pose is that key's now
+    keys.rekey_current(context, job.result)
     if value.get("texts") is not None:
         arm[PROP_ALTERNATIVES] = json.dumps(value["texts"])
         arm[scene.PROP_RESULT] = value["text"]

@@ -211,7 +211,6 @@ def rekey_current(context, result) -> bool:
     _key_one(context, arm, result, frame, rig_of(arm))
     seq["results"][i] = result_to_text(result)
     arm[PROP_SEQUENCE] = json.dumps(seq)
-    arm[scene.PROP_RESULT] = seq["results"][i]
     return True
 
 

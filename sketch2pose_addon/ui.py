@@ -50,6 +50,9 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
             row.operator("sketch2pose.cancel", text="", icon="CANCEL")
         else:
             row.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
+            # several drawings keyed on the active rig (a file browser, or the panel's image
+            # when it is an image sequence or a movie)
+            row.operator("sketch2pose.pose_from_sketches", text="", icon="RENDER_ANIMATION")
         # the message line is always there, so the panel keeps its height from press to result
         # (a panel that grows or shrinks has the next sub-panel's header drawn over it until
         # Blender has moved it)
@@ -255,9 +258,11 @@ class SKETCH2POSE_PT_retarget(_SubPanel, bpy.types.Panel):
 
 
 def draw_object_menu(self, context):
-    """Object menu entry, so menu search (F3) finds "Pose from Sketch" too."""
+    """Object menu entries, so menu search (F3) finds "Pose from Sketch" and "Pose from
+    Sketches" too."""
     self.layout.separator()
     self.layout.operator("sketch2pose.pose_from_sketch", icon="ARMATURE_DATA")
+    self.layout.operator("sketch2pose.pose_from_sketches", icon="RENDER_ANIMATION")
 
 
 CLASSES = (SKETCH2POSE_PT_main, SKETCH2POSE_PT_contacts, SKETCH2POSE_PT_options,

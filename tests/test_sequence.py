@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sketch2pose_addon.core import corrections, pipeline, sequence
+from sketch2pose_addon.core import corrections, pipeline, readings, sequence
 from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES
 from sketch2pose_addon.core.result import PoseResult
 
@@ -73,7 +73,7 @@ def test_neighbours_pick_the_reading_nearest_them_and_keep_sure_drawings():
 def test_a_facing_flip_between_neighbours_is_settled_and_a_shown_turn_is_kept():
     poses = _walk(4)
     own = [_result(go, bp) for go, bp in poses]
-    mirrored = [_result(*corrections.mirror_pose(go, bp)) for go, bp in poses]
+    mirrored = [_result(*readings.mirror_pose(go, bp)) for go, bp in poses]
     assert corrections.facing_of(mirrored[1].joints_3d)[0] == "away"
     assert sequence.facing_flips([r.joints_3d for r in own]) == 0
     assert sequence.facing_flips([own[0].joints_3d, mirrored[1].joints_3d,

@@ -40,7 +40,8 @@ def _key_frames(obj) -> set:
     return {round(kp.co[0]) for fc in _fcurves(obj) for kp in fc.keyframe_points}
 
 
-def test_eight_drawings_of_a_clip_keyed_on_a_mixamo_rig_equal_each_drawing_alone(tmp_path, registered):
+def test_eight_drawings_of_a_clip_keyed_on_a_mixamo_rig_equal_each_drawing_alone(tmp_path,
+                                                                                 registered):
     """8 drawings of one held-out clip -> one action with 8 keys on the rig, frames 1, 5, ...,
     29; each key, where the neighbours kept the drawing's own reading, equals the batch's
     single-drawing result for that image on the same rig within 1 degree per bone."""

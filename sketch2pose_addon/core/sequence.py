@@ -9,11 +9,11 @@ then:
 
 * **readings** (``readings``): the drawing's own result, and where it is unsure the other
   readings it allows: the mirrored facing (``corrections.flip_facing``) when the network's
-  facing is below ``corrections.FACING_UNSURE`` (``extras.facing.unsure``), and the depth
+  facing is below ``rd.FACING_UNSURE`` (``extras.facing.unsure``), and the depth
   readings ``corrections.alternatives`` lists (what Next Solution cycles through) whose
   energy is within ``DEPTH_CLOSE`` of the drawing's own reading;
 * **the neighbours' flips** (``neighbour_flips``, ``flipped_readings``): a limb whose depth
-  sign (out of the screen by at least ``corrections.DEPTH_MARGIN``) is the other one in every
+  sign (out of the screen by at least ``rd.DEPTH_MARGIN``) is the other one in every
   neighbouring drawing that shows it clearly is unsure too, even where the drawing alone did
   not list it (a limb 10-15 degrees out of the screen, or past the four most foreshortened):
   the drawing re-solved with that limb flipped (``corrections.flip_depth``) is one more
@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from . import corrections
+from . import readings as rd
 from .errors import Cancelled, InputError
 from .joint_names import KEYPOINT_INDEX, SKETCH_BONES, SMPLX_INDEX
 
@@ -69,14 +70,14 @@ class Reading:
 
 # ----------------------------------------------------------------------------- distances
 def _bone_directions(joints) -> np.ndarray:
-    k = corrections.keypoint_joints(joints)
+    k = rd.keypoint_joints(joints)
     b = np.array([k[KEYPOINT_INDEX[c]] - k[KEYPOINT_INDEX[a]] for a, c in SKETCH_BONES])
     return b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-9)
 
 
 def torso_forward(joints) -> np.ndarray:
     """The torso's forward direction (unit, viewer frame): (character's left) x up, as
-    ``corrections.facing_of`` takes it."""
+    ``rd.facing_of`` takes it."""
     j = np.asarray(joints, float)
     ix = SMPLX_INDEX
     left = (j[ix["left_hip"]] - j[ix["right_hip"]]) + (j[ix["left_shoulder"]]
@@ -148,9 +149,9 @@ def readings(result, options=None, k: int = 4, close: float = DEPTH_CLOSE,
 
 def _signs(result) -> dict:
     """{limb joint: +1 | -1} of the limbs clearly out of the screen (``DEPTH_MARGIN``)."""
-    z = corrections.bone_depths(result.joints_3d)
-    return {j: (1 if z[corrections.BONE_INDEX[j]] > 0 else -1) for j in corrections.LIMB_JOINTS
-            if abs(z[corrections.BONE_INDEX[j]]) >= corrections.DEPTH_MARGIN}
+    z = rd.bone_depths(result.joints_3d)
+    return {j: (1 if z[rd.BONE_INDEX[j]] > 0 else -1) for j in corrections.LIMB_JOINTS
+            if abs(z[rd.BONE_INDEX[j]]) >= rd.DEPTH_MARGIN}
 
 
 def neighbour_flips(results: list, i: int) -> list:
@@ -161,7 +162,7 @@ def neighbour_flips(results: list, i: int) -> list:
     near = [_signs(results[k]) for k in (i - 1, i + 1) if 0 <= k < len(results)]
     out = []
     for j, sign in mine.items():
-        a = SKETCH_BONES[corrections.BONE_INDEX[j]][0]
+        a = SKETCH_BONES[rd.BONE_INDEX[j]][0]
         if kp[KEYPOINT_INDEX[j], 2] <= 0 or kp[KEYPOINT_INDEX[a], 2] <= 0:
             continue
         theirs = [n[j] for n in near if j in n]
@@ -243,9 +244,9 @@ def settle(results: list, options=None, neighbours: bool = True, progress=None,
            cancel=None) -> list:
     """The results of a sequence's drawings (each fitted alone, in order) with the unsure
     readings settled by the neighbours. Returns new result objects for the drawings whose
-    reading changed and copies of the given ones otherwise (the same pose); each records ``extras.sequence``:
-    {"index", "reading" ("own" | "facing" | "depth"), "readings" (how many it had),
-    "flipped" (the depth alternative's limbs)}. ``neighbours=False``: every drawing keeps
+    reading changed and copies of the given ones otherwise (the same pose); each records
+    ``extras.sequence``: {"index", "reading" ("own" | "facing" | "depth"), "readings" (how
+    many it had), "flipped" (the depth alternative's limbs)}. ``neighbours=False``: every drawing keeps
     its own reading (the readings are not even computed)."""
     report = progress or (lambda stage, fraction: None)
     if neighbours and len(results) > 1:

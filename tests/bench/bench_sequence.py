@@ -28,8 +28,8 @@ drawings whose facing is the wrong one (truth's |facing_z| >= 0.35: not a profil
 where the truth points away or the reverse, counted where the truth's bone leaves the screen
 by at least 15 degrees, the fitted one by at least ``corrections.DEPTH_MARGIN`` (10 degrees:
 what ``corrections.depth_reading`` takes as a bone's depth sign, so a bone fitted in the
-screen plane is too flat, not flipped) and the facing is right; **turns**: consecutive keys whose torso turns
-by more than 90 degrees, against the truth's own such turns.
+screen plane is too flat, not flipped) and the facing is right; **turns**: consecutive keys
+whose torso turns by more than 90 degrees, against the truth's own such turns.
 """
 from __future__ import annotations
 
