@@ -110,7 +110,11 @@ def neighbour_pass(lab, out: Path, options):
     seqs, cands, _ = load_cache(out, lab, flips=False)
     path = out / "flips.jsonl"
     done = {json.loads(line)["name"] for line in path.open()} if path.exists() else set()
+    frames = np.bincount(np.asarray(lab["sequence"], int))
     for s, idx in sorted(seqs.items()):
+        if len(idx) < frames[s] and not all(str(lab["name"][i]) in {r for r in _tried(out)}
+                                            for i in np.flatnonzero(lab["sequence"] == s)):
+            continue                   # a sequence still being fitted: its neighbours later
         own = [cands[i][0].result for i in idx]
         for k, i in enumerate(idx):
             name = str(lab["name"][i])
@@ -153,6 +157,12 @@ def score(joints: np.ndarray, lab, i: int) -> dict:
                     and np.sign(z_pred[k]) != np.sign(z_true[k]):
                 depth += 1
     return {"error": err, "facing_wrong": int(facing_wrong), "depth_flips": depth}
+
+
+def _tried(out: Path) -> set:
+    """The drawings the fit pass has tried (fitted, or refused)."""
+    path = out / "readings.jsonl"
+    return {json.loads(line)["name"] for line in path.open()} if path.exists() else set()
 
 
 def load_cache(out: Path, lab, flips: bool = True):
@@ -272,11 +282,18 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, help="default: DATA/bench_sequence")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--table", action="store_true", help="only the table from the cache")
+    ap.add_argument("--flips", action="store_true",
+                    help="the neighbours' flips of the sequences fitted so far, then the table")
     ap.add_argument("--sweep", action="store_true", help="other constants in the table too")
     a = ap.parse_args(argv)
     out = a.out or a.data / "bench_sequence"
     out.mkdir(parents=True, exist_ok=True)
-    if not a.table:
+    if a.flips:
+        torch.set_num_threads(a.threads)
+        lab = np.load(a.data / "labels.npz", allow_pickle=True)
+        args = cli.parse_args([str(a.data / "images" / str(lab["name"][0])), "--out", str(out)])
+        neighbour_pass(lab, out, cli.fit_options(args))
+    elif not a.table:
         fit_all(a.data, out, a.threads)
     text = table(a.data, out, a.sweep)
     (out / "table.md").write_text(text + "\n")
