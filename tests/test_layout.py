@@ -47,6 +47,20 @@ def _core_imports() -> dict:
     return graph
 
 
+def test_functions_read_in_one_screen():
+    """No function or method of the add-on runs over 80 lines: a long one is cut into named
+    steps (the pipeline's stages, the fits' targets and energies)."""
+    import ast
+    long = []
+    for path in sorted((ROOT / "sketch2pose_addon").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 80:
+                    long.append(f"{path.relative_to(ROOT)}:{node.name} ({n} lines)")
+    assert long == []
+
+
 def test_core_has_no_import_circle():
     """The core's modules import in layers: no module reaches, through others, back to itself
     (the pipeline below the artist's re-solves, the readings and the options below both)."""
