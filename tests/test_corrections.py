@@ -429,12 +429,15 @@ def _op_class(op):
 
 
 def _undo_restores(before):
-    """One undo step takes the scene back to ``before``; redo brings the change back."""
+    """One undo step takes the scene back to ``before``; redo brings the change back; and the
+    test ends undone, at ``before`` (the tests share one posed scene and run in any order)."""
     after = _state(_arm())
     bpy.ops.ed.undo()
     assert _same_state(_state(_arm()), before)
     bpy.ops.ed.redo()
     assert _same_state(_state(_arm()), after)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
 
 
 def test_operators_are_registered(posed):
@@ -473,17 +476,23 @@ def test_exported_result_records_the_choices(posed, tmp_path):
     """The panel's SMPL-X export carries extras.depth / extras.facing, and the command line
     and the batch take them from it as a joints file."""
     import argparse
-    from sketch2pose_addon import cli
+    from sketch2pose_addon import cli, scene
+    bpy.ops.ed.undo_push(message="before flip")
+    before = _state(_arm())
+    chosen = dict(scene.result_from_prop(_arm()).extras.get("depth") or {})
+    _run(bpy.ops.sketch2pose.flip_depth, joint="left_wrist")
     assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
         "FINISHED"}
     d = json.loads((tmp_path / "pose.json").read_text())
-    flipped = {"left_wrist": R.depth_of(_scene_joints(_arm()), "left_wrist")}  # the flip above
+    flipped = {**chosen, "left_wrist": R.depth_of(_scene_joints(_arm()), "left_wrist")}
     assert d["extras"]["depth"] == flipped
     assert d["extras"]["facing"]["value"] in ("toward", "away")
     opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",
                                  argparse.Namespace(facing=None))
     assert opts.depth == flipped
     assert opts.facing == d["extras"]["facing"]["value"]
+    bpy.ops.ed.undo()                  # the other tests start from the pose as it was
+    assert _same_state(_state(_arm()), before)
 
 
 def test_flip_facing_operator(posed):
@@ -520,9 +529,7 @@ def test_swap_sides_operator_relabels_the_arms_and_undoes(posed):
     lw, rw = SMPLX_INDEX["left_wrist"], SMPLX_INDEX["right_wrist"]
     apart0, apart1 = j0[lw, 0] - j0[rw, 0], j1[lw, 0] - j1[rw, 0]
     assert abs(apart0) > 0.6 and apart0 * apart1 < 0, (apart0, apart1)
-    _undo_restores(before)
-    bpy.ops.ed.undo()                  # the later tests start from the arms as first read
-    assert _same_state(_state(_arm()), before)
+    _undo_restores(before)             # the later tests start from the arms as first read
 
 
 def test_dragged_joint_refits_and_is_recorded(posed):
@@ -535,6 +542,7 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     bpy.ops.ed.undo_push(message="before drag")
     before = _state(arm)
     res = scene.result_from_prop(arm)
+    edited = set(res.extras.get("edited_joints") or ())     # by a test before this one
     # drag the left wrist 60 px down on the sketch, mark the left ankle not drawn
     i, k = KEYPOINT_INDEX["left_wrist"], KEYPOINT_INDEX["left_ankle"]
     target = res.keypoints[i, :2] + [0.0, 60.0]
@@ -545,7 +553,7 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     out = scene.result_from_prop(arm)
     assert np.allclose(out.keypoints[i, :2], target, atol=0.5)
     assert out.keypoints[k, 2] == 0
-    assert out.extras["edited_joints"] == ["left_ankle", "left_wrist"]
+    assert out.extras["edited_joints"] == sorted(edited | {"left_ankle", "left_wrist"})
     # the forearm now follows the dragged joint on screen
     j = _scene_joints(arm)
     e = KEYPOINT_INDEX["left_elbow"]
@@ -561,11 +569,12 @@ def test_pinned_bone_keeps_its_hand_set_rotation(posed):
     arm = _arm()
     pb = arm.pose.bones["left_elbow"]
     bpy.ops.ed.undo_push(message="before pin")
+    before = _state(arm)
     pb.rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.8) @ pb.rotation_quaternion
     pb.sketch2pose_pinned = True
     set_by_hand = np.array(pb.rotation_quaternion)
     try:
-        assert bpy.ops.sketch2pose.flip_depth(joint="left_elbow") == {"FINISHED"}
+        _run(bpy.ops.sketch2pose.flip_depth, joint="left_elbow")
         q = np.array(arm.pose.bones["left_elbow"].rotation_quaternion)
         assert min(np.abs(q - set_by_hand).max(), np.abs(q + set_by_hand).max()) < 1e-4
         assert arm.pose.bones["left_elbow"].sketch2pose_pinned
@@ -573,7 +582,8 @@ def test_pinned_bone_keeps_its_hand_set_rotation(posed):
         assert scene.result_from_prop(arm).extras["pinned"] == ["left_elbow"]
     finally:
         arm.pose.bones["left_elbow"].sketch2pose_pinned = False
-        bpy.ops.ed.undo_push(message="unpinned")
+    bpy.ops.ed.undo()                  # the pin and the flip undone: the pose as it was
+    assert _same_state(_state(_arm()), before)
 
 
 def test_next_solution_cycles_through_distinct_readings(posed):
@@ -598,6 +608,8 @@ def test_next_solution_cycles_through_distinct_readings(posed):
     assert _same_state(_state(_arm()), before)
     bpy.ops.ed.redo()
     assert _same_state(_state(_arm()), second)
+    bpy.ops.ed.undo()                  # the other tests start from the first reading
+    assert _same_state(_state(_arm()), before)
 
 
 def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
@@ -631,11 +643,9 @@ def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
     assert not joints_mesh.joints_edited(joints_mesh.joints_object(bpy.context))
     _undo_restores(before)
     # back at the edited joints after an undo: no refit is started
-    bpy.ops.ed.undo()
     joints_mesh._on_undo(bpy.context.scene)
     joints_mesh._on_depsgraph_update(bpy.context.scene, None)
     assert not bpy.app.timers.is_registered(joints_mesh._auto_refit)
-    bpy.ops.ed.redo()
 
 
 def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose(posed):
@@ -699,8 +709,6 @@ def test_release_contact_operator_drops_one_contact_and_undoes(posed):
     assert "released the contact left_wrist-left_knee" in \
         bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
-    bpy.ops.ed.undo()
-    assert _same_state(_state(_arm()), before)
     with pytest.raises(RuntimeError, match="no contact 5 to release: the result has 2"):
         bpy.ops.sketch2pose.release_contact(index=5)
     assert _same_state(_state(_arm()), before)
@@ -741,8 +749,6 @@ def test_accept_contact_operator_closes_a_suggestion_and_undoes(posed):
     assert suggested_contacts(after) == []
     assert "closed the contact" in bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
-    bpy.ops.ed.undo()
-    assert _same_state(_state(_arm()), before)
     assert len(suggested_contacts(result_from_text(_arm()[scene.PROP_RESULT]))) == 1
     with pytest.raises(RuntimeError, match="no suggested contact 3 to close: the result has 1"):
         bpy.ops.sketch2pose.accept_contact(index=3)
@@ -773,8 +779,6 @@ def test_touch_operator_puts_a_hand_on_a_part_and_undoes(posed):
     assert "put the left hand on the head" in \
         bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
-    bpy.ops.ed.undo()
-    assert _same_state(_state(_arm()), before)
     with pytest.raises(RuntimeError, match="cannot touch its own arm"):
         bpy.ops.sketch2pose.add_contact(hand="left", part="left_elbow")
     assert _same_state(_state(_arm()), before)
