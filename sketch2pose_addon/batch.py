@@ -9,8 +9,9 @@ the reference image, and the retargeted rig when ``--rig`` is given), ``DIR/<ste
 ``DIR/<stem>.npz`` (interfaces.md) and ``DIR/<stem>_preview.png`` (the command line's
 ``--preview`` picture). With ``--figures all`` the .blend holds one armature per figure of the
 sheet, placed where it stands, and each figure k writes ``DIR/<stem>_<k>.json`` / ``.npz`` /
-``_preview.png`` (one figure found: the plain names) plus ``DIR/<stem>_figures.png``. The fit options and the output names (``_`` appended to a stem taken
-by an earlier image) are the command line's. A bad image is reported on stderr and the others
+``_preview.png`` (one figure found: the plain names) plus ``DIR/<stem>_figures.png``. The fit
+options and the output names (``_`` appended to a stem taken by an earlier image) are the
+command line's. A bad image is reported on stderr and the others
 go on; the exit code is 0 when every image was posed, 1 otherwise, 2 for bad usage.
 """
 from __future__ import annotations

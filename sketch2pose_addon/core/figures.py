@@ -7,10 +7,13 @@ bottom, then left to right. ``sheet.pose_figures(image_path, options) -> SheetRe
 each drawing with the sketch networks, skips the ones that are not one human figure (text,
 scribbles, animals: each skip in ``SheetResult.skipped`` with its reason) and fits the others.
 
-A figure is read and fitted on a picture of its own: its part of the page with the ink of
-every other drawing painted out, so it is framed, read and fitted the way it would be if it
-were drawn alone. The result is then moved onto the page: joints, contacts and camera in the
-page's pixels, the body where that camera puts it, so figure k stands where it is drawn.
+A figure is read and fitted on a picture of its own (``own_picture``, ``working_picture``):
+its cell of the page (the frame drawn round it, the cell of an even grid over the page, or the
+page halfway to its neighbours) with the ink of every other drawing painted out, a thumbnail
+enlarged to the framing's working size, so it is framed, read and fitted the way it would be if
+it were drawn alone on that picture. ``sheet.on_page`` then moves the result onto the page:
+joints, contacts and camera in the page's pixels, the body where that camera puts it, so figure
+k stands where it is drawn.
 """
 from __future__ import annotations
 
@@ -25,7 +28,8 @@ BIG_PART = 0.4            # ... unless it is this share of the drawing's size an
 GROWTH = 1.6              # ... it would make the drawing this many times bigger: a neighbour
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
-FIGURE_SIZED = 0.5        # a posed page is checked for more figures when it holds drawings this big
+FIGURE_SIZED = 0.5        # a page posed as one figure is read for more figures when it holds
+#                           two drawings this share of the biggest's size or more
 WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
 GRID_MAIN = 0.5           # the grid is fitted to the drawings this share of the biggest's size
 GRID_SLACK = 0.02         # a drawing may cross its grid cell's edge by this share of the cell
