@@ -23,12 +23,12 @@ import numpy as np
 
 SHEET_MASK_SIDE = 640     # the page's ink is split into drawings on a copy this size
 JOIN_FRACTION = 1 / 160   # strokes closer than this fraction of the page join (one component)
-REACH = 0.12              # a part joins a drawing within this fraction of their sizes
+REACH = 0.12              # a part joins a drawing within this fraction of the drawing's size
 BIG_PART = 0.4            # ... unless it is this share of the drawing's size and, joined,
 GROWTH = 1.6              # ... it would make the drawing this many times bigger: a neighbour
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
-FIGURE_SIZED = 0.5        # a page posed as one figure is read for more figures when it holds
+FIGURE_SIZED = 0.3        # a page posed as one figure is read for more figures when it holds
 #                           two drawings this share of the biggest's size or more
 WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
 GRID_MAIN = 0.5           # the grid is fitted to the drawings this share of the biggest's size
@@ -111,9 +111,9 @@ def _size(b) -> float:
 def _group(stats, ink, join: int) -> list[list[int]]:
     """Components grouped into drawings. The biggest component not yet placed (the longest
     side of its box: a figure's body, not a hatched head) starts a drawing, which takes every
-    component within ``REACH`` of their sizes (the geometric mean of the drawing's and the
-    component's; grown until stable), except a big one (``BIG_PART`` of its size) that would
-    make it ``GROWTH`` times bigger: a neighbouring figure, not a part of this one."""
+    component within ``REACH`` of its size (grown until stable), except a big one
+    (``BIG_PART`` of its size) that would make it ``GROWTH`` times bigger: a neighbouring
+    figure, not a part of this one."""
     comps = [i for i in range(1, len(stats)) if ink[i] >= 3]
     comps.sort(key=lambda i: (-max(stats[i, 2], stats[i, 3]), -ink[i]))
     boxes = {i: (stats[i, 0], stats[i, 1], stats[i, 0] + stats[i, 2], stats[i, 1] + stats[i, 3])
@@ -126,11 +126,9 @@ def _group(stats, ink, join: int) -> list[list[int]]:
         changed = True
         while changed:
             changed = False
+            reach = REACH * _size(box) + join
             for i in list(free):
                 b = boxes[i]
-                # the reach grows with both sizes: a small drawing beside a big one is only
-                # taken when it is close by its own measure too
-                reach = REACH * np.sqrt(_size(box) * _size(b)) + join
                 if _gap(box, b) > reach or ink[i] < 0.002 * max(ink[m] for m in members):
                     continue
                 union = (min(box[0], b[0]), min(box[1], b[1]), max(box[2], b[2]), max(box[3], b[3]))
@@ -369,19 +367,18 @@ def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
 
 def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -> tuple[int, int]:
     """(human figures, drawings) on a page of two drawings or more, each drawing read by the
-    networks on a picture of its own; (0, drawings) for a page of one. ``min_size``: read only
-    when two drawings or more are at least this share of the biggest one's size."""
+    networks on a picture of its own; (0, drawings) for a page of one. ``min_size``: read
+    them only when two drawings or more are at least this share of the biggest one's size
+    (else (0, drawings))."""
     from .keypoints import SketchNetworks
-    drawings = everything = find_drawings(image_bgr)
-    if min_size > 0:
-        big = max((_size(d.box) for d in drawings), default=0.0)
-        drawings = [d for d in drawings if _size(d.box) >= min_size * big] if big else []
-    if len(drawings) < 2:
+    drawings = find_drawings(image_bgr)
+    big = max((_size(d.box) for d in drawings), default=0.0)
+    if len(drawings) < 2 or sum(_size(d.box) >= min_size * big for d in drawings) < 2:
         return (0, len(drawings))
     nets = networks or SketchNetworks.shared()
     n = 0
     for d in drawings:
-        picture = working_picture(own_picture(image_bgr, d, everything)[0])[0]
+        picture = working_picture(own_picture(image_bgr, d, drawings)[0])[0]
         n += bool(nets.detect(picture).is_figure)
     return n, len(drawings)
 
