@@ -96,6 +96,9 @@ def main(argv=None):
     ap.add_argument("--views", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--point", action="append", default=[], help="NAME=FILE.onnx@HOURS: an "
+                    "exported network scored as one point of run NAME (the committed network at "
+                    "hour 0 of its fine-tune, say)")
     ap.add_argument("--every", type=int, default=1, help="score every Nth snapshot of a run "
                     "(its last one always)")
     a = ap.parse_args(argv)
@@ -109,6 +112,20 @@ def main(argv=None):
         name, t = s.split("=", 1)
         starts[name] = (float(t) if t.replace(".", "").isdigit() else
                         time.mktime(time.strptime(time.strftime("%Y-%m-%d ") + t, "%Y-%m-%d %H:%M:%S")))
+    def add(row):
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(json.dumps(rows, indent=1))
+        os.replace(tmp, cache)
+
+    for spec in a.point:
+        name, rest = spec.split("=", 1)
+        onnx, hours = rest.rsplit("@", 1)
+        if (name, Path(onnx).name) not in done:
+            r = dict(run=name, snapshot=Path(onnx).name, hours=float(hours), step=0, seen=0,
+                     **score(Path(onnx), a.views, a.threads))
+            add(r)
     for spec in a.run:
         name, folder = spec.split("=", 1)
         snaps = sorted(Path(folder).glob("snap_s*.pt"))
@@ -122,11 +139,7 @@ def main(argv=None):
                 export(snap, onnx)
                 r = dict(run=name, snapshot=snap.name, hours=round(hours, 3), step=ck.get("step"),
                          seen=ck.get("seen"), **score(onnx, a.views, a.threads))
-            rows.append(r)
-            print(json.dumps(r), flush=True)
-            tmpc = cache.with_suffix(".tmp")
-            tmpc.write_text(json.dumps(rows, indent=1))
-            os.replace(tmpc, cache)
+            add(r)
     (a.out / "curve.md").write_text(table(rows))
     plot(rows, a.out / "curve.png")
     print(table(rows))
