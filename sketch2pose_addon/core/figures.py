@@ -7,10 +7,13 @@ bottom, then left to right. ``sheet.pose_figures(image_path, options) -> SheetRe
 each drawing with the sketch networks, skips the ones that are not one human figure (text,
 scribbles, animals: each skip in ``SheetResult.skipped`` with its reason) and fits the others.
 
-A figure is read and fitted on a picture of its own: its part of the page with the ink of
-every other drawing painted out, so it is framed, read and fitted the way it would be if it
-were drawn alone. The result is then moved onto the page: joints, contacts and camera in the
-page's pixels, the body where that camera puts it, so figure k stands where it is drawn.
+A figure is read and fitted on a picture of its own (``own_picture``, ``working_picture``):
+its cell of the page (the frame drawn round it, the cell of an even grid over the page, or the
+page halfway to its neighbours) with the ink of every other drawing painted out, a thumbnail
+enlarged to the framing's working size, so it is framed, read and fitted the way it would be if
+it were drawn alone on that picture. ``sheet.on_page`` then moves the result onto the page:
+joints, contacts and camera in the page's pixels, the body where that camera puts it, so figure
+k stands where it is drawn.
 """
 from __future__ import annotations
 
@@ -25,8 +28,10 @@ BIG_PART = 0.4            # ... unless it is this share of the drawing's size an
 GROWTH = 1.6              # ... it would make the drawing this many times bigger: a neighbour
 MIN_SIZE = 0.2            # drawings smaller than this share of the biggest's size are specks
 MIN_INK = 0.01            # ... and so are those with less than this share of its ink
-FIGURE_SIZED = 0.5        # a posed page is checked for more figures when it holds drawings this big
+FIGURE_SIZED = 0.3        # a page posed as one figure is read for more figures when it holds
+#                           two drawings this share of the biggest's size or more
 WORKING_SIDE = 384        # a smaller own picture is enlarged to this longer side
+GRID_MAIN = 0.5           # the grid is fitted to the drawings this share of the biggest's size
 GRID_SLACK = 0.02         # a drawing may cross its grid cell's edge by this share of the cell
 FRAME_BAND = 0.08         # a frame's ink lies within this share of its box's side of its edges
 FRAME_INSIDE = 0.1        # ... with at most this share of its ink further in
@@ -105,9 +110,10 @@ def _size(b) -> float:
 
 def _group(stats, ink, join: int) -> list[list[int]]:
     """Components grouped into drawings. The biggest component not yet placed (the longest
-    side of its box: a figure's body, not a hatched head) starts a drawing, which takes every component within ``REACH`` of its size (grown until stable),
-    except a big one (``BIG_PART`` of its size) that would make it ``GROWTH`` times bigger: a
-    neighbouring figure, not a part of this one."""
+    side of its box: a figure's body, not a hatched head) starts a drawing, which takes every
+    component within ``REACH`` of its size (grown until stable), except a big one
+    (``BIG_PART`` of its size) that would make it ``GROWTH`` times bigger: a neighbouring
+    figure, not a part of this one."""
     comps = [i for i in range(1, len(stats)) if ink[i] >= 3]
     comps.sort(key=lambda i: (-max(stats[i, 2], stats[i, 3]), -ink[i]))
     boxes = {i: (stats[i, 0], stats[i, 1], stats[i, 0] + stats[i, 2], stats[i, 1] + stats[i, 3])
@@ -137,20 +143,21 @@ def _group(stats, ink, join: int) -> list[list[int]]:
 
 
 def reading_rows(boxes) -> list[list[int]]:
-    """Indices of ``boxes`` (x0, y0, x1, y1) in rows, top to bottom, each left to right. A box
-    belongs to the row whose first box spans its vertical centre."""
-    idx = sorted(range(len(boxes)), key=lambda i: (boxes[i][1] + boxes[i][3]) / 2)
+    """Indices of ``boxes`` (x0, y0, x1, y1) in rows, top to bottom, each left to right. The
+    biggest boxes start the rows: a box belongs to the first row whose first box overlaps
+    half its height or more."""
+    idx = sorted(range(len(boxes)), key=lambda i: -(boxes[i][3] - boxes[i][1]))
     rows = []
     for i in idx:
-        cy = (boxes[i][1] + boxes[i][3]) / 2
+        y0, y1 = boxes[i][1], boxes[i][3]
         for row in rows:
             first = boxes[row[0]]
-            if first[1] <= cy <= first[3]:
+            if min(y1, first[3]) - max(y0, first[1]) >= 0.5 * (y1 - y0):
                 row.append(i)
                 break
         else:
             rows.append([i])
-    rows.sort(key=lambda r: min(boxes[i][1] for i in r))
+    rows.sort(key=lambda r: boxes[r[0]][1])
     return [sorted(row, key=lambda i: boxes[i][0]) for row in rows]
 
 
@@ -159,11 +166,22 @@ def reading_order(boxes) -> list[int]:
     return [i for row in reading_rows(boxes) for i in row]
 
 
-def _grid_cells(boxes, page_size) -> list | None:
+def _grid_cells(boxes, page_size, main=None) -> list | None:
     """The cells of an even grid over the page (rows x columns of the reading rows) when it
-    puts each box in a cell of its own, at its place in reading order; else None."""
+    puts each box in a cell of its own, at its place in reading order; else the same for the
+    main boxes (``GRID_MAIN`` of the biggest one's size or more: a drawing that came apart in
+    small pieces leaves the grid of the others), the smaller ones getting the cell their
+    centre lies in. None when there is no such grid."""
     w, h = page_size
-    rows = reading_rows(boxes)
+    if main is None:
+        found = _grid_cells(boxes, page_size, list(range(len(boxes))))
+        if found is not None:
+            return found
+        big = max(_size(b) for b in boxes)
+        main = [i for i, b in enumerate(boxes) if _size(b) >= GRID_MAIN * big]
+        if len(main) == len(boxes):
+            return None
+    rows = [[main[i] for i in row] for row in reading_rows([boxes[i] for i in main])]
     n_rows, n_cols = len(rows), max(len(r) for r in rows)
     if n_rows * n_cols < 2:
         return None
@@ -181,6 +199,11 @@ def _grid_cells(boxes, page_size) -> list | None:
                 return None
             taken.add((c, r))
             cells[i] = cell
+    for i, b in enumerate(boxes):
+        if cells[i] is None:
+            c = min(n_cols - 1, int(((b[0] + b[2]) / 2) // cw))
+            r = min(n_rows - 1, int(((b[1] + b[3]) / 2) // ch))
+            cells[i] = (c * cw, r * ch, (c + 1) * cw, (r + 1) * ch)
     return cells
 
 
@@ -344,19 +367,18 @@ def working_picture(picture: np.ndarray) -> tuple[np.ndarray, float]:
 
 def count_figures(image_bgr: np.ndarray, networks=None, min_size: float = 0.0) -> tuple[int, int]:
     """(human figures, drawings) on a page of two drawings or more, each drawing read by the
-    networks on a picture of its own; (0, drawings) for a page of one. ``min_size``: read only
-    when two drawings or more are at least this share of the biggest one's size."""
+    networks on a picture of its own; (0, drawings) for a page of one. ``min_size``: read
+    them only when two drawings or more are at least this share of the biggest one's size
+    (else (0, drawings))."""
     from .keypoints import SketchNetworks
-    drawings = everything = find_drawings(image_bgr)
-    if min_size > 0:
-        big = max((_size(d.box) for d in drawings), default=0.0)
-        drawings = [d for d in drawings if _size(d.box) >= min_size * big] if big else []
-    if len(drawings) < 2:
+    drawings = find_drawings(image_bgr)
+    big = max((_size(d.box) for d in drawings), default=0.0)
+    if len(drawings) < 2 or sum(_size(d.box) >= min_size * big for d in drawings) < 2:
         return (0, len(drawings))
     nets = networks or SketchNetworks.shared()
     n = 0
     for d in drawings:
-        picture = working_picture(own_picture(image_bgr, d, everything)[0])[0]
+        picture = working_picture(own_picture(image_bgr, d, drawings)[0])[0]
         n += bool(nets.detect(picture).is_figure)
     return n, len(drawings)
 
