@@ -41,7 +41,8 @@ from .core.errors import Cancelled, InputError
 
 PUMP_INTERVAL_S = 0.05      # timer period while the core runs
 APPLY_INTERVAL_S = 0.01     # timer period while the result goes into the scene
-APPLY_BUDGET_S = 0.03       # start no new slice after this much main-thread time in a tick
+APPLY_BUDGET_S = 0.1        # start no new slice after this much main-thread time in a tick
+                            # (few ticks: each lets the viewport redraw, 1-2 s in llvmpipe)
 SWITCH_INTERVAL_S = 0.0005  # the interpreter's thread switch interval while a THREAD job runs
 REDRAW_EVERY_S = 0.25       # the panel's progress is redrawn at most this often
 UNDO_MESSAGE = "Pose from Sketch"

@@ -29,7 +29,8 @@ from pathlib import Path
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gui_common import EXAMPLE, click_sidebar_tab, close_splash, view3d  # noqa: E402
+from gui_common import (EXAMPLE, click_sidebar_tab, close_splash, view3d,  # noqa: E402
+                        watch_draws)
 
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_first"))
 OUT.mkdir(parents=True, exist_ok=True)
@@ -145,6 +146,8 @@ class FirstPress:
         if self.state == "press":
             report["load_average_press"] = [round(x, 2) for x in os.getloadavg()]
             self.wrap_pump()
+            self.draws = []
+            watch_draws(self.draws)
             with bpy.context.temp_override(window=win, area=area, region=region):
                 self.t_press = time.perf_counter()
                 report["pressed_s"] = round(since_start(), 2)
@@ -178,6 +181,9 @@ class FirstPress:
                 report["scene_update_main_s"] = round(job.apply_s, 3)
                 report["scene_update_calls"] = job.apply_calls
             report["addon_calls_after_press"] = self.pumps
+            # the 3D viewport's draws from the press on: (start, seconds) after the press
+            report["viewport_draws"] = [(round(a - self.t_press, 2), round(b - a, 2))
+                                        for kind, a, b in self.draws if kind == "view" and b]
             report.update(self.seen)
             w = worker()
             report["worker_rss_mb_after"] = rss_mb(w.proc.pid) if w is not None else None
