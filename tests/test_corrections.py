@@ -376,7 +376,7 @@ def test_cli_refuses_a_bad_depth(tmp_path):
 
 # ------------------------------------------------------------------------------ the add-on
 @pytest.fixture(scope="module")
-def posed(tmp_path_factory):
+def posed_once(tmp_path_factory):
     kp = char1_keypoints()
     path = tmp_path_factory.mktemp("joints") / "char1_joints.json"
     path.write_text(json.dumps({"keypoints": {n: kp[i].tolist() for i, n in
@@ -386,8 +386,51 @@ def posed(tmp_path_factory):
     s = bpy.context.scene.sketch2pose
     s.image_source, s.image_path, s.keypoints_path = "FILE", str(SKETCH), str(path)
     assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
-    yield
+    yield _fit_of(_arm())
     addon.unregister()
+
+
+def _fit_of(arm):
+    """The stored result of ``arm`` without its timings (what a re-run of the fit repeats)."""
+    if arm is None or not arm.get("sketch2pose_result"):
+        return None
+    d = json.loads(arm["sketch2pose_result"])
+    d.pop("timings_s", None)
+    return d
+
+
+def _same_fit(a, b):
+    """The same pose and the same choices (depth, facing, swaps, edits, contacts)."""
+    def choices(d):
+        extras = d.get("extras") or {}
+        return ([extras.get(k) for k in ("depth", "swapped", "edited_joints",
+                                         "released_contacts")],
+                (extras.get("facing") or {}).get("value"),
+                [(c.get("bones"), c.get("touch")) for c in d.get("contacts") or []])
+    return a is not None and b is not None and choices(a) == choices(b) and all(
+        np.allclose(a["joints_3d"][n], b["joints_3d"][n], atol=1e-4) for n in b["joints_3d"])
+
+
+@pytest.fixture
+def posed(posed_once):
+    """Each test starts from the fit as first posed (any order runs): after a test that left
+    a correction, a pin or the joints mesh, the sketch is posed again."""
+    from sketch2pose_addon import joints_mesh
+    arm = _arm()
+    joints = joints_mesh.joints_object(bpy.context)
+    if bpy.context.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    if not _same_fit(_fit_of(arm), posed_once) or joints is not None or \
+            any(pb.sketch2pose_pinned for pb in arm.pose.bones):
+        if joints is not None:
+            bpy.data.objects.remove(joints)
+        if arm is not None:
+            for pb in arm.pose.bones:
+                pb.sketch2pose_pinned = False
+            arm.pop("sketch2pose_alternatives", None)
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+        assert _same_fit(_fit_of(_arm()), posed_once)       # the same fit again
+        bpy.ops.ed.undo_push(message="as first posed")
 
 
 def _arm():
@@ -472,10 +515,11 @@ def test_exported_result_records_the_choices(posed, tmp_path):
     and the batch take them from it as a joints file."""
     import argparse
     from sketch2pose_addon import cli
+    _run(bpy.ops.sketch2pose.flip_depth, joint="left_wrist")
     assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
         "FINISHED"}
     d = json.loads((tmp_path / "pose.json").read_text())
-    flipped = {"left_wrist": C.depth_of(_scene_joints(_arm()), "left_wrist")}  # the flip above
+    flipped = {"left_wrist": C.depth_of(_scene_joints(_arm()), "left_wrist")}
     assert d["extras"]["depth"] == flipped
     assert d["extras"]["facing"]["value"] in ("toward", "away")
     opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",

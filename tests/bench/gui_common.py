@@ -11,12 +11,12 @@ ROOT = Path(__file__).resolve().parent.parent.parent
 EXAMPLE = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
 
 
-def char1_sketch(out: Path) -> Path:
-    """char1 at 250 px on its longer side, written into ``out``."""
-    path = out / "char1_250.png"
+def char1_sketch(out: Path, size=250) -> Path:
+    """char1 at ``size`` px on its longer side, written into ``out``."""
+    path = out / f"char1_{size}.png"
     img = bpy.data.images.load(str(EXAMPLE))
     w, h = img.size
-    s = 250 / max(w, h)
+    s = size / max(w, h)
     img.scale(round(w * s), round(h * s))
     img.filepath_raw, img.file_format = str(path), "PNG"
     img.save()

@@ -29,7 +29,7 @@ from pathlib import Path
 import bpy
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from gui_common import (EXAMPLE, click_sidebar_tab, close_splash, view3d,  # noqa: E402
+from gui_common import (char1_sketch, click_sidebar_tab, close_splash, view3d,  # noqa: E402
                         watch_draws)
 
 OUT = Path(os.environ.get("S2P_OUT", "/tmp/s2p_first"))
@@ -48,15 +48,7 @@ def since_start(pid="self") -> float:
 def sketch_768() -> Path:
     if os.environ.get("S2P_SKETCH"):
         return Path(os.environ["S2P_SKETCH"])
-    path = OUT / "char1_768.png"
-    img = bpy.data.images.load(str(EXAMPLE))
-    w, h = img.size
-    s = 768 / max(w, h)
-    img.scale(round(w * s), round(h * s))
-    img.filepath_raw, img.file_format = str(path), "PNG"
-    img.save()
-    bpy.data.images.remove(img)
-    return path
+    return char1_sketch(OUT, 768)
 
 
 def rss_mb(pid):
