@@ -32,7 +32,7 @@ class PoseRequest:
 
     The image is ``image_path`` or, for a Blender image with no file of its own (packed,
     edited, generated), ``image_pixels`` (H, W, C float RGBA, top row first). ``options`` is a
-    dict of ``pipeline.FitOptions`` fields (or a FitOptions). The image and the joints file
+    dict of ``FitOptions`` fields (or a FitOptions). The image and the joints file
     are read in the job (``run_pose``); ``image_size`` and ``keypoints`` are filled there.
     """
     image_path: str
@@ -57,12 +57,18 @@ class PoseRequest:
 
 
 def fit_options(options):
-    """A ``pipeline.FitOptions`` from a request's options (a dict, or one already)."""
-    from .core import pipeline
-    if isinstance(options, pipeline.FitOptions):
+    """A ``FitOptions`` from a request's options (a dict, or one already); raises
+    InputError naming a key that is no option."""
+    from .core.errors import InputError
+    from .core.options import FitOptions
+    if isinstance(options, FitOptions):
         return options
-    names = {f.name for f in dataclasses.fields(pipeline.FitOptions)}
-    return pipeline.FitOptions(**{k: v for k, v in dict(options).items() if k in names})
+    names = {f.name for f in dataclasses.fields(FitOptions)}
+    unknown = sorted(set(dict(options)) - names)
+    if unknown:
+        raise InputError(f"unknown fit option(s) {', '.join(map(repr, unknown))} (the options "
+                         f"are the fields of core.options.FitOptions)")
+    return FitOptions(**dict(options))
 
 
 def _pixels_to_file(pixels: np.ndarray) -> str:
@@ -172,15 +178,16 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
     if request.threads > 0:
         import torch
         torch.set_num_threads(request.threads)
+    from .core.corrections import fit_then_swap
     if request.keypoints is not None:
-        result = pipeline.pose_from_keypoints(
-            request.keypoints, request.image_size, options=options, progress=report,
-            cancel=cancel, image_path=path)
+        result = fit_then_swap(lambda o, p: pipeline.pose_from_keypoints(
+            request.keypoints, request.image_size, options=o, progress=p, cancel=cancel,
+            image_path=path), options, report, cancel)
     elif request.figures == "all":
         return sheet_payload(path, img, options, report, cancel)
     else:
-        result = pipeline.pose_from_image(path, options=options, progress=report,
-                                          cancel=cancel)
+        result = fit_then_swap(lambda o, p: pipeline.pose_from_image(
+            path, options=o, progress=p, cancel=cancel), options, report, cancel)
     if cancel is not None and cancel.is_set():
         raise Cancelled()
     report("scene", 0.99)
@@ -188,12 +195,12 @@ def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dic
 
 
 def sheet_payload(path, img, options, progress=None, cancel=None) -> dict:
-    """Every human figure of a sheet posed (``figures.pose_figures``): ``pose_payload`` of the
+    """Every human figure of a sheet posed (``sheet.pose_figures``): ``pose_payload`` of the
     first, plus ``others`` (the rest, reading order, each with its rest body) and ``skipped``
     (one line per drawing that is not a human figure)."""
-    from .core import figures
     from .core.errors import Cancelled
-    sheet = figures.pose_figures(path, options, progress=progress, cancel=cancel, image=img)
+    from .core.sheet import pose_figures
+    sheet = pose_figures(path, options, progress=progress, cancel=cancel, image=img)
     if cancel is not None and cancel.is_set():
         raise Cancelled()
     out = pose_payload(sheet.results[0], options.body_path)
@@ -240,10 +247,10 @@ def _payload(result, options, message, t0, pinned=None, **more) -> dict:
 
 
 def flip_depth(text, joint, options, pins=None, progress=None, cancel=None) -> dict:
-    corrections = _corrections()
-    out, options, t0 = _re_solve(corrections.flip_depth, text, options, pins, progress, cancel,
-                                 joint)
-    value = corrections.depth_of(out.joints_3d, joint)
+    from .core.readings import depth_of
+    out, options, t0 = _re_solve(_corrections().flip_depth, text, options, pins, progress,
+                                 cancel, joint)
+    value = depth_of(out.joints_3d, joint)
     return _payload(out, options, f"Flipped the {bone_label(joint)}: now {TOWARD[value]}", t0)
 
 
