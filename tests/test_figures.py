@@ -218,6 +218,21 @@ def test_four_figures_in_reading_order_each_as_posed_alone(sheet_and_alone):
     assert max(worst) <= 3.0, worst
 
 
+def test_a_page_of_one_figure_is_posed_as_the_one_figure_pipeline_poses_it(four, tmp_path):
+    from sketch2pose_addon.core import pipeline
+    from sketch2pose_addon.core.keypoints import SketchNetworks
+    page = four[2]
+    assert max(page.shape[:2]) < figures.WORKING_SIDE      # a thumbnail-sized page
+    path = tmp_path / "one.png"
+    cv2.imwrite(str(path), page)
+    nets = SketchNetworks.shared(threads=1)
+    sheet = pose_figures(str(path), networks=nets)
+    alone = pipeline.pose_from_image(str(path), networks=nets)
+    assert len(sheet.results) == 1 and sheet.results[0].extras["figure"]["enlarged"] == 1.0
+    assert np.abs(sheet.results[0].joints_3d - alone.joints_3d).max() < 1e-6
+    assert np.abs(sheet.results[0].keypoints - alone.keypoints).max() < 1e-4
+
+
 def test_the_result_on_the_page_is_one_fit_of_the_page(sheet_and_alone):
     # camera origin at the page's centre, and that camera puts the body on its drawing
     sheet, _, cells = sheet_and_alone

@@ -82,7 +82,8 @@ def pose_figures(image_path, options=None, progress=None, cancel=None, networks=
         report(f"figure {k + 1} of {n}", lo)
         t0 = time.perf_counter()
         picture, offset = own_picture(image, d, drawings)
-        picture, scale = working_picture(picture)
+        # a page of one drawing is read as drawn, as the one-figure pipeline reads it
+        picture, scale = working_picture(picture) if n > 1 else (picture, 1.0)
         det = nets.detect(picture)
         if not det.is_figure:
             skipped.append(Skip(d, "not a human figure", float(det.figure_confidence)))
