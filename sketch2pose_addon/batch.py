@@ -53,6 +53,9 @@ def parse_args(argv):
     if args.figures == "all" and args.rig:
         ap.error("--figures all gives each figure its own SMPL-X armature; --rig retargets "
                  "one figure onto one rig: leave one of them out")
+    if args.figures == "all" and getattr(args, "sequence", False):
+        ap.error("--sequence keys one figure per drawing; --figures all poses every figure "
+                 "of a sheet: leave one of them out")
     return args
 
 

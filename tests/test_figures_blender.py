@@ -148,3 +148,13 @@ def test_the_panel_poses_a_sheet_names_the_skip_and_reuses_its_armatures(registe
         assert "Sketch2Pose Body 2" not in bpy.data.objects
     finally:
         settings.figures = "ONE"
+
+
+def test_the_batch_refuses_all_figures_with_a_rig(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, "-m", "sketch2pose_addon.batch",
+                           str(EXAMPLES / "char1.png"), "--out", str(tmp_path), "--figures", "all",
+                           "--rig", "rig.blend", "--rig-object", "Hero"],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 2 and "--figures all" in proc.stderr, proc.stderr
+    assert not list(tmp_path.iterdir())
