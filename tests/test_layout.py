@@ -14,6 +14,7 @@ class NoBlender:
 sys.meta_path.insert(0, NoBlender())
 import sketch2pose_addon
 import sketch2pose_addon.cli
+import sketch2pose_addon.calls, sketch2pose_addon.worker   # the worker side of the jobs
 from sketch2pose_addon.core import (pipeline, keypoints, image_io, contacts, self_contact,
     rough_fit, foreshortening, losses, final_fit, body_model, prior, hands, preview, result,
     options, readings, corrections, optimise, joints_file)
