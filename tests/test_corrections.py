@@ -378,7 +378,7 @@ def test_cli_refuses_a_bad_depth(tmp_path):
 
 # ------------------------------------------------------------------------------ the add-on
 @pytest.fixture(scope="module")
-def posed(tmp_path_factory):
+def posed_once(tmp_path_factory):
     kp = char1_keypoints()
     path = tmp_path_factory.mktemp("joints") / "char1_joints.json"
     path.write_text(json.dumps({"keypoints": {n: kp[i].tolist() for i, n in
@@ -388,8 +388,51 @@ def posed(tmp_path_factory):
     s = bpy.context.scene.sketch2pose
     s.image_source, s.image_path, s.keypoints_path = "FILE", str(SKETCH), str(path)
     assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
-    yield
+    yield _fit_of(_arm())
     addon.unregister()
+
+
+def _fit_of(arm):
+    """The stored result of ``arm`` without its timings (what a re-run of the fit repeats)."""
+    if arm is None or not arm.get("sketch2pose_result"):
+        return None
+    d = json.loads(arm["sketch2pose_result"])
+    d.pop("timings_s", None)
+    return d
+
+
+def _same_fit(a, b):
+    """The same pose and the same choices (depth, facing, swaps, edits, contacts)."""
+    def choices(d):
+        extras = d.get("extras") or {}
+        return ([extras.get(k) for k in ("depth", "swapped", "edited_joints",
+                                         "released_contacts")],
+                (extras.get("facing") or {}).get("value"),
+                [(c.get("bones"), c.get("touch")) for c in d.get("contacts") or []])
+    return a is not None and b is not None and choices(a) == choices(b) and all(
+        np.allclose(a["joints_3d"][n], b["joints_3d"][n], atol=1e-4) for n in b["joints_3d"])
+
+
+@pytest.fixture
+def posed(posed_once):
+    """Each test starts from the fit as first posed (any order runs): after a test that left
+    a correction, a pin or the joints mesh, the sketch is posed again."""
+    from sketch2pose_addon import joints_mesh
+    arm = _arm()
+    joints = joints_mesh.joints_object(bpy.context)
+    if bpy.context.mode != "OBJECT":
+        bpy.ops.object.mode_set(mode="OBJECT")
+    if not _same_fit(_fit_of(arm), posed_once) or joints is not None or \
+            any(pb.sketch2pose_pinned for pb in arm.pose.bones):
+        if joints is not None:
+            bpy.data.objects.remove(joints)
+        if arm is not None:
+            for pb in arm.pose.bones:
+                pb.sketch2pose_pinned = False
+            arm.pop("sketch2pose_alternatives", None)
+        assert bpy.ops.sketch2pose.pose_from_sketch() == {"FINISHED"}
+        assert _same_fit(_fit_of(_arm()), posed_once)       # the same fit again
+        bpy.ops.ed.undo_push(message="as first posed")
 
 
 def _arm():
@@ -429,15 +472,12 @@ def _op_class(op):
 
 
 def _undo_restores(before):
-    """One undo step takes the scene back to ``before``; redo brings the change back; and the
-    test ends undone, at ``before`` (the tests share one posed scene and run in any order)."""
+    """One undo step takes the scene back to ``before``; redo brings the change back."""
     after = _state(_arm())
     bpy.ops.ed.undo()
     assert _same_state(_state(_arm()), before)
     bpy.ops.ed.redo()
     assert _same_state(_state(_arm()), after)
-    bpy.ops.ed.undo()
-    assert _same_state(_state(_arm()), before)
 
 
 def test_operators_are_registered(posed):
@@ -476,23 +516,18 @@ def test_exported_result_records_the_choices(posed, tmp_path):
     """The panel's SMPL-X export carries extras.depth / extras.facing, and the command line
     and the batch take them from it as a joints file."""
     import argparse
-    from sketch2pose_addon import cli, scene
-    bpy.ops.ed.undo_push(message="before flip")
-    before = _state(_arm())
-    chosen = dict(scene.result_from_prop(_arm()).extras.get("depth") or {})
+    from sketch2pose_addon import cli
     _run(bpy.ops.sketch2pose.flip_depth, joint="left_wrist")
     assert bpy.ops.sketch2pose.export_smplx(filepath=str(tmp_path / "pose.json")) == {
         "FINISHED"}
     d = json.loads((tmp_path / "pose.json").read_text())
-    flipped = {**chosen, "left_wrist": R.depth_of(_scene_joints(_arm()), "left_wrist")}
+    flipped = {"left_wrist": R.depth_of(_scene_joints(_arm()), "left_wrist")}
     assert d["extras"]["depth"] == flipped
     assert d["extras"]["facing"]["value"] in ("toward", "away")
     opts = cli.with_file_choices(pipeline.FitOptions(facing="auto"), tmp_path / "pose.json",
                                  argparse.Namespace(facing=None))
     assert opts.depth == flipped
     assert opts.facing == d["extras"]["facing"]["value"]
-    bpy.ops.ed.undo()                  # the other tests start from the pose as it was
-    assert _same_state(_state(_arm()), before)
 
 
 def test_flip_facing_operator(posed):
@@ -529,7 +564,9 @@ def test_swap_sides_operator_relabels_the_arms_and_undoes(posed):
     lw, rw = SMPLX_INDEX["left_wrist"], SMPLX_INDEX["right_wrist"]
     apart0, apart1 = j0[lw, 0] - j0[rw, 0], j1[lw, 0] - j1[rw, 0]
     assert abs(apart0) > 0.6 and apart0 * apart1 < 0, (apart0, apart1)
-    _undo_restores(before)             # the later tests start from the arms as first read
+    _undo_restores(before)
+    bpy.ops.ed.undo()                  # the later tests start from the arms as first read
+    assert _same_state(_state(_arm()), before)
 
 
 def test_dragged_joint_refits_and_is_recorded(posed):
@@ -542,7 +579,6 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     bpy.ops.ed.undo_push(message="before drag")
     before = _state(arm)
     res = scene.result_from_prop(arm)
-    edited = set(res.extras.get("edited_joints") or ())     # by a test before this one
     # drag the left wrist 60 px down on the sketch, mark the left ankle not drawn
     i, k = KEYPOINT_INDEX["left_wrist"], KEYPOINT_INDEX["left_ankle"]
     target = res.keypoints[i, :2] + [0.0, 60.0]
@@ -553,7 +589,7 @@ def test_dragged_joint_refits_and_is_recorded(posed):
     out = scene.result_from_prop(arm)
     assert np.allclose(out.keypoints[i, :2], target, atol=0.5)
     assert out.keypoints[k, 2] == 0
-    assert out.extras["edited_joints"] == sorted(edited | {"left_ankle", "left_wrist"})
+    assert out.extras["edited_joints"] == ["left_ankle", "left_wrist"]
     # the forearm now follows the dragged joint on screen
     j = _scene_joints(arm)
     e = KEYPOINT_INDEX["left_elbow"]
@@ -569,12 +605,11 @@ def test_pinned_bone_keeps_its_hand_set_rotation(posed):
     arm = _arm()
     pb = arm.pose.bones["left_elbow"]
     bpy.ops.ed.undo_push(message="before pin")
-    before = _state(arm)
     pb.rotation_quaternion = Quaternion((0.0, 1.0, 0.0), 0.8) @ pb.rotation_quaternion
     pb.sketch2pose_pinned = True
     set_by_hand = np.array(pb.rotation_quaternion)
     try:
-        _run(bpy.ops.sketch2pose.flip_depth, joint="left_elbow")
+        assert bpy.ops.sketch2pose.flip_depth(joint="left_elbow") == {"FINISHED"}
         q = np.array(arm.pose.bones["left_elbow"].rotation_quaternion)
         assert min(np.abs(q - set_by_hand).max(), np.abs(q + set_by_hand).max()) < 1e-4
         assert arm.pose.bones["left_elbow"].sketch2pose_pinned
@@ -582,8 +617,7 @@ def test_pinned_bone_keeps_its_hand_set_rotation(posed):
         assert scene.result_from_prop(arm).extras["pinned"] == ["left_elbow"]
     finally:
         arm.pose.bones["left_elbow"].sketch2pose_pinned = False
-    bpy.ops.ed.undo()                  # the pin and the flip undone: the pose as it was
-    assert _same_state(_state(_arm()), before)
+        bpy.ops.ed.undo_push(message="unpinned")
 
 
 def test_next_solution_cycles_through_distinct_readings(posed):
@@ -608,8 +642,6 @@ def test_next_solution_cycles_through_distinct_readings(posed):
     assert _same_state(_state(_arm()), before)
     bpy.ops.ed.redo()
     assert _same_state(_state(_arm()), second)
-    bpy.ops.ed.undo()                  # the other tests start from the first reading
-    assert _same_state(_state(_arm()), before)
 
 
 def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
@@ -643,9 +675,11 @@ def test_mark_joints_and_refit_after_leaving_edit_mode(posed):
     assert not joints_mesh.joints_edited(joints_mesh.joints_object(bpy.context))
     _undo_restores(before)
     # back at the edited joints after an undo: no refit is started
+    bpy.ops.ed.undo()
     joints_mesh._on_undo(bpy.context.scene)
     joints_mesh._on_depsgraph_update(bpy.context.scene, None)
     assert not bpy.app.timers.is_registered(joints_mesh._auto_refit)
+    bpy.ops.ed.redo()
 
 
 def test_a_second_correction_while_one_runs_is_refused_and_cancel_keeps_the_pose(posed):
@@ -709,6 +743,8 @@ def test_release_contact_operator_drops_one_contact_and_undoes(posed):
     assert "released the contact left_wrist-left_knee" in \
         bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
     with pytest.raises(RuntimeError, match="no contact 5 to release: the result has 2"):
         bpy.ops.sketch2pose.release_contact(index=5)
     assert _same_state(_state(_arm()), before)
@@ -749,6 +785,8 @@ def test_accept_contact_operator_closes_a_suggestion_and_undoes(posed):
     assert suggested_contacts(after) == []
     assert "closed the contact" in bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
     assert len(suggested_contacts(result_from_text(_arm()[scene.PROP_RESULT]))) == 1
     with pytest.raises(RuntimeError, match="no suggested contact 3 to close: the result has 1"):
         bpy.ops.sketch2pose.accept_contact(index=3)
@@ -779,6 +817,8 @@ def test_touch_operator_puts_a_hand_on_a_part_and_undoes(posed):
     assert "put the left hand on the head" in \
         bpy.context.window_manager.sketch2pose_job.message.lower()
     _undo_restores(before)
+    bpy.ops.ed.undo()
+    assert _same_state(_state(_arm()), before)
     with pytest.raises(RuntimeError, match="cannot touch its own arm"):
         bpy.ops.sketch2pose.add_contact(hand="left", part="left_elbow")
     assert _same_state(_state(_arm()), before)
