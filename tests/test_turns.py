@@ -1,5 +1,5 @@
-"""Figures at any in-plane turn: a figure the upright reading does not find is read with the
-page turned (``SketchNetworks.detect``), and what it reads lands on the drawing as given."""
+"""Figures at any in-plane turn: the figure is read at the page turn where its joints come out
+strongest (``SketchNetworks.detect``), and what it reads lands on the drawing as given."""
 from pathlib import Path
 
 import cv2
@@ -58,3 +58,12 @@ def test_blank_page_stays_refused_at_every_turn(nets):
     page = np.full((400, 300, 3), 245, np.uint8)
     det = nets.detect(page)
     assert not det.is_figure
+
+
+def test_upright_figure_is_read_upright_and_turned_pages_are_turned_back(nets):
+    img = load_image(EXAMPLE)
+    scores = nets.turn_scores(img)
+    assert scores.shape == (4,) and int(np.argmax(scores)) == 0
+    for code, turn in [(cv2.ROTATE_90_CLOCKWISE, 270), (cv2.ROTATE_90_COUNTERCLOCKWISE, 90)]:
+        # a page turned a quarter clockwise is read turned a quarter back (270 clockwise)
+        assert nets.detect(cv2.rotate(img, code)).turn == turn

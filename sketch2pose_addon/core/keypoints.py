@@ -30,8 +30,14 @@ FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
 # Test-time zooms of the crop (with the mirrored crop: 6 network passes, one batch), chosen on
 # held-out synthetic drawings (models/README.md), never on the real ones.
 TEST_ZOOMS = (0.85, 1.0, 1.15)
-# The page turns (degrees clockwise) tried when the upright reading finds no figure, in order
+# The page turns (degrees clockwise) the figure is also read at, one plain pass each; a turn is
+# taken when its joints come out stronger (the mean of the 12 strongest peaks) than upright by
+# TURN_MARGIN and reach TURN_FLOOR (the strongest turn of 1 % of the validation figures is
+# weaker; the non-human drawings in ../shared reach 0.28 at their best turn). Chosen on
+# validation drawings (e2e_val40 at four turns, models/README.md "Figures at any turn").
 TURNS = (180, 90, 270)
+TURN_MARGIN = 0.02
+TURN_FLOOR = 0.30
 
 
 def _cv2():
@@ -491,25 +497,38 @@ class SketchNetworks:
         x = to_network_input(img, M, self.net_h, self.net_w)[None]
         return self.infer_all(x, flip_test), M, box
 
+    def turn_scores(self, img: np.ndarray, box=None, turns=(0,) + TURNS) -> np.ndarray:
+        """How strongly one plain pass (no zoom, no mirror) finds the joints with the page
+        turned by each of ``turns``: the mean of the 12 strongest joint peaks, (len(turns),)."""
+        if box is None:
+            box, _ = find_figure_box(img)
+        x = np.stack([to_network_input(img, turned_transform(box, t, self.net_h, self.net_w),
+                                       self.net_h, self.net_w) for t in turns])[:, None]
+        hm = self.run_crop(x)["heatmaps"]
+        peaks = hm.reshape(len(turns), hm.shape[1], -1).max(axis=2)
+        return np.sort(peaks, axis=1)[:, -12:].mean(axis=1)
+
     def detect(self, image, box=None, flip_test: bool = True, turns: bool = True) -> Detection:
         """Keypoints (18, 3), contact heatmap and figure confidence for one image (a BGR array
-        or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing. A figure the
-        upright reading does not find is read again with the page turned by a half and by
-        either quarter turn (``turns``), and the most confident reading kept: a handstand,
-        a figure lying down, a page photographed the wrong way up."""
+        or a path). ``box`` (x0, y0, x1, y1) skips the automatic figure framing. With
+        ``turns``, one plain pass reads the figure with the page upright and turned by a half
+        and by either quarter turn, and the figure is read at the turn whose joints come out
+        strongest (a handstand, a figure lying down, a page photographed the wrong way up):
+        by ``TURN_MARGIN`` over the upright reading and at least ``TURN_FLOOR``."""
         from .image_io import load_image, to_bgr
         if isinstance(image, (str, Path)):
             img = load_image(image)
         else:
             img = to_bgr(image)
-        det = self._detect_turned(img, box, flip_test, 0)
-        if det.is_figure or not turns:
-            return det
-        for turn in TURNS:
-            other = self._detect_turned(img, box, flip_test, turn)
-            if other.figure_confidence > det.figure_confidence:
-                det = other
-        return det
+        turn = 0
+        if turns:
+            if box is None:
+                box, _ = find_figure_box(img)
+            scores = self.turn_scores(img, box)
+            k = int(np.argmax(scores))
+            if k and scores[k] > scores[0] + TURN_MARGIN and scores[k] >= TURN_FLOOR:
+                turn = ((0,) + TURNS)[k]
+        return self._detect_turned(img, box, flip_test, turn)
 
     def _detect_turned(self, img, box, flip_test: bool, turn: int) -> Detection:
         h, w = img.shape[:2]
