@@ -43,8 +43,10 @@ def snapshot_hours(path: Path, start: float | None) -> tuple[float, dict]:
     return (path.stat().st_mtime - start) / 3600.0, ck
 
 
-def score(onnx: Path, views: Path, threads: int) -> dict:
+def score(onnx: Path, views: Path, threads: int, zooms=None) -> dict:
     nets = SketchNetworks(model_path=onnx, threads=threads)
+    if zooms is not None:
+        nets.zooms = zooms
     vr = eval_views(nets, views)
     ok, tot, _, _ = eval_real(nets, True, Path(tempfile.mkdtemp(prefix="s2p_curve_")))
     out = dict(real_pck10=float(ok.sum() / tot.sum()))
@@ -96,6 +98,9 @@ def main(argv=None):
     ap.add_argument("--views", type=Path, required=True)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--passes", choices=["product", "flip"], default="product", help="the "
+                    "product's six test-time passes, or the crop and its mirror alone (a third of "
+                    "the time; the curve's rows record which)")
     ap.add_argument("--point", action="append", default=[], help="NAME=FILE.onnx@HOURS: an "
                     "exported network scored as one point of run NAME (the committed network at "
                     "hour 0 of its fine-tune, say)")
@@ -104,6 +109,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     a.out.mkdir(parents=True, exist_ok=True)
+    zooms = (1.0,) if a.passes == "flip" else None
     cache = a.out / "curve.json"
     rows = json.loads(cache.read_text()) if cache.exists() else []
     done = {(r["run"], r["snapshot"]) for r in rows}
@@ -124,7 +130,8 @@ def main(argv=None):
         onnx, hours = rest.rsplit("@", 1)
         if (name, Path(onnx).name) not in done:
             r = dict(run=name, snapshot=Path(onnx).name, hours=float(hours), step=0, seen=0,
-                     **score(Path(onnx), a.views, a.threads))
+                     passes=a.passes,
+                     **score(Path(onnx), a.views, a.threads, zooms))
             add(r)
     for spec in a.run:
         name, folder = spec.split("=", 1)
@@ -138,7 +145,8 @@ def main(argv=None):
                 onnx = Path(tmp) / "net.onnx"
                 export(snap, onnx)
                 r = dict(run=name, snapshot=snap.name, hours=round(hours, 3), step=ck.get("step"),
-                         seen=ck.get("seen"), **score(onnx, a.views, a.threads))
+                         seen=ck.get("seen"), passes=a.passes,
+                         **score(onnx, a.views, a.threads, zooms))
             add(r)
     (a.out / "curve.md").write_text(table(rows))
     plot(rows, a.out / "curve.png")

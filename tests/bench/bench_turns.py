@@ -8,11 +8,10 @@ degrees, with and without the page turns of ``SketchNetworks.detect`` (run by ha
 The set is a ``models/synth/generate.py --export-dir`` set (whole drawings of held-out clips
 with their true 2D joints). Each drawing is turned with ``cv2.rotate`` and its true joints
 with it. Per turn: the share of figures found (``is_figure``) and PCK@0.1 / @0.05 of the
-joints over all drawings (a refused figure scores its joints all the same: the product refuses
-it, so count it as missed: ``PCK found``) -- once with ``turns=False`` (the upright reading
-only) and once as the product reads (``turns=True``: a figure the upright reading does not
-find is read with the page turned by 180, 90 and 270 degrees and the most confident reading
-kept). Non-figures: the shared drawings' three non-human figures at the four turns, and how
+joints over all drawings (the joints of a figure the product refuses count as missed) -- once
+with ``turns=False`` (the upright reading only) and once as the product reads (``turns=True``:
+one plain pass at each of the four turns, the figure read at the turn whose joints come out
+strongest, by ``keypoints.TURN_MARGIN`` and at least ``TURN_FLOOR``). Non-figures: the shared drawings' three non-human figures at the four turns, and how
 many of them are taken for a figure either way. Printed as a Markdown table and written to
 ``DIR/turns.md``.
 """
