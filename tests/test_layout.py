@@ -14,6 +14,7 @@ class NoBlender:
 sys.meta_path.insert(0, NoBlender())
 import sketch2pose_addon
 import sketch2pose_addon.cli
+import sketch2pose_addon.calls, sketch2pose_addon.worker   # the worker side of the jobs
 from sketch2pose_addon.core import (pipeline, keypoints, image_io, contacts, self_contact,
     rough_fit, foreshortening, losses, final_fit, body_model, prior, hands, preview, result,
     options, readings, corrections, optimise, joints_file)
@@ -45,6 +46,20 @@ def _core_imports() -> dict:
                     names.update(a.name for a in node.names)
         graph[path.stem] = {n for n in names if (core / f"{n}.py").exists()}
     return graph
+
+
+def test_functions_read_in_one_screen():
+    """No function or method of the add-on runs over 80 lines: a long one is cut into named
+    steps (the pipeline's stages, the fits' targets and energies)."""
+    import ast
+    long = []
+    for path in sorted((ROOT / "sketch2pose_addon").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 80:
+                    long.append(f"{path.relative_to(ROOT)}:{node.name} ({n} lines)")
+    assert long == []
 
 
 def test_core_has_no_import_circle():
