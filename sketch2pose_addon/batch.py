@@ -72,8 +72,6 @@ def parse_args(argv):
         ap.error("--rig and --rig-object go together")
     if args.frame_step < 1:
         ap.error("--frame-step must be at least 1")
-    if args.figures == "all" and args.sequence:
-        ap.error("--sequence keys one figure per image: leave out --figures all")
     if args.figures == "all" and args.rig:
         ap.error("--figures all gives each figure its own SMPL-X armature; --rig retargets "
                  "one figure onto one rig: leave one of them out")
