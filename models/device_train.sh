@@ -47,7 +47,7 @@ prepare)
             # a fresh checkout has no training checkpoint (models/work is git-ignored): the
             # committed ONNX file's weights, put back into the torch network, are the same network
             init=models/work/sketchnet_recovered.pt
-            $PY models/recover_from_onnx.py --onnx models/sketch_keypoints.onnx --out "$init"
+            $PY -m models.recover_from_onnx --onnx models/sketch_keypoints.onnx --out "$init"
         fi
         test -f "$init" || { echo "$init: no such checkpoint"; exit 1; }
     fi
@@ -57,7 +57,6 @@ src, dst, arch, variant = sys.argv[1:5]
 if os.path.exists(src):
     ck = torch.load(src, map_location="cpu", weights_only=False)
 else:       # version 3 from the start: the ImageNet encoder, new decoder and heads
-    sys.path.insert(0, os.getcwd())
     from models.sketchnet import SketchNetV3
     ck = dict(ema=SketchNetV3(variant).state_dict(), step=0, seen=0, v3=variant, hires=True,
               facing=True, net_h=160, net_w=128)
@@ -94,7 +93,7 @@ run)
     else
         archflags=(--v2 --freeze-bn --lr 4e-4)
     fi
-    $PY models/train_sketchnet.py "${archflags[@]}" --work /tmp/s2p_device_work \
+    $PY -m models.train_sketchnet "${archflags[@]}" --work /tmp/s2p_device_work \
         --device "${S2P_DEVICE:-cuda}" --init $DEV/init.pt --threads 2 --batch "${S2P_BATCH:-128}" \
         --gen-workers "${S2P_GEN_WORKERS:-14}" --gen-seed 700 --mesh-p 0.6 --styles shaded=0.25 \
         --steps 100000 --hours "$hours" --time-schedule --ema-decay 0.998 \

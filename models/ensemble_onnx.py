@@ -1,6 +1,6 @@
 """Join two exported sketch networks into one ONNX file that averages them.
 
-    .venv/bin/python models/ensemble_onnx.py --a models/sketch_keypoints.onnx \
+    .venv/bin/python -m models.ensemble_onnx --a models/sketch_keypoints.onnx \
         --b models/work/sketchnet_v2/v2.onnx --out /tmp/ensemble.onnx [--weight-b 0.5]
 
 Both files take ``image`` (N, 1, H, W) and give ``heatmaps``, ``contacts``, ``figure`` and

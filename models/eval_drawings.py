@@ -1,6 +1,6 @@
 """Evaluate the exported sketch network (onnxruntime, as the product runs it).
 
-    .venv/bin/python models/eval_drawings.py [--model models/sketch_keypoints.onnx] [--no-flip]
+    .venv/bin/python -m models.eval_drawings [--model models/sketch_keypoints.onnx] [--no-flip]
 
 1. Real drawings (../shared/data/drawings; validation only, never trained on): PCK@0.1 per
    joint and overall (a joint is correct within 0.1 x the longer side of the box of the
@@ -25,21 +25,19 @@ import argparse
 import glob
 import json
 import os
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from sketch2pose_addon.core.contacts import SURE as CONTACT_SURE  # noqa: E402
-from sketch2pose_addon.core.contacts import THRESHOLD as CONTACT_THRESHOLD  # noqa: E402
-from sketch2pose_addon.core.image_io import load_image  # noqa: E402
-from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,  # noqa: E402
+from sketch2pose_addon.core.contacts import SURE as CONTACT_SURE
+from sketch2pose_addon.core.contacts import THRESHOLD as CONTACT_THRESHOLD
+from sketch2pose_addon.core.image_io import load_image
+from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,
                                                mirror_name)
-from sketch2pose_addon.core.keypoints import (SketchNetworks, decode_heatmaps,  # noqa: E402
+from sketch2pose_addon.core.keypoints import (SketchNetworks, decode_heatmaps,
                                               decode_structured)
 
 DATA = Path(os.environ.get("SKETCH2POSE_DATA", str(ROOT.parent / "shared" / "data"))) / "drawings"

@@ -1,7 +1,7 @@
 """Export the sketch network checkpoint to ONNX (the file the product runs with onnxruntime).
 
-    .venv/bin/python models/export_onnx.py                       # newest of best/last -> models/sketch_keypoints.onnx
-    .venv/bin/python models/export_onnx.py --ckpt models/work/sketchnet_v2/sketchnet_last.pt
+    .venv/bin/python -m models.export_onnx                       # newest of best/last -> models/sketch_keypoints.onnx
+    .venv/bin/python -m models.export_onnx --ckpt models/work/sketchnet_v2/sketchnet_last.pt
 
 Uses the EMA weights. One file, input ``image`` (N, 1, NET_H, NET_W) float32 ink map; outputs
 ``heatmaps`` (N, 18, H/4, W/4; version 2: H/2, W/2), ``contacts`` (N, 1, H/4, W/4) probability,
@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import ExportWrapper, net_from_checkpoint  # noqa: E402
+from models.sketchnet import ExportWrapper, net_from_checkpoint
 
 WORK = ROOT / "models" / "work" / "sketchnet_v2"
 

@@ -1,6 +1,6 @@
 """Recover a torch checkpoint of the sketch network from an exported ONNX file.
 
-    .venv/bin/python models/recover_from_onnx.py --onnx models/sketch_keypoints.onnx \
+    .venv/bin/python -m models.recover_from_onnx --onnx models/sketch_keypoints.onnx \
         --out models/work/sketchnet_v2/sketchnet_recovered.pt
 
 The export folds every BatchNorm into the convolution before it, so the ONNX initializers are
@@ -15,7 +15,6 @@ folded layers have no batch statistics of their own.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -23,9 +22,8 @@ import torch
 import torch.nn as nn
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from models.sketchnet import SketchNet  # noqa: E402
+from models.sketchnet import SketchNet
 
 
 def conv_call_order(net: nn.Module, h: int, w: int):

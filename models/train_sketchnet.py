@@ -1,10 +1,10 @@
 """Train the sketch network on synthetic drawings (models/synth), resumable, CPU or GPU.
 
     # CPU here (2 shared cores): one generator process feeding shards, 2 torch threads
-    nohup .venv/bin/python models/train_sketchnet.py --work models/work --gen-workers 1 \
+    nohup .venv/bin/python -m models.train_sketchnet --work models/work --gen-workers 1 \
         --threads 2 --batch 32 --hours 6 > models/work/train_cpu.log 2>&1 &
     # GPU: more generator workers, bigger batches
-    .venv/bin/python models/train_sketchnet.py --device cuda --batch 128 --gen-workers 12 --threads 4
+    .venv/bin/python -m models.train_sketchnet --device cuda --batch 128 --gen-workers 12 --threads 4
 
 Data: shards of ``models.synth.generate`` in <work>/shards (the script starts ``--gen-workers``
 generator processes writing there and stops them on exit); a memory pool of the newest
@@ -36,12 +36,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 from models.sketchnet import ENCODER_WEIGHTS, SketchNet, SketchNetV3  # noqa: E402
 from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, mirror_name  # noqa: E402
 from sketch2pose_addon.core.keypoints import NET_H, NET_W, STRIDE, decode_heatmaps  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 HM_H, HM_W = NET_H // STRIDE, NET_W // STRIDE
 FLIP = np.array([KEYPOINT_NAMES.index(mirror_name(n)) for n in KEYPOINT_NAMES])

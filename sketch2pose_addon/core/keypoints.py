@@ -32,11 +32,13 @@ FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
 TEST_ZOOMS = (0.85, 1.0, 1.15)
 # The page turns (degrees clockwise) the figure is also read at, one plain pass each; a turn is
 # taken when its joints come out stronger (the mean of the 12 strongest peaks) than upright by
-# TURN_MARGIN and reach TURN_FLOOR (the strongest turn of 1 % of the validation figures is
-# weaker; the non-human drawings in ../shared reach 0.28 at their best turn). Chosen on
-# validation drawings (e2e_val40 at four turns, models/README.md "Figures at any turn").
+# TURN_MARGIN and reach TURN_FLOOR. Chosen on validation drawings (e2e_val40 at four turns,
+# models/README.md "Figures at any turn"): margins 0.02-0.05 read the turned pages alike, and
+# 0.05 keeps every real drawing in ../shared upright (the stick figure's quarter turn is 0.044
+# stronger); at the floor the strongest turn of 1 % of the figures is weaker, while the
+# non-human drawings there reach 0.28 at their best turn.
 TURNS = (180, 90, 270)
-TURN_MARGIN = 0.02
+TURN_MARGIN = 0.05
 TURN_FLOOR = 0.30
 
 
