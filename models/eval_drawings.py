@@ -37,8 +37,8 @@ from sketch2pose_addon.core.contacts import THRESHOLD as CONTACT_THRESHOLD
 from sketch2pose_addon.core.image_io import load_image
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, SKETCH_BONE_INDICES,
                                                mirror_name)
-from sketch2pose_addon.core.keypoints import (SketchNetworks, decode_heatmaps,
-                                              decode_structured)
+from sketch2pose_addon.core.heatmaps import decode_heatmaps, decode_structured
+from sketch2pose_addon.core.keypoints import SketchNetworks
 
 DATA = Path(os.environ.get("SKETCH2POSE_DATA", str(ROOT.parent / "shared" / "data"))) / "drawings"
 OUT = Path("/tmp/sketchnet_eval")
@@ -343,7 +343,7 @@ def main(argv=None):
     ap.add_argument("--json", type=Path)
     ap.add_argument("--views", type=Path, help="per-view held-out synthetic set (see 3. above)")
     ap.add_argument("--subcell", choices=["parabola", "dark"], help="sub-cell refinement "
-                    "(default: the product's keypoints.SUBCELL)")
+                    "(default: the product's heatmaps.SUBCELL)")
     ap.add_argument("--views-only", action="store_true", help="only the --views evaluation")
     ap.add_argument("--fit", action="store_true", help="also the real drawings' joints as the "
                     "product names them (the whole pipeline on each: about 2 s a drawing)")
@@ -354,8 +354,8 @@ def main(argv=None):
     if a.zooms:
         nets.zooms = tuple(float(z) for z in a.zooms.split(","))
     if a.subcell:
-        import sketch2pose_addon.core.keypoints as kpmod
-        kpmod.SUBCELL = a.subcell
+        from sketch2pose_addon.core import heatmaps
+        heatmaps.SUBCELL = a.subcell
     if a.views:
         vr = eval_views(nets, a.views, not a.no_flip)
         print(f"Held-out synthetic, every azimuth ({a.views.name}):")

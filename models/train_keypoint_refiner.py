@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 from models.sketchnet import N_JOINTS, SketchNet
 from models.train_sketchnet import FLIP, gaussian_maps, load_folder, pck
-from sketch2pose_addon.core.keypoints import decode_heatmaps
+from sketch2pose_addon.core.heatmaps import decode_heatmaps
 
 
 class KeypointRefiner(nn.Module):

@@ -38,7 +38,8 @@ import torch.nn.functional as F  # noqa: E402
 
 from models.sketchnet import ENCODER_WEIGHTS, SketchNet, SketchNetV3  # noqa: E402
 from sketch2pose_addon.core.joint_names import KEYPOINT_NAMES, mirror_name  # noqa: E402
-from sketch2pose_addon.core.keypoints import NET_H, NET_W, STRIDE, decode_heatmaps  # noqa: E402
+from sketch2pose_addon.core.heatmaps import decode_heatmaps  # noqa: E402
+from sketch2pose_addon.core.keypoints import NET_H, NET_W, STRIDE  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -203,7 +203,8 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
     # finds land where the plain pass finds them, with no radial shift (a missing or wrong
     # warp moves a joint r cells from the centre by (z - 1) r, ~2-4 cells of a 40-row map
     # here); the network itself reads the zoomed crops up to about one such cell apart
-    from sketch2pose_addon.core.keypoints import DECODE_ROWS, decode_heatmaps, to_network_input
+    from sketch2pose_addon.core.heatmaps import DECODE_ROWS, decode_heatmaps
+    from sketch2pose_addon.core.keypoints import to_network_input
     img = load_image(EXAMPLE)
     x = to_network_input(img, letterbox_transform(find_figure_box(img)[0]))[None]
     ref = decode_heatmaps(nets.infer(x, False, (1.0,))[0][0])
@@ -312,7 +313,7 @@ def test_contact_refiner_leaves_the_keypoints_alone():
 def test_structured_decoding_gives_the_same_joints_at_any_heatmap_resolution():
     # the same drawn joints as Gaussians on 40 x 32 and on 80 x 64 maps decode to the same
     # crop pixels, and a wrist map firing on both hands still gives each wrist its own hand
-    from sketch2pose_addon.core.keypoints import decode_structured
+    from sketch2pose_addon.core.heatmaps import decode_structured
     rng = np.random.default_rng(1)
     pts = rng.uniform((20, 20), (NET_W - 20, NET_H - 20), size=(18, 2))
     pts[KI["left_wrist"]], pts[KI["right_wrist"]] = (30.0, 60.0), (100.0, 64.0)
@@ -364,7 +365,7 @@ def test_mirrored_pass_lands_where_the_plain_pass_does(tmp_path, hm_stride):
     # the mirrored crop's maps, flipped back, must sit on the plain crop's cells: flipping
     # the map as a plain array leaves the mirrored pass (stride - 1) / stride of a cell to
     # the left (half of it in the averaged map: a bias of every joint's x)
-    from sketch2pose_addon.core.keypoints import decode_heatmaps
+    from sketch2pose_addon.core.heatmaps import decode_heatmaps
     nets = SketchNetworks(_sampling_network(tmp_path / "s.onnx", hm_stride), threads=1)
     yy, xx = np.mgrid[0:NET_H, 0:NET_W].astype(np.float32)
     for x0, y0 in [(41.3, 97.6), (88.8, 20.2), (12.5, 140.0)]:   # off the centre and the grid

@@ -22,7 +22,7 @@ the true joints' box (PCK@0.1 as in ``bench_end_to_end.py``).
   other joints (leave one out, the lifter's own weak-perspective alignment), per confidence band:
   the share off by more than 0.1 and the mean error of each.
 * ``peaks``: each joint's other candidates, the strongest local maxima of the averaged heatmaps
-  (``keypoints.peaks``: 3 of the joint's own map, 2 of the other side's): PCK@0.1 as decoded,
+  (``heatmaps.peaks``: 3 of the joint's own map, 2 of the other side's): PCK@0.1 as decoded,
   and where the best candidate were always taken (an oracle: the truth picks).
 * ``select``: a small classifier (an MLP, trained on the ``--train`` sets: drawings of the
   training clips) scores each candidate from its heat, its rank, its distance to the decoded
@@ -43,6 +43,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
+from sketch2pose_addon.core import heatmaps as H  # noqa: E402
 from sketch2pose_addon.core import keypoints as K  # noqa: E402
 from sketch2pose_addon.core.image_io import load_image  # noqa: E402
 from sketch2pose_addon.core.joint_names import (KEYPOINT_NAMES, KEYPOINT_SMPLX_INDICES,  # noqa: E402
@@ -205,7 +206,7 @@ def candidates(net, data, lifter=False):
     for img, tk, size, _ in drawings(data):
         res, M, _ = net.read_figure(img)
         hm = res["heatmaps"][0]
-        kp = K.decode_structured(hm)
+        kp = H.decode_structured(hm)
         inv = cv2.invertAffineTransform(M)
         st = np.array([net.net_w / hm.shape[2], net.net_h / hm.shape[1]])
 
@@ -217,7 +218,7 @@ def candidates(net, data, lifter=False):
         for j in range(18):
             rows.append((j, -1, 0, dec[j, 0], dec[j, 1], dec[j, 2]))
             for src, m, k in ((0, hm[j], 3), (1, hm[MATE[j]], 2)):
-                for r, (x, y, v) in enumerate(K.peaks(m, k=k)):
+                for r, (x, y, v) in enumerate(H.peaks(m, k=k)):
                     q = px((x, y))[0]
                     rows.append((j, src, r, q[0], q[1], v))
         guess = None
