@@ -179,11 +179,9 @@ class PoseJob(jobs.Job):
 
 
 # ---------------------------------------------------------------------------------- operators
-class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
-    """Estimate the 3D pose of the character drawn in the sketch and pose the SMPL-X armature"""
-    bl_idname = "sketch2pose.pose_from_sketch"
-    bl_label = "Pose from Sketch"
-    bl_options = {"REGISTER"}      # the undo step is pushed when the result is in the scene
+class PosesSketches:
+    """What the operators that pose sketches share: where the job runs (``execution``, see
+    ``jobs``) and a poll that waits while a sketch is being posed."""
 
     execution: EnumProperty(
         name="Execution", options={"HIDDEN", "SKIP_SAVE"},
@@ -199,6 +197,14 @@ class SKETCH2POSE_OT_pose_from_sketch(bpy.types.Operator):
             cls.poll_message_set("A sketch is being posed")
             return False
         return context.scene is not None
+
+
+class SKETCH2POSE_OT_pose_from_sketch(PosesSketches, bpy.types.Operator):
+    """Estimate the 3D pose of the character drawn in the sketch and pose the SMPL-X armature"""
+    bl_idname = "sketch2pose.pose_from_sketch"
+    bl_label = "Pose from Sketch"
+    bl_options = {"REGISTER"}      # the undo step is pushed when the result is in the scene
+
 
     def execute(self, context):
         status = windows.job_status()

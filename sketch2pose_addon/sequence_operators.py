@@ -19,9 +19,9 @@ import os
 import time
 
 import bpy
-from bpy.props import BoolProperty, CollectionProperty, EnumProperty, IntProperty, StringProperty
+from bpy.props import BoolProperty, CollectionProperty, IntProperty, StringProperty
 
-from . import calls_sequence, jobs, keys, preferences, properties, scene, windows
+from . import calls_sequence, jobs, keys, pose_operators, preferences, properties, scene, windows
 from .core.errors import InputError
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -109,7 +109,7 @@ class SequenceJob(jobs.Job):
         self.rig_name = rig_name
 
 
-class SKETCH2POSE_OT_pose_from_sketches(bpy.types.Operator):
+class SKETCH2POSE_OT_pose_from_sketches(pose_operators.PosesSketches, bpy.types.Operator):
     """Pose several drawings (image files, a folder, an image sequence or a movie) and key one
     pose per drawing on the active rig or the SMPL-X armature"""
     bl_idname = "sketch2pose.pose_from_sketches"
@@ -130,20 +130,6 @@ class SKETCH2POSE_OT_pose_from_sketches(bpy.types.Operator):
         name="Neighbours Settle Ambiguity", default=True,
         description="Where a drawing's facing or a limb's depth is unsure, read it as the "
                     "neighbouring drawings' poses suggest")
-    execution: EnumProperty(
-        name="Execution", options={"HIDDEN", "SKIP_SAVE"},
-        items=[("AUTO", "Auto", "Worker process in the UI, blocking in background mode"),
-               ("PROCESS", "Process", "The worker process (tests pump it themselves)"),
-               ("THREAD", "Thread", "A thread of Blender's Python (tests pump it themselves)"),
-               ("BLOCKING", "Blocking", "Run to the end before returning")],
-        default="AUTO")
-
-    @classmethod
-    def poll(cls, context):
-        if jobs.current_job() is not None:
-            cls.poll_message_set("A sketch is being posed")
-            return False
-        return context.scene is not None
 
     def invoke(self, context, event):
         if self.files or self.directory or self._blender_image(context) is not None:
