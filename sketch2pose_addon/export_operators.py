@@ -126,11 +126,4 @@ class SKETCH2POSE_OT_export_fbx(_Exporter, bpy.types.Operator, ExportHelper):
 CLASSES = (SKETCH2POSE_OT_export_smplx, SKETCH2POSE_OT_export_bvh, SKETCH2POSE_OT_export_fbx)
 
 
-def register():
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)

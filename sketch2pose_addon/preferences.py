@@ -142,11 +142,4 @@ def run_threads(context=None) -> int:
 CLASSES = (CopyTorchCommand, Sketch2PosePreferences)
 
 
-def register():
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(CLASSES)
