@@ -198,19 +198,13 @@ class PosesSketches:
             return False
         return context.scene is not None
 
-
-class SKETCH2POSE_OT_pose_from_sketch(PosesSketches, bpy.types.Operator):
-    """Estimate the 3D pose of the character drawn in the sketch and pose the SMPL-X armature"""
-    bl_idname = "sketch2pose.pose_from_sketch"
-    bl_label = "Pose from Sketch"
-    bl_options = {"REGISTER"}      # the undo step is pushed when the result is in the scene
-
-
-    def execute(self, context):
+    def start(self, make_job):
+        """Start the job ``make_job()`` builds, and report as the operator finishes: a bad
+        input or a missing package in the status line and the report, the job's outcome when
+        it ran to the end here (background mode)."""
         status = windows.job_status()
         try:
-            request = make_request(context)
-            job = PoseJob(request, context.scene.name)
+            job = make_job()
             over = jobs.start_job(job, self.execution)
         except (InputError, ValueError, OSError, ImportError) as e:
             message = str(e)
@@ -220,7 +214,7 @@ class SKETCH2POSE_OT_pose_from_sketch(PosesSketches, bpy.types.Operator):
             status.message, status.message_is_error = message, True
             self.report({"ERROR"}, message)
             return {"CANCELLED"}
-        if job.restart_note:
+        if getattr(job, "restart_note", None):
             self.report({"WARNING"}, f"Sketch2Pose: {job.restart_note}")
         if not over:
             return {"FINISHED"}
@@ -229,6 +223,16 @@ class SKETCH2POSE_OT_pose_from_sketch(PosesSketches, bpy.types.Operator):
             return {"FINISHED"}
         self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
         return {"CANCELLED"}
+
+
+class SKETCH2POSE_OT_pose_from_sketch(PosesSketches, bpy.types.Operator):
+    """Estimate the 3D pose of the character drawn in the sketch and pose the SMPL-X armature"""
+    bl_idname = "sketch2pose.pose_from_sketch"
+    bl_label = "Pose from Sketch"
+    bl_options = {"REGISTER"}      # the undo step is pushed when the result is in the scene
+
+    def execute(self, context):
+        return self.start(lambda: PoseJob(make_request(context), context.scene.name))
 
 
 class SKETCH2POSE_OT_cancel(bpy.types.Operator):

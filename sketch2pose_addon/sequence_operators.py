@@ -159,32 +159,16 @@ class SKETCH2POSE_OT_pose_from_sketches(pose_operators.PosesSketches, bpy.types.
         return images, movie
 
     def execute(self, context):
-        status = windows.job_status()
-        try:
+        def make_job():
             images, movie = self._inputs(context)
             rig = _target_rig(context)
             options = dict(properties.fit_options(context), facing="auto")
             kwargs = dict(images=images, movie=movie, options=options,
                           neighbours=self.use_neighbours,
                           threads=preferences.run_threads(context))
-            job = SequenceJob(context.scene.name, kwargs, self.frame_start, self.frame_step,
-                              rig.name if rig is not None else "")
-            over = jobs.start_job(job, self.execution)
-        except (InputError, ValueError, OSError, ImportError) as e:
-            message = str(e)
-            if isinstance(e, ImportError):
-                message = (f"missing Python package {e.name or ''}: reinstall the extension "
-                           "or see the add-on preferences")
-            status.message, status.message_is_error = message, True
-            self.report({"ERROR"}, message)
-            return {"CANCELLED"}
-        if not over:
-            return {"FINISHED"}
-        if job.outcome == "finished":
-            self.report({"INFO"}, job.message)
-            return {"FINISHED"}
-        self.report({"ERROR"} if job.outcome == "error" else {"WARNING"}, job.message)
-        return {"CANCELLED"}
+            return SequenceJob(context.scene.name, kwargs, self.frame_start, self.frame_step,
+                               rig.name if rig is not None else "")
+        return self.start(make_job)
 
 
 CLASSES = (SKETCH2POSE_OT_pose_from_sketches,)
