@@ -8,7 +8,8 @@ pytest as a skip that says so; any other failure stays a failure.
 import os, subprocess
 import pytest
 MARKS = ("No module named 'torch'", "No module named \\'torch\\'",
-         "could not import 'torch'")
+         "could not import 'torch'",
+         "PyTorch is not installed for Blender's Python")   # the add-on's own advice (preferences)
 REASON = "needs torch, which .venv313 (Python 3.13) does not have"
 def _texts(obj, depth=0):
     if isinstance(obj, subprocess.CompletedProcess):
