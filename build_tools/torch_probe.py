@@ -9,7 +9,7 @@ import os, subprocess
 import pytest
 MARKS = ("No module named 'torch'", "No module named \\'torch\\'",
          "could not import 'torch'",
-         "PyTorch is not installed for Blender's Python")   # the add-on's own advice (preferences)
+         "PyTorch is not installed for Blender")   # the add-on's own advice (preferences)
 REASON = "needs torch, which .venv313 (Python 3.13) does not have"
 def _texts(obj, depth=0):
     if isinstance(obj, subprocess.CompletedProcess):
