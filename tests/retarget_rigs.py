@@ -545,3 +545,17 @@ def clear_scene():
         bpy.data.objects.remove(obj, do_unlink=True)
     for arm in list(bpy.data.armatures):
         bpy.data.armatures.remove(arm)
+
+
+def mixamo_rig_file(path, env, cwd):
+    """``path``: a .blend holding only a Mixamo-named character "Hero" in an A-pose, saved by a
+    Blender process of its own (the batch's ``--rig`` input, as a user's rig file)."""
+    import subprocess
+    import sys
+    make_rig = ("import sys, bpy; sys.path.insert(0, 'tests'); "
+                "from retarget_rigs import build_rig; bpy.ops.wm.read_homefile(use_empty=True); "
+                "build_rig('mixamo', rest_pose='A', name='Hero'); "
+                f"bpy.ops.wm.save_as_mainfile(filepath={str(path)!r})")
+    subprocess.run([sys.executable, "-c", make_rig], check=True, env=env, cwd=cwd,
+                   capture_output=True, timeout=120)
+    return path

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import bpy  # noqa: F401  (a failing import must fail the tests, not skip them)
+from retarget_rigs import mixamo_rig_file
 
 ROOT = Path(__file__).resolve().parent.parent
 SKETCH = ROOT / "sketch2pose_addon" / "examples" / "char1.png"
@@ -34,13 +35,7 @@ def test_batch_on_a_folder_with_one_bad_file_and_a_rig(tmp_path):
     out = tmp_path / "out"
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     # the user's rig: a Mixamo-named character in an A-pose, in its own .blend
-    rig = tmp_path / "rig.blend"
-    make_rig = ("import sys, bpy; sys.path.insert(0, 'tests'); "
-                "from retarget_rigs import build_rig; bpy.ops.wm.read_homefile(use_empty=True); "
-                "build_rig('mixamo', rest_pose='A', name='Hero'); "
-                f"bpy.ops.wm.save_as_mainfile(filepath={str(rig)!r})")
-    subprocess.run([sys.executable, "-c", make_rig], check=True, env=env, cwd=ROOT,
-                   capture_output=True, timeout=120)
+    rig = mixamo_rig_file(tmp_path / "rig.blend", env, ROOT)
     args += ["--rig", str(rig), "--rig-object", "Hero"]
     proc = subprocess.run([sys.executable, "-m", "sketch2pose_addon.batch", *args,
                            "--out", str(out)], capture_output=True, text=True, env=env,

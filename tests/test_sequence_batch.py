@@ -7,21 +7,10 @@ import sys
 from pathlib import Path
 
 import bpy  # noqa: F401  (a failing import must fail the tests, not skip them)
+from retarget_rigs import mixamo_rig_file
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "tests" / "data" / "sequence"
-
-
-def _rig_file(tmp_path, env) -> Path:
-    """A Mixamo-named character in an A-pose, in its own .blend."""
-    rig = tmp_path / "rig.blend"
-    make_rig = ("import sys, bpy; sys.path.insert(0, 'tests'); "
-                "from retarget_rigs import build_rig; bpy.ops.wm.read_homefile(use_empty=True); "
-                "build_rig('mixamo', rest_pose='A', name='Hero'); "
-                f"bpy.ops.wm.save_as_mainfile(filepath={str(rig)!r})")
-    subprocess.run([sys.executable, "-c", make_rig], check=True, env=env, cwd=ROOT,
-                   capture_output=True, timeout=120)
-    return rig
 
 
 def _rig_rotations(path: Path, rig_name: str, frame: int | None = None) -> dict:
@@ -47,7 +36,7 @@ def test_eight_drawings_of_a_clip_keyed_on_a_mixamo_rig_equal_each_drawing_alone
     single-drawing result for that image on the same rig within 1 degree per bone."""
     truth = json.loads((DATA / "truth.json").read_text())
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    rig = _rig_file(tmp_path, env)
+    rig = mixamo_rig_file(tmp_path / "rig.blend", env, ROOT)
     images, joints = [], []
     for d in truth["drawings"]:
         images.append(str(DATA / d["image"]))
