@@ -141,22 +141,14 @@ def pose_payload(result, body_path) -> dict:
 
 
 # ---------------------------------------------------------------------------------- the pose
-def run_pose(request: PoseRequest, progress=None, cancel=None, emit=None) -> dict:
+def run_pose(request: PoseRequest, progress=None, cancel=None) -> dict:
     """The panel's pose job: read the sketch (and the joints file), fit, and the rest body.
 
-    ``emit("rest", RestBody)`` first sends the body's mean shape, so that the scene can build
-    the skinned mesh while the fit runs. Raises InputError for bad input and Cancelled when
-    ``cancel`` is set."""
+    Raises InputError for bad input and Cancelled when ``cancel`` is set."""
     from .core import image_io, pipeline
     from .core.errors import Cancelled
     report = progress or (lambda stage, fraction: None)
     report("load", 0.0)
-    body_path = request.body_path
-    if emit is not None:
-        try:
-            emit("rest", rest_body(body_path, None))
-        except Exception:   # a broken body file: the fit names it
-            pass
     path = request.image_path
     if request.image_pixels is not None:
         path = _pixels_to_file(request.image_pixels)

@@ -193,10 +193,12 @@ class Job:
     cancel=...)`` where the core runs; ``apply(job, context, value)`` turns its return value
     into the scene update (a generator of slices, or None for none), and ``message(job)``
     gives the finish message. ``request`` is the pose request of a Pose from Sketch job
-    (``pose_operators.PoseJob``), None for a correction. A subclass may build scene data while
-    the core runs: ``on_emit`` gets the events the call emits before its result, and steps
-    it puts in ``prebuild`` are run between pumps; ``discard`` drops what they made when the
-    job does not finish.
+    (``pose_operators.PoseJob``), None for a correction.
+
+    Nothing goes into Blender's data while the core runs: a new data-block makes every 3D
+    viewport redraw, which with software OpenGL takes the cores the fit runs on (0.3-0.6 s a
+    draw on 2 cores) and holds the result back while it draws. The whole scene update waits
+    for the result and takes one timer tick (``APPLY_BUDGET_S``).
     """
 
     def __init__(self, scene_name: str, call, kwargs, apply, message,
@@ -226,7 +228,6 @@ class Job:
         self.apply_calls = 0
         self.arrived = None          # perf_counter when the result arrived
         self.blocking = False        # run_blocking: no undo step of its own
-        self.prebuild = None         # generator of scene work done while the core runs
         self.restart_note = None     # the worker had died and was started for this job
 
     # where the core runs ------------------------------------------------------------
@@ -234,10 +235,8 @@ class Job:
         """Run the core call in this thread (THREAD and in-process BLOCKING)."""
         def progress(stage, fraction):
             self.events.put(("progress", stage, fraction))
-        def emit(kind, value):
-            self.events.put((kind, value))
         try:
-            value = worker.call(self.call, self.kwargs, progress, self.cancel_event, emit)
+            value = worker.call(self.call, self.kwargs, progress, self.cancel_event)
             if self.cancel_event.is_set():
                 raise Cancelled()
             self.events.put(("result", value))
@@ -320,14 +319,6 @@ class Job:
                 status.stage, status.progress = "Scene", max(status.progress, 0.99)
             elif kind in ("cancelled", "error", "fatal"):
                 self._end_event(event)
-            else:                               # an event the call emitted
-                self.on_emit(kind, event[1])
-        if self.prebuild is not None and self.steps is None and self.outcome is None:
-            try:
-                if scene.run_steps(self.prebuild, budget_s):
-                    self.prebuild = None
-            except (ReferenceError, RuntimeError):   # its data went (an undo): build later
-                self.prebuild = None
         if self.steps is not None and self.outcome is None:
             with windows.context_override(self.scene_name):
                 done = scene.run_steps(self.steps, budget_s)
@@ -356,22 +347,10 @@ class Job:
             self._finish("error", preferences.torch_missing_message()
                          if event[1] == "torch" else str(event[1]))
 
-    def on_emit(self, kind, value):
-        """An event ``(kind, value)`` the call emitted before its result (none here)."""
-
-    def discard(self):
-        """Remove what the job built while the core ran (it did not finish; none here)."""
-
     def _finish(self, outcome, message):
         if self.restart_note:
             message = f"{message}; {self.restart_note}"
         self.outcome, self.message = outcome, message
-        if outcome != "finished":
-            self.prebuild = None
-            try:
-                self.discard()
-            except ReferenceError:
-                pass
         if getattr(self, "_switch_interval", None):
             sys.setswitchinterval(self._switch_interval)
         status = windows.job_status()

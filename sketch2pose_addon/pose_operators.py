@@ -78,14 +78,10 @@ def apply_pose_payload(job, context, value):
     sheet = "others" in value
     sc = bpy.data.scenes.get(job.scene_name)
     def steps():
-        if job.prebuild is not None:          # the body mesh started while the core ran
-            yield from job.prebuild
-            job.prebuild = None
         name = job.request.image_name if job.request is not None else None
-        name = name or job.prebuilt_image
         yield from scene.apply_result_steps(
             context, sc.sketch2pose, job.result, job.rest,
-            image=bpy.data.images.get(name) if name else None, body=job.prebuilt_body())
+            image=bpy.data.images.get(name) if name else None)
         if sheet:                  # a sheet: an armature per further figure, placed
             yield from figures_scene.apply_figures_steps(context, sc.sketch2pose, job.result,
                                                          job.others)
@@ -114,68 +110,15 @@ def pose_message(job) -> str:
 # ---------------------------------------------------------------------------------- the job
 class PoseJob(jobs.Job):
     """Pose a sketch: ``calls.run_pose(request)``, its result into the scene as a new pose
-    (``apply_pose_payload``), the body mesh built while the core runs. ``call``, ``kwargs``,
-    ``apply`` and ``message`` as for ``jobs.Job``, for a call whose result goes into the scene
-    like a pose (``calls.pose_payload``)."""
+    (``apply_pose_payload``). ``call``, ``kwargs``, ``apply`` and ``message`` as for
+    ``jobs.Job``, for a call whose result goes into the scene like a pose
+    (``calls.pose_payload``)."""
 
     def __init__(self, request: PoseRequest | None, scene_name: str, call=calls.run_pose,
                  kwargs=None, apply=None, message=None, undo_message=jobs.UNDO_MESSAGE):
         super().__init__(scene_name, call, {"request": request} if kwargs is None else kwargs,
                          apply or apply_pose_payload, message or pose_message, undo_message,
                          request=request)
-        self.prebuilt = None
-        self.prebuilt_name = None    # the body object built (outside the scene until the result)
-        self.prebuilt_image = None   # the sketch's image, loaded then
-        self.image_is_new = False
-
-    def on_emit(self, kind, value):
-        if kind == "rest":            # the body's mean shape, sent before the fit
-            self._start_prebuild(value)
-
-    def _start_prebuild(self, rest):
-        """Build the skinned body mesh outside the scene while the core runs (its faces and
-        weights do not depend on the fit), when the scene has no body to reuse."""
-        sc = bpy.data.scenes.get(self.scene_name)
-        if self.apply is not apply_pose_payload or sc is None or \
-                scene.existing_body(sc.sketch2pose.body) is not None:
-            return
-        self.prebuilt = scene.body_mesh_steps(None, rest, None)
-        self.prebuild = self._prebuild_steps()
-
-    def _prebuild_steps(self):
-        for obj in self.prebuilt:
-            if obj is not None:
-                self.prebuilt_name = obj.name
-            yield
-        req = self.request
-        if req is not None and req.image_name is None and req.image_pixels is None and \
-                os.path.isfile(req.image_path):          # the sketch, read by Blender
-            yield                                        # the first load sets up colour
-            existing = {im.name for im in bpy.data.images}   # management: a slice of its own
-            image = bpy.data.images.load(req.image_path, check_existing=True)
-            self.prebuilt_image = image.name
-            self.image_is_new = image.name not in existing
-
-    def prebuilt_body(self):
-        """The body object built while the core ran, or None."""
-        if self.prebuild is not None or not self.prebuilt_name:
-            return None
-        obj = bpy.data.objects.get(self.prebuilt_name)
-        return obj if obj is not None and obj.get(scene.PROP_BODY_WEIGHTS) else None
-
-    def discard(self):
-        """Remove a prebuilt body that did not go into the scene (cancel, error)."""
-        obj = bpy.data.objects.get(self.prebuilt_name) if self.prebuilt_name else None
-        if obj is not None and obj.users == 0:
-            mesh = obj.data
-            bpy.data.objects.remove(obj)
-            if mesh is not None and mesh.users == 0:
-                bpy.data.meshes.remove(mesh)
-        self.prebuilt_name = None
-        image = bpy.data.images.get(self.prebuilt_image) if self.prebuilt_image else None
-        if image is not None and self.image_is_new and image.users == 0:
-            bpy.data.images.remove(image)
-        self.prebuilt_image = None
 
 
 # ---------------------------------------------------------------------------------- operators

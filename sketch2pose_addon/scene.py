@@ -446,23 +446,21 @@ def existing_body(body_obj):
 
 
 def apply_result_steps(context, settings, result: PoseResult, rest: RestBody,
-                       image=None, body=None):
+                       image=None):
     """Generator: put a result into the scene, a slice per step (the timer pump calls
     ``next`` until it is exhausted; background mode runs it to the end at once).
 
     What takes long (a new body mesh and its 55 vertex groups, the sketch image) is built in
     slices outside the scene; then one slice links it all, builds the bones and poses them,
-    so the viewport redraws once for the whole result, not once per slice. ``body``: a body
-    object built beforehand (outside the scene, while the core ran) for a scene with none.
+    so the viewport redraws once for the whole result, not once per slice.
 
     Reuses the previous result's objects (pointers in ``settings``): a re-run replaces the
     pose instead of piling up objects.
     """
     scene = context.scene
     body_obj = None
-    for body_obj in body_mesh_steps(None, rest, existing_body(settings.body) or body):
-        if body is None:
-            yield
+    for body_obj in body_mesh_steps(None, rest, existing_body(settings.body)):
+        yield
     if image is None:
         image = bpy.data.images.load(result.image_path, check_existing=True)
         yield

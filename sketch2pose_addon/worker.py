@@ -22,7 +22,6 @@ This module imports only the standard library and numpy at its top: Blender impo
 from __future__ import annotations
 
 import importlib
-import inspect
 import io
 import os
 import pickle
@@ -45,12 +44,8 @@ READY_TIMEOUT_S = 600        # a worker that neither starts nor fails in this ti
 
 
 # ---------------------------------------------------------------------------------- calls
-def call(fn, kwargs: dict, progress=None, cancel=None, emit=None):
-    """Run one job's core function ``fn`` (a function of ``calls``) in this process. A
-    function with an ``emit`` parameter also gets ``emit(kind, value)``, which sends an event
-    to the job before the result."""
-    if emit is not None and "emit" in inspect.signature(fn).parameters:
-        kwargs = dict(kwargs, emit=emit)
+def call(fn, kwargs: dict, progress=None, cancel=None):
+    """Run one job's core function ``fn`` (a function of ``calls``) in this process."""
     return fn(**kwargs, progress=progress, cancel=cancel)
 
 
@@ -246,10 +241,8 @@ def serve(parent_package: str) -> None:
             if stage != last[0] or now - last[1] >= PROGRESS_EVERY_S:
                 last[0], last[1] = stage, now
                 chan.send(("progress", job_id, stage, float(fraction)))
-        def emit(kind, value, job_id=job_id):
-            chan.send((kind, job_id, value))
         try:
-            value = call(fn, kwargs, progress, cancel, emit)
+            value = call(fn, kwargs, progress, cancel)
             if cancel.is_set():
                 raise Cancelled()
             chan.send(("result", job_id, value))

@@ -176,6 +176,9 @@ class FirstPress:
             # the 3D viewport's draws from the press on: (start, seconds) after the press
             report["viewport_draws"] = [(round(a - self.t_press, 2), round(b - a, 2))
                                         for kind, a, b in self.draws if kind == "view" and b]
+            # the sidebar's draws (their start only)
+            report["sidebar_draws"] = [round(a - self.t_press, 2)
+                                       for kind, a, b in self.draws if kind == "sidebar"]
             report.update(self.seen)
             w = worker()
             report["worker_rss_mb_after"] = rss_mb(w.proc.pid) if w is not None else None
