@@ -30,7 +30,7 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, EnumProperty, IntProperty
 
-from . import calls, jobs, joints_mesh, keys, properties, scene, windows
+from . import calls, jobs, joints_mesh, keys, properties, scene
 from .core.errors import InputError
 from .core.joint_names import (BONE_END_JOINTS, BONE_ROTATED_BY, KEYPOINT_NAMES,
                                SMPLX_JOINT_NAMES, TOUCH_PARTS, own_arm)
@@ -133,7 +133,7 @@ class _CorrectionOperator:
 
     def _job(self, context):
         """The job of this correction, or None after reporting why it cannot run."""
-        status = windows.job_status()
+        status = context.window_manager.sketch2pose_job
         arm = properties.result_armature(context)
         try:
             kwargs = self.job_kwargs(context, arm)
@@ -150,7 +150,7 @@ class _CorrectionOperator:
         try:
             jobs.start_job(job, execution, timer=False)
         except (InputError, OSError) as e:
-            status = windows.job_status()
+            status = context.window_manager.sketch2pose_job
             status.message, status.message_is_error = str(e), True
             self.report({"ERROR"}, str(e))
             return False

@@ -8,7 +8,7 @@ import bpy
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, PointerProperty,
                        StringProperty)
 
-from . import preferences, scene, windows
+from . import preferences, scene
 from .core.joint_names import TOUCH_PARTS
 
 _HAND_ITEMS = [
@@ -151,18 +151,13 @@ class Sketch2PoseCorrectSettings(bpy.types.PropertyGroup):
                                 description="Seconds the last correction took")
 
 
-def _shown(field):
-    return lambda self: getattr(windows.job_status(), field)
-
-
 class Sketch2PoseJobStatus(bpy.types.PropertyGroup):
-    """Progress of the running job, read-only (``windows.JobStatus`` holds it; window
-    manager: not saved, not undone)."""
-    running: BoolProperty(get=_shown("running"))
-    stage: StringProperty(get=_shown("stage"))
-    progress: FloatProperty(min=0.0, max=1.0, subtype="FACTOR", get=_shown("progress"))
-    message: StringProperty(get=_shown("message"))
-    message_is_error: BoolProperty(get=_shown("message_is_error"))
+    """Progress of the running job (window manager: not saved, not undone)."""
+    running: BoolProperty(default=False)
+    stage: StringProperty(default="")
+    progress: FloatProperty(default=0.0, min=0.0, max=1.0, subtype="FACTOR")
+    message: StringProperty(default="")
+    message_is_error: BoolProperty(default=False)
 
 
 # ---------------------------------------------------------------------------------- reading

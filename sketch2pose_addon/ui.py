@@ -31,7 +31,7 @@ class SKETCH2POSE_PT_main(bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         settings = context.scene.sketch2pose
-        status = windows.job_status()
+        status = context.window_manager.sketch2pose_job
         jobs.prewarm()             # the tab is open: load the core before the first press
 
         col = layout.column(align=True)

@@ -34,32 +34,9 @@ class context_override:
         return self.override.__exit__(*exc)
 
 
-class JobStatus:
-    """The running job's state as the panel and the status bar show it.
-
-    Kept in Python, not in Blender properties: setting an add-on property from Python makes
-    Blender redraw every window (a whole-window notifier), and with software OpenGL one 3D
-    viewport draw takes 0.3-2 s of the cores the fit runs on; a progress step should redraw
-    the sidebar alone. ``properties.Sketch2PoseJobStatus`` (``window_manager.sketch2pose_job``)
-    shows the same fields read-only, for scripts."""
-
-    def __init__(self):
-        self.reset()
-
-    def reset(self):
-        self.running = False
-        self.stage = ""
-        self.progress = 0.0
-        self.message = ""
-        self.message_is_error = False
-
-
-_STATUS = JobStatus()
-
-
-def job_status() -> JobStatus:
-    """The one job status of this Blender session (a job runs at a time)."""
-    return _STATUS
+def job_status():
+    """The running job's progress on the window manager (``properties``)."""
+    return bpy.context.window_manager.sketch2pose_job
 
 
 def redraw():
@@ -68,7 +45,7 @@ def redraw():
     Only the sidebars are tagged, not the 3D views: a viewport redraw costs far more than a
     panel (seconds with software OpenGL), and progress does not change what it shows."""
     wm = bpy.context.window_manager
-    status = _STATUS
+    status = wm.sketch2pose_job
     text = None
     if status.running:
         text = f"Sketch2Pose: {status.stage}" + (
