@@ -67,3 +67,65 @@ def test_upright_figure_is_read_upright_and_turned_pages_are_turned_back(nets):
     for code, turn in [(cv2.ROTATE_90_CLOCKWISE, 270), (cv2.ROTATE_90_COUNTERCLOCKWISE, 90)]:
         # a page turned a quarter clockwise is read turned a quarter back (270 clockwise)
         assert nets.detect(cv2.rotate(img, code)).turn == turn
+
+
+def test_page_turn_maps_points_as_numpy_turns_the_pixels():
+    from sketch2pose_addon.core import page_turn
+    page = np.zeros((5, 8))                      # 8 wide, 5 high
+    pts = np.array([[1.0, 0.0, 0.7], [7.0, 4.0, 0.2], [3.0, 2.0, 1.0]])
+    for x, y, _ in pts:
+        page[int(y), int(x)] = 1.0 + x
+    for turn in (90, 180, 270):
+        turned = page_turn.turn_image(page, turn)
+        moved, size = page_turn.turn_points(pts, (8, 5), turn)
+        assert size == turned.shape[1::-1]
+        for (x, y, c), (x0, _, c0) in zip(moved, pts):
+            assert turned[int(y), int(x)] == 1.0 + x0 and c == c0    # the same pixel, conf kept
+        back, size_back = page_turn.turn_points(moved, size, 360 - turn)
+        assert np.allclose(back, pts) and size_back == (8, 5)
+    with pytest.raises(ValueError):
+        page_turn.quarter_turns(45)
+
+
+def test_a_turned_figure_is_fitted_upright_and_turned_back(nets):
+    """The bundled drawing turned upside down gives the upright drawing's pose turned by 180
+    degrees about the viewer's axis, its joints projecting onto the turned page's joints."""
+    from sketch2pose_addon.core import page_turn, pipeline
+    from sketch2pose_addon.core.joint_names import KEYPOINT_SMPLX_INDICES, SKETCH_BONE_INDICES
+    img = load_image(EXAMPLE)
+    h, w = img.shape[:2]
+    up = pipeline.pose_from_detection(nets.detect(img), (w, h))
+    det = nets.detect(cv2.rotate(img, cv2.ROTATE_180))
+    assert det.turn == 180
+    res = pipeline.pose_from_detection(det, (w, h))
+    assert res.extras["page_turn_deg"] == 180 and tuple(res.image_size) == (w, h)
+    # the upright fit's pose, the whole figure turned about the viewer's Z (fitted on the page
+    # as given it differed by 11 degrees a bone on average, up to 36)
+    ix = list(KEYPOINT_SMPLX_INDICES)
+    joints = np.asarray(res.joints_3d)[ix]
+    a, b = joints @ page_turn.viewer_rotation(180).T, np.asarray(up.joints_3d)[ix]
+    angles = []
+    for i, j in SKETCH_BONE_INDICES:
+        u, v = a[j] - a[i], b[j] - b[i]
+        cos = u @ v / np.linalg.norm(u) / np.linalg.norm(v)
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    assert np.mean(angles) < 4.0 and np.max(angles) < 12.0, angles
+    # the result's joints are the drawn ones on the turned page (labels maybe swapped by the
+    # facing), and the pose projects onto them there
+    kp = np.asarray(res.keypoints)
+    vis = kp[:, 2] > 0
+    d = np.linalg.norm(kp[vis, None, :2] - det.keypoints[None, :, :2], axis=2).min(1)
+    assert d.max() < 1e-3
+    cam = res.extras["camera"]
+    s, (cx, cy) = cam["metres_per_pixel"], cam["origin_px"]
+    proj = np.stack([cx + joints[:, 0] / s, cy - joints[:, 1] / s], 1)
+    err = np.linalg.norm(proj[vis] - kp[vis, :2], axis=1)
+    up_cam, up_kp = up.extras["camera"], np.asarray(up.keypoints)
+    su, (ux, uy) = up_cam["metres_per_pixel"], up_cam["origin_px"]
+    up_vis = up_kp[:, 2] > 0
+    up_err = np.linalg.norm(np.stack([ux + b[:, 0] / su, uy - b[:, 1] / su], 1)[up_vis]
+                            - up_kp[up_vis, :2], axis=1)
+    assert np.median(err) < np.median(up_err) + 0.01 * max(h, w), (np.median(err), np.median(up_err))
+    # a re-solve keeps the turn it was read at (a fresh fit of it runs turned again)
+    from sketch2pose_addon.core import corrections
+    assert corrections.flip_facing(res).extras["page_turn_deg"] == 180

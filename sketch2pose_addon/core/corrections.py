@@ -131,7 +131,8 @@ def _carry_extras(out, ex: dict) -> None:
     facing = dict(ex.get("facing") or {})
     facing["value"] = facing_of(out.joints_3d)[0]
     out.extras["facing"] = facing
-    for key in ("figure_confidence", "edited_joints", "released_contacts", "swapped"):
+    for key in ("figure_confidence", "edited_joints", "released_contacts", "swapped",
+                "page_turn_deg"):
         if key in ex:
             out.extras[key] = ex[key]
 
@@ -222,7 +223,8 @@ def _fit_with_contacts(result, contacts, options, pins, progress, cancel, keypoi
     heatmap = contact_heatmap(chosen) if opts.use_contacts else None
     kp = result.keypoints if keypoints is None else keypoints
     out = pose_from_keypoints(kp, result.image_size, opts, contacts_heatmap=heatmap,
-                              progress=progress, cancel=cancel, image_path=result.image_path)
+                              progress=progress, cancel=cancel, image_path=result.image_path,
+                              turn=ex.get("page_turn_deg", 0))
     _keep_confidences(out, chosen.contacts)
     _carry_extras(out, ex)
     return out

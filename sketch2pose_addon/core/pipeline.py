@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import readings
+from . import page_turn, readings
 from .body_model import get_body
 from .errors import Cancelled, InputError
 from .final_fit import final_fit, final_params
@@ -92,10 +92,20 @@ def check_keypoints(keypoints, name: str = "keypoints") -> np.ndarray:
 
 def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None,
                         contacts_heatmap=None, progress=None, cancel=None,
-                        image_path: str = "", timings: dict | None = None) -> PoseResult:
+                        image_path: str = "", timings: dict | None = None,
+                        turn: int = 0) -> PoseResult:
     """Fit an SMPL-X pose to 18 drawn joints (pixels + confidence; 0 = not drawn), the joints
-    as labelled (``corrections.fit_then_swap`` reads swapped limbs)."""
+    as labelled (``corrections.fit_then_swap`` reads swapped limbs). ``turn``: the figure
+    stands upright on the page turned clockwise by this many degrees (a quarter turn's
+    multiple, ``keypoints.Detection.turn``): a fresh fit runs there and is turned back
+    (``page_turn``); a warm-started re-solve starts from the pose itself and stays on the page.
+    """
     options = (options or FitOptions()).check()
+    if page_turn.quarter_turns(turn) and options.warm_start is None:
+        kp, size = page_turn.turn_points(np.asarray(keypoints, float), image_size, turn)
+        result = pose_from_keypoints(kp, size, options, page_turn.turn_image(
+            contacts_heatmap, turn), progress, cancel, image_path, timings)
+        return page_turn.turn_back(result, turn, image_size)
     t_start = time.perf_counter()
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
     fit = Fit(options, joints_extent(kp) if image_size is None else image_size, progress, cancel)
@@ -392,8 +402,6 @@ def pose_from_detection(det, image_size, options: FitOptions | None = None, imag
     result = pose_from_keypoints(
         det.keypoints, tuple(image_size), options, contacts_heatmap=heatmap,
         progress=lambda s, f: report(s, 0.1 + 0.9 * f), cancel=cancel,
-        image_path=str(image_path), timings=timings)
+        image_path=str(image_path), timings=timings, turn=getattr(det, "turn", 0))
     result.extras["figure_confidence"] = float(det.figure_confidence)
-    if getattr(det, "turn", 0):
-        result.extras["page_turn_deg"] = int(det.turn)     # read with the page turned clockwise
     return result
