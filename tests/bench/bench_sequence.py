@@ -29,7 +29,9 @@ where the truth points away or the reverse, counted where the truth's bone leave
 by at least 15 degrees, the fitted one by at least ``corrections.DEPTH_MARGIN`` (10 degrees:
 what ``corrections.depth_reading`` takes as a bone's depth sign, so a bone fitted in the
 screen plane is too flat, not flipped) and the facing is right; **turns**: consecutive keys
-whose torso turns by more than 90 degrees, against the truth's own such turns.
+whose torso turns by more than 90 degrees, against the truth's own such turns. Under the
+table: how many of the own readings' depth flips the neighbours could see (the same limb
+flipped in the neighbours too, or shown clearly on the other side there).
 """
 from __future__ import annotations
 
@@ -146,16 +148,7 @@ def score(joints: np.ndarray, lab, i: int) -> dict:
     value = corrections.facing_of(joints)[0]
     facing_scored = abs(fz) >= FACING_MIN
     facing_wrong = facing_scored and ((value == "toward") != (fz > 0))
-    z_pred = corrections.bone_depths(joints)
-    b = np.array([gt[KEYPOINT_INDEX[c]] - gt[KEYPOINT_INDEX[a]]
-                  for a, c in corrections.SKETCH_BONES])
-    z_true = b[:, 2] / np.maximum(np.linalg.norm(b, axis=1), 1e-9)
-    depth = 0
-    if not facing_wrong:
-        for k in LIMB_BONES:
-            if abs(z_true[k]) >= DEPTH_MIN and abs(z_pred[k]) >= corrections.DEPTH_MARGIN \
-                    and np.sign(z_pred[k]) != np.sign(z_true[k]):
-                depth += 1
+    depth = 0 if facing_wrong else len(limb_flips(joints, lab, i))
     return {"error": err, "facing_wrong": int(facing_wrong), "depth_flips": depth}
 
 
@@ -250,6 +243,42 @@ def _true_turns(joints18) -> int:
     return int(sum(float(a @ b) < 0 for a, b in zip(f, f[1:])))
 
 
+def limb_flips(j: np.ndarray, lab, i: int) -> set:
+    """The limb bones ``score`` counts as depth flips in pose ``j`` of drawing ``i``."""
+    gt = lab["joints3d"][i].astype(float)
+    z_pred = corrections.bone_depths(j)
+    b = np.array([gt[KEYPOINT_INDEX[c]] - gt[KEYPOINT_INDEX[a]]
+                  for a, c in corrections.SKETCH_BONES])
+    z_true = b[:, 2] / np.maximum(np.linalg.norm(b, axis=1), 1e-9)
+    return {k for k in LIMB_BONES if abs(z_true[k]) >= DEPTH_MIN
+            and abs(z_pred[k]) >= corrections.DEPTH_MARGIN
+            and np.sign(z_pred[k]) != np.sign(z_true[k])}
+
+
+def neighbour_evidence(lab, seqs, cands) -> str:
+    """What the neighbours could tell about each depth flip of the drawings' own readings:
+    the same limb flipped in every neighbour too, in none, and whether any neighbour shows
+    the limb clearly (``DEPTH_MARGIN``) on the other side, the one evidence a neighbour has."""
+    n = every = none = clear = 0
+    for s, idx in sorted(seqs.items()):
+        joints = [np.asarray(cands[i][0].result.joints_3d, float) for i in idx]
+        z = [corrections.bone_depths(j) for j in joints]
+        flips = [set() if score(j, lab, i)["facing_wrong"] else limb_flips(j, lab, i)
+                 for j, i in zip(joints, idx)]
+        for k, f in enumerate(flips):
+            near = [m for m in (k - 1, k + 1) if 0 <= m < len(idx)]
+            for b in f:
+                n += 1
+                same = sum(b in flips[m] for m in near)
+                every += same == len(near)
+                none += same == 0
+                clear += any(abs(z[m][b]) >= corrections.DEPTH_MARGIN
+                             and np.sign(z[m][b]) != np.sign(z[k][b]) for m in near)
+    return (f"Depth flips of the own readings: {n}; the same limb flipped in every neighbour "
+            f"too: {every}; in no neighbour: {none}; a neighbour shows the limb clearly on the "
+            f"other side: {clear}.")
+
+
 def table(data: Path, out: Path, sweep: bool) -> str:
     lab = np.load(data / "labels.npz", allow_pickle=True)
     seqs, cands, rows = load_cache(out, lab)
@@ -273,6 +302,7 @@ def table(data: Path, out: Path, sweep: bool) -> str:
                      f"{weight:g} | {t['error']:.2f} | {t['facing_wrong']} | "
                      f"{t['depth_flips']} | {t['facing_wrong'] + t['depth_flips']} | "
                      f"{t['changed']} of {t['unsure']} unsure | {t['turns']} ({t['true_turns']}) |")
+    lines += ["", neighbour_evidence(lab, seqs, load_cache(out, lab, flips=False)[1])]
     return "\n".join(lines)
 
 
