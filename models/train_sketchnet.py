@@ -336,7 +336,7 @@ def main(argv=None):
     ap.add_argument("--val", type=Path, help="validation shards (default <work>/val)")
     ap.add_argument("--reset-best", action="store_true", help="on resume, forget the best score "
                     "(the validation set changed)")
-    ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU)")
+    ap.add_argument("--amp", action="store_true", help="bfloat16 autocast (GPU; on these CPU cores with AVX-512 BF16 too: 1.35x for v3)")
     ap.add_argument("--v2", action="store_true", help="version 2: 1/2-resolution heatmaps + facing "
                     "logit (and the contact refiner)")
     ap.add_argument("--v3", choices=sorted(ENCODER_WEIGHTS), help="version 3 on this "

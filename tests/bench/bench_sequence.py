@@ -293,7 +293,7 @@ def table(data: Path, out: Path, sweep: bool) -> str:
     runs = [("alone", c0, k0, w0), ("neighbours", c0, k0, w0)]
     if sweep:
         runs += [("neighbours", c, k, w) for c in (0.01, 0.02, 0.04, None)
-                 for k in (1.5, 3.0, 6.0) for w in (0.0, 5.0, 10.0, 20.0)
+                 for k in (1.5, 3.0, 6.0, 12.0, 24.0) for w in (0.0, 5.0, 10.0, 20.0)
                  if (c, k, w) != (c0, k0, w0)]
     runs.append(("oracle", c0, k0, w0))
     for mode, close, cost, weight in runs:
