@@ -50,10 +50,13 @@ DEPTH_CLOSE = 0.02
 # what choosing an alternative costs against the drawing's own reading, in pose_distance's
 # degrees: a neighbour has to be this much closer to one of the other readings to change it
 ALTERNATIVE_COST = 3.0
-# the mirrored facing's cost grows with the network's confidence in the drawing's own facing:
-# this many degrees per unit of its log-odds (0.6: 4 deg, 0.75: 11 deg, 0.84: 17 deg), so a
-# facing the network is nearly sure of takes a clear disagreement of the neighbours to turn
-FACING_WEIGHT = 10.0
+# the mirrored facing's cost may grow with the network's confidence in the drawing's own
+# facing: this many degrees per unit of its log-odds. 0: only the facings the network is unsure
+# of (below rd.FACING_UNSURE) have a mirrored reading at all, and among those its confidence did
+# not tell the right ones: on the validation sequences 10 (0.6: 4 deg, 0.75: 11 deg) left 3 of
+# 7 wrong facings of the shaded set, 0 left 1, bone error 23.00 -> 22.22 deg (line 15.70
+# either way); tests/bench/README.md, "A sequence"
+FACING_WEIGHT = 0.0
 # weight of the torso's turn (degrees between its forward directions) in pose_distance
 ROOT_WEIGHT = 0.5
 
