@@ -74,8 +74,10 @@ def warm_up(part: str) -> None:
             pass
 
 
-def _warm_worker() -> dict:
-    """The worker's start: everything a run needs, loaded before the first request."""
+def _warm_worker(request_came: threading.Event | None = None) -> dict:
+    """The worker's start: everything a run needs, loaded before the first request. The warm-up
+    pose is left out, or stopped, once ``request_came`` is set: a press that comes while the
+    worker starts waits for the imports, not for the example's pose as well."""
     t0 = time.perf_counter()
     sys.modules.setdefault("triton", None)     # see jobs.import_core
     from . import calls
@@ -98,16 +100,20 @@ def _warm_worker() -> dict:
     except Exception:   # a broken user body file is reported by the first run
         pass
     t_fit = time.perf_counter()
-    try:
-        # one whole pose of the bundled drawing: the first run of each network, loss and
-        # optimizer step costs more than the next (allocations, kernel choices), and the
-        # artist's first press should not pay for it
-        pipeline.pose_from_image(str(WARM_SKETCH))
-    except Exception:   # no networks, or no example: the first press pays
-        pass
+    warm_pose = "skipped: a request came first"
+    if request_came is None or not request_came.is_set():
+        try:
+            # one whole pose of the bundled drawing: the first run of each network, loss and
+            # optimizer step costs more than the next (allocations, kernel choices), and the
+            # artist's first press should not pay for it
+            pipeline.pose_from_image(str(WARM_SKETCH), cancel=request_came)
+            warm_pose = "done"
+        except Exception as e:   # no networks, no example, or stopped for a request
+            warm_pose = "stopped: a request came" if request_came is not None and \
+                request_came.is_set() else f"failed: {type(e).__name__}"
     return {"warm_up_s": round(time.perf_counter() - t0, 2),
-            "warm_fit_s": round(time.perf_counter() - t_fit, 2), "pid": os.getpid(),
-            "python": sys.executable, "rss_mb": resident_mb()}
+            "warm_fit_s": round(time.perf_counter() - t_fit, 2), "warm_pose": warm_pose,
+            "pid": os.getpid(), "python": sys.executable, "rss_mb": resident_mb()}
 
 
 def resident_mb(pid="self"):
@@ -197,6 +203,7 @@ def serve(parent_package: str) -> None:
     os.dup2(2, 1)                              # prints of the core go to the console
     chan = Channel(sys.stdin.buffer, out, parent_package)
     jobs, cancels = queue.Queue(), {}
+    request_came = threading.Event()           # stops the warm-up pose (_warm_worker)
 
     def read():
         while True:
@@ -214,12 +221,13 @@ def serve(parent_package: str) -> None:
             if msg[0] == "run":
                 cancels[msg[1]] = threading.Event()
                 jobs.put(msg)
+                request_came.set()
             elif msg[0] == "cancel" and msg[1] in cancels:
                 cancels[msg[1]].set()
     threading.Thread(target=read, name="sketch2pose-requests", daemon=True).start()
 
     try:
-        info = _warm_worker()
+        info = _warm_worker(request_came)
     except Exception as e:     # a broken install: every call gets the reason
         traceback.print_exc()
         info = {"error": f"the pose core could not be loaded ({type(e).__name__}: {e})"}

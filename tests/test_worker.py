@@ -88,6 +88,18 @@ def test_the_worker_starts_without_waiting_for_it(scene_with_sketch):
     assert took < 0.5 and not proc.ready.is_set(), took       # loading goes on without us
     assert proc.ready.wait(300) and "error" not in proc.info, proc.info
     assert proc.info["warm_up_s"] > took and proc.info["rss_mb"] > 100
+    assert proc.info["warm_pose"] == "done"           # nobody pressed: the example was posed
+
+
+def test_a_press_while_the_worker_starts_does_not_wait_for_its_warm_up_pose(scene_with_sketch):
+    """A press while the worker is still loading is answered after the imports: the warm-up's
+    pose of the bundled example is left out (or stopped) for it."""
+    jobs.stop_worker()
+    proc = jobs.worker_process()
+    assert not proc.ready.is_set()
+    job = _pose_in_worker()
+    assert job.worker is proc and job.outcome == "finished", job.message
+    assert proc.info["warm_pose"].startswith(("skipped", "stopped")), proc.info
 
 
 def test_a_dead_worker_is_started_again_on_the_next_press_with_a_message(scene_with_sketch):
