@@ -416,6 +416,9 @@ def main(argv=None):
         opt.load_state_dict(ck["opt"])
         step, best, seen = ck["step"], ck.get("best", -1.0), ck.get("seen", 0)
         elapsed0 = ck.get("elapsed_s", 0.0)
+        if "elapsed_s" not in ck and a.elapsed_s is None:
+            log(f"{last} has no elapsed_s (written before the trainer kept it): the run's "
+                "clock starts at 0 again; give --elapsed-s to go on from its hours")
         if a.reset_best:
             best = -1.0
         log(f"resumed from {last} at step {step} ({seen} images seen, best {best:.3f})")
