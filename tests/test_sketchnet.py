@@ -221,6 +221,25 @@ def test_test_time_zooms_map_back_onto_the_unzoomed_crop(nets):
         assert np.median(np.hypot(*diff.T)) < 1.5, (z, diff)
 
 
+def test_a_small_page_drawn_in_one_pixel_lines_is_framed_round_its_figure():
+    """A thumbnail page (under ``FRAMING_MIN_SIDE``) is framed on an enlarged copy: its
+    one-pixel strokes survive the ink mask's opening, so the box holds the whole figure."""
+    from sketch2pose_addon.core import keypoints
+    page = np.full((150, 110, 3), 255, np.uint8)
+    pts = {"head": (55, 20), "neck": (55, 35), "pelvis": (55, 80), "lh": (40, 135),
+           "rh": (72, 135), "la": (25, 60), "ra": (88, 55)}
+    for a, b in (("head", "neck"), ("neck", "pelvis"), ("pelvis", "lh"), ("pelvis", "rh"),
+                 ("neck", "la"), ("neck", "ra")):
+        cv2.line(page, pts[a], pts[b], (40, 40, 40), 1)
+    cv2.circle(page, pts["head"], 9, (40, 40, 40), 1)
+    (x0, y0, x1, y1), ink = find_figure_box(page)
+    assert ink > 0                 # framed on the page at its size, its mask held no ink
+    assert x0 <= 26 and x1 >= 87 and y0 <= 12 and y1 >= 134, (x0, y0, x1, y1)
+    assert x0 > 5 and x1 < 105, (x0, x1)                       # the figure, not the page
+    mask, s = keypoints.ink_mask(page, enlarge_below=keypoints.FRAMING_MIN_SIDE)
+    assert s > 1 and max(mask.shape) == 384 and mask.sum() > 0
+
+
 def test_framing_maps_back_to_original_pixels(nets):
     img = load_image(EXAMPLE)
     s = 0.45

@@ -26,6 +26,11 @@ NET_H, NET_W = 160, 128      # network input (rows, cols)
 STRIDE = 4                   # heatmaps are NET_H/4 x NET_W/4
 MODEL_NAME = "sketch_keypoints.onnx"
 FRAME_MARGIN = 0.08          # crop margin around the ink, fraction of the box's longer side
+# a page whose longer side is under this is framed on a copy enlarged to the ink mask's 384 px:
+# synthetic figures of the validation clips (e2e_val40) at 125 px, PCK@0.1 0.771 -> 0.801 and
+# 39 -> 40 figures found; at 180 px 0.798 -> 0.800; at 360 px enlarging cost 0.005, so no
+# bigger page is enlarged (models/README.md, "Small pages")
+FRAMING_MIN_SIDE = 256
 FIGURE_THRESHOLD = 0.5       # is_figure when figure_confidence >= this
 # Test-time zooms of the crop (with the mirrored crop: 6 network passes, one batch), chosen on
 # held-out synthetic drawings (models/README.md), never on the real ones.
@@ -71,16 +76,21 @@ class Detection:
 
 
 # ----------------------------------------------------------------------------- framing
-def ink_mask(image_bgr: np.ndarray, max_side: int = 384):
+def ink_mask(image_bgr: np.ndarray, max_side: int = 384, enlarge_below: int = 0):
     """Binary mask of drawn marks (dark or coloured against the local paper colour), computed
-    on a reduced copy. Returns (mask uint8 0/1 at reduced size, scale reduced/original)."""
+    on a reduced copy; a picture whose longer side is under ``enlarge_below`` on a copy
+    enlarged to ``max_side`` instead (the mask's opening would wipe out its one-pixel strokes).
+    Returns (mask uint8 0/1 at the copy's size, scale copy/original)."""
     cv2 = _cv2()
     h, w = image_bgr.shape[:2]
     s = min(1.0, max_side / max(h, w))
-    if s < 1.0:
+    if max(h, w) < enlarge_below:
+        s = max_side / max(h, w)
+    if s != 1.0:
         # area averaging only where it matters (it is slow at non-integer ratios)
         small = cv2.resize(image_bgr, (max(1, round(w * s)), max(1, round(h * s))),
-                           interpolation=cv2.INTER_AREA if s < 0.5 else cv2.INTER_LINEAR)
+                           interpolation=cv2.INTER_AREA if s < 0.5 else cv2.INTER_LINEAR
+                           if s < 1.0 else cv2.INTER_CUBIC)
     else:
         small = image_bgr
     if small.ndim == 2:
@@ -114,7 +124,7 @@ def find_figure_box(image_bgr: np.ndarray, margin: float = FRAME_MARGIN):
     """
     cv2 = _cv2()
     h, w = image_bgr.shape[:2]
-    mask, s = ink_mask(image_bgr)
+    mask, s = ink_mask(image_bgr, enlarge_below=FRAMING_MIN_SIDE)
     mh, mw = mask.shape
     ink_frac = float(mask.mean())
     if mask.sum() < 10:
