@@ -21,8 +21,8 @@ then:
 * **choice** (``choose``): over the whole sequence at once (a chain: Viterbi), the readings
   that move least from each drawing to the next (``pose_distance``: the mean angle between
   the sketch bones' directions and the turn of the torso's forward direction), an
-  alternative paying ``reading_cost`` against the drawing's own reading (more for a facing
-  the network was nearly sure of). A drawing with
+  alternative paying ``reading_cost`` against the drawing's own reading (``FACING_WEIGHT``
+  can make a facing the network was surer of cost more; it ships at 0). A drawing with
   one reading keeps it, so a sure drawing both stays as it is and anchors its neighbours; a
   turn the drawings show (sure facings) is kept.
 
