@@ -223,7 +223,9 @@ WHEELHOUSE = BUILD / "wheelhouse"
 MANIFEST = ROOT / "blender_manifest.toml"
 SITE = VENV / "lib" / "python3.11" / "site-packages"
 EXT_CLI = SITE / "bpy" / "5.0" / "scripts" / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
-ASSET_PATTERNS = ("*.onnx", "body_free.npz", "*.pt")
+# what the core loads (keypoints.MODEL_NAME, body_model.FREE_BODY_FILE, prior.LIFTER_FILE /
+# PRIOR_FILE); training checkpoints kept in models/ (sketchnet_v3_*.pt) stay out of the zip
+ASSET_PATTERNS = ("*.onnx", "body_free.npz", "pose_lifter.pt", "pose_prior.pt")
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.blend1")
 
 def host_target() -> str:

@@ -48,6 +48,8 @@ def test_zip_holds_what_pip_resolves_and_no_numpy(linux_zip):
                   "models/pose_prior.pt", "models/pose_lifter.pt", "retarget/__init__.py",
                   "examples/char1.png", "blender_manifest.toml"):
         assert asset in names, asset
+    # the training checkpoints kept beside the assets do not travel with the extension
+    assert not [n for n in names if n.startswith("models/sketchnet_")], names
 
 
 @pytest.mark.parametrize("bpy_version", ["5.0.1", "4.2"])
