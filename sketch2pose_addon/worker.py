@@ -74,7 +74,7 @@ def warm_up(part: str) -> None:
             pass
 
 
-def _warm_worker(request_came: threading.Event | None = None) -> dict:
+def _warm_worker(request_came: threading.Event) -> dict:
     """The worker's start: everything a run needs, loaded before the first request. The warm-up
     pose is left out, or stopped, once ``request_came`` is set: a press that comes while the
     worker starts waits for the imports, not for the example's pose as well."""
@@ -101,7 +101,7 @@ def _warm_worker(request_came: threading.Event | None = None) -> dict:
         pass
     t_fit = time.perf_counter()
     warm_pose = "skipped: a request came first"
-    if request_came is None or not request_came.is_set():
+    if not request_came.is_set():
         try:
             # one whole pose of the bundled drawing: the first run of each network, loss and
             # optimizer step costs more than the next (allocations, kernel choices), and the
@@ -109,8 +109,8 @@ def _warm_worker(request_came: threading.Event | None = None) -> dict:
             pipeline.pose_from_image(str(WARM_SKETCH), cancel=request_came)
             warm_pose = "done"
         except Exception as e:   # no networks, no example, or stopped for a request
-            warm_pose = "stopped: a request came" if request_came is not None and \
-                request_came.is_set() else f"failed: {type(e).__name__}"
+            warm_pose = ("stopped: a request came" if request_came.is_set()
+                         else f"failed: {type(e).__name__}")
     return {"warm_up_s": round(time.perf_counter() - t0, 2),
             "warm_fit_s": round(time.perf_counter() - t_fit, 2), "warm_pose": warm_pose,
             "pid": os.getpid(), "python": sys.executable, "rss_mb": resident_mb()}

@@ -103,8 +103,9 @@ def pose_from_keypoints(keypoints, image_size, options: FitOptions | None = None
     options = (options or FitOptions()).check()
     if page_turn.quarter_turns(turn) and options.warm_start is None:
         kp, size = page_turn.turn_points(np.asarray(keypoints, float), image_size, turn)
-        result = pose_from_keypoints(kp, size, options, page_turn.turn_image(
-            contacts_heatmap, turn), progress, cancel, image_path, timings)
+        result = pose_from_keypoints(
+            kp, size, options, contacts_heatmap=page_turn.turn_image(contacts_heatmap, turn),
+            progress=progress, cancel=cancel, image_path=image_path, timings=timings)
         return page_turn.turn_back(result, turn, image_size)
     t_start = time.perf_counter()
     kp = check_keypoints(keypoints, Path(image_path).name or "keypoints")
